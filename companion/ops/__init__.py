@@ -1,0 +1,1 @@
+"""Operations: the systemd service, the field checklist, flight logs and their replay."""

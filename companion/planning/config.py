@@ -1,0 +1,28 @@
+"""The planner's configuration section (``planning:`` in config/companion.yaml)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from companion.config.schema import bounded
+
+
+@dataclass(frozen=True)
+class PlanningConfig:
+    rate_hz: float = bounded(50.0, 1.0, 500.0, "Hz")
+    n_candidates: int = bounded(200, 1, 100000)
+    horizon_min_s: float = bounded(0.5, 0.01, 60.0, "s")
+    horizon_max_s: float = bounded(4.0, 0.02, 120.0, "s")
+    f_min_m_s2: float = bounded(2.0, 0.0, 100.0, "m/s^2")  # mass-normalised thrust limits
+    f_max_m_s2: float = bounded(16.0, 0.0, 100.0, "m/s^2")
+    w_max_rad_s: float = bounded(6.0, 0.01, 100.0, "rad/s")
+    min_section_s: float = bounded(0.02, 1e-4, 1.0, "s")
+    switch_distance_m: float = bounded(0.15, 0.0, 100.0, "m")
+    floor_clearance_m: float = bounded(0.5, 0.0, 20.0, "m")  # above the deck until landing
+
+    def validate(self) -> str:
+        if self.f_min_m_s2 >= self.f_max_m_s2:
+            return "f_min_m_s2: must be below f_max_m_s2"
+        if self.horizon_min_s >= self.horizon_max_s:
+            return "horizon_min_s: must be below horizon_max_s"
+        return ""

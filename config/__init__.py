@@ -1,0 +1,1 @@
+"""Default configuration files, installed as the package deckland_config."""

@@ -1,0 +1,25 @@
+# deckland companion defaults. A user file given with --config is merged over this one; every key
+# is checked on load (unknown keys, wrong types and out-of-range values stop start-up, exit 2).
+bridge:
+  url: udp://14541@127.0.0.1:14540   # fixed local port: PX4 latches onto the first peer it hears
+  setpoint_rate_hz: 100
+camera:
+  calibration_file: ""               # ROS camera_info YAML; empty = CONTRACTS.md defaults
+  source: sitl
+  rate_hz: 20
+vision:
+  detector: tag                      # tag (the paper's Algorithm 1) | apriltag (36h11)
+estimation:
+  vehicle:
+    source: ekf                      # ekf (IMU + visual-inertial pose) | px4 (PX4's own estimate)
+  platform:
+    model: ctrv                      # nonholonomic (the paper's) | ctrv (turn rate in the state)
+planning:
+  rate_hz: 50
+  n_candidates: 200
+control:
+  rate_hz: 100
+mission:
+  exploration_height_m: 8.0
+log:
+  directory: logs

@@ -1,0 +1,1 @@
+"""MAVLink bridge between the companion and a PX4 autopilot (pymavlink under asyncio)."""

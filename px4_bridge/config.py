@@ -1,0 +1,30 @@
+"""The bridge's configuration section (``bridge:`` in config/companion.yaml)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from companion.config.schema import bounded
+
+
+@dataclass(frozen=True)
+class BridgeConfig:
+    # udpin://HOST:PORT (listen), udpout://HOST:PORT (send), udp://LOCAL_PORT@HOST:PORT (bind a fixed
+    # local port and send to HOST:PORT), serial:///dev/ttyS1:921600, tcp://HOST:PORT
+    url: str = "udp://14541@127.0.0.1:14540"
+    system_id: int = bounded(1, 1, 255)
+    component_id: int = bounded(191, 1, 255)  # MAV_COMP_ID_ONBOARD_COMPUTER
+    target_system: int = bounded(1, 1, 255)
+    target_component: int = bounded(1, 0, 255)
+    setpoint_rate_hz: float = bounded(100.0, 5.0, 500.0, "Hz")
+    heartbeat_rate_hz: float = bounded(1.0, 0.2, 10.0, "Hz")
+    command_timeout_s: float = bounded(0.5, 0.05, 10.0, "s")
+    command_retries: int = bounded(3, 0, 20)
+    # requested stream rates (MAV_CMD_SET_MESSAGE_INTERVAL), Hz; 0 leaves the autopilot's default
+    rate_highres_imu_hz: float = bounded(200.0, 0.0, 1000.0, "Hz")
+    rate_attitude_quaternion_hz: float = bounded(50.0, 0.0, 500.0, "Hz")
+    rate_local_position_ned_hz: float = bounded(50.0, 0.0, 500.0, "Hz")
+    rate_odometry_hz: float = bounded(50.0, 0.0, 500.0, "Hz")
+    rate_distance_sensor_hz: float = bounded(50.0, 0.0, 500.0, "Hz")
+    rate_extended_sys_state_hz: float = bounded(5.0, 0.0, 100.0, "Hz")
+    rate_battery_status_hz: float = bounded(1.0, 0.0, 100.0, "Hz")

@@ -1,0 +1,110 @@
+"""The emulator's configuration (config/sitl.yaml): vehicle, PX4 parameters, sensors, camera, link."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from companion.config.schema import bounded, from_mapping, merged, read_yaml, section
+
+
+@dataclass(frozen=True)
+class VehicleModelConfig:
+    model: str = "F450"  # the JSBSim aircraft shipped with the jsbsim wheel
+    mass_kg: float = bounded(1.0, 0.1, 20.0, "kg")
+    inertia_kg_m2: tuple[float, float, float] = bounded((0.019, 0.019, 0.0252), 1e-5, 10.0, "kg m^2")
+    thrust_to_weight: float = bounded(1.85, 1.05, 6.0)
+    arm_length_m: float = bounded(0.225, 0.05, 2.0, "m")
+    motor_time_constant_s: float = bounded(0.05, 0.0, 1.0, "s")
+    yaw_moment_coeff_m: float = bounded(0.016, 0.0, 1.0, "m")  # rotor drag torque / thrust
+    linear_drag_n_s_m: float = bounded(0.2, 0.0, 10.0, "N s/m")
+    physics_rate_hz: float = bounded(400.0, 100.0, 2000.0, "Hz")
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    imu_rate_hz: float = bounded(200.0, 10.0, 1000.0, "Hz")
+    accel_noise_m_s2: float = bounded(0.05, 0.0, 10.0, "m/s^2")  # per sample, 1 sigma
+    gyro_noise_rad_s: float = bounded(0.005, 0.0, 1.0, "rad/s")
+    accel_bias_m_s2: float = bounded(0.05, 0.0, 5.0, "m/s^2")  # initial bias, 1 sigma per axis
+    gyro_bias_rad_s: float = bounded(0.003, 0.0, 1.0, "rad/s")
+    vio_rate_hz: float = bounded(40.0, 1.0, 200.0, "Hz")
+    vio_latency_s: float = bounded(0.03, 0.0, 1.0, "s")
+    vio_pos_noise_m: float = bounded(0.01, 0.0, 5.0, "m")
+    vio_att_noise_rad: float = bounded(0.005, 0.0, 1.0, "rad")
+    vio_drift_m_s: float = bounded(0.002, 0.0, 1.0, "m/s")  # random-walk rate of the VIO origin
+    estimate_pos_noise_m: float = bounded(0.02, 0.0, 5.0, "m")  # PX4's own estimate (truth + noise)
+    estimate_vel_noise_m_s: float = bounded(0.03, 0.0, 5.0, "m/s")
+    range_rate_hz: float = bounded(50.0, 1.0, 1000.0, "Hz")
+    range_min_m: float = bounded(0.2, 0.0, 10.0, "m")
+    range_max_m: float = bounded(14.0, 0.5, 100.0, "m")
+    range_noise_m: float = bounded(0.02, 0.0, 1.0, "m")
+    range_dropout: float = bounded(0.01, 0.0, 1.0)
+    attitude_rate_hz: float = bounded(50.0, 1.0, 1000.0, "Hz")
+    position_rate_hz: float = bounded(50.0, 1.0, 1000.0, "Hz")
+
+
+@dataclass(frozen=True)
+class BatteryConfig:
+    capacity_mah: float = bounded(3000.0, 10.0, 1e6, "mAh")
+    cells: int = bounded(3, 1, 14)
+    hover_current_a: float = bounded(12.0, 0.0, 500.0, "A")
+    start_frac: float = bounded(1.0, 0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class OriginConfig:
+    lat_deg: float = bounded(47.397742, -90.0, 90.0, "deg")  # PX4 SITL's default home
+    lon_deg: float = bounded(8.545594, -180.0, 180.0, "deg")
+    alt_m: float = bounded(488.0, -500.0, 9000.0, "m")
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    system_id: int = bounded(1, 1, 255)
+    component_id: int = bounded(1, 1, 255)
+    vio_component_id: int = bounded(197, 1, 255)  # MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY
+    api_port: int = bounded(14540, 1, 65535)  # offboard / API link
+    gcs_port: int = bounded(14550, 1, 65535)  # ground station
+    host: str = "127.0.0.1"
+
+
+@dataclass(frozen=True)
+class RenderConfig:
+    noise_std: float = bounded(3.0, 0.0, 50.0, "gray levels")
+    exposure_jitter: float = bounded(0.15, 0.0, 1.0)  # relative gain change, 1 sigma
+    vignetting: float = bounded(0.3, 0.0, 1.0)  # brightness loss at the corners
+    motion_blur: bool = True
+    exposure_s: float = bounded(0.004, 0.0, 0.1, "s")
+    decoys: int = bounded(40, 0, 1000)
+    latency_s: float = bounded(0.01, 0.0, 1.0, "s")  # capture to delivery
+    pad_texture: str = "tag"  # tag | apriltag
+
+
+@dataclass(frozen=True)
+class SitlConfig:
+    vehicle: VehicleModelConfig = section(VehicleModelConfig)
+    sensors: SensorConfig = section(SensorConfig)
+    battery: BatteryConfig = section(BatteryConfig)
+    origin: OriginConfig = section(OriginConfig)
+    link: LinkConfig = section(LinkConfig)
+    render: RenderConfig = section(RenderConfig)
+    # PX4 parameters the emulator implements, by PX4 name (values as PX4 stores them)
+    params: dict[str, float] = dataclasses.field(default_factory=dict)
+
+
+def load_sitl_config(path: Path | str | None = None, overrides: dict[str, Any] | None = None) -> SitlConfig:
+    """The embedded defaults (config/sitl.yaml) with ``path`` and ``overrides`` merged over them."""
+    from companion.config import default_config_path
+
+    default = default_config_path("sitl.yaml")
+    data = read_yaml(default)
+    source = str(default)
+    if path is not None:
+        data = merged(data, read_yaml(path))
+        source = str(path)
+    if overrides:
+        data = merged(data, overrides)
+    return from_mapping(SitlConfig, data, source)

@@ -1,0 +1,1 @@
+"""Benchmarks, evaluation-set generators and maintenance commands."""
