@@ -1,0 +1,205 @@
+"""deckland campaign: N randomised missions in parallel processes, and how often they land.
+
+Each run draws its path, speed, start positions, frame loss, noise and wind from one seeded
+generator, so a campaign is reproducible from ``--seed``. Results: one CSV row and one JSON object
+per run (``runs.csv``, ``runs.json``), and ``summary.md`` with the success table by path and speed,
+the touchdown offset distribution, the time to land, and every failure with its reason.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import multiprocessing
+import os
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from companion.clock import wall_time
+
+
+@dataclass(frozen=True)
+class CampaignSpec:
+    runs: int
+    seed: int
+    paths: tuple[str, ...] = ("straight", "circle", "figure8")
+    speed_range_m_s: tuple[float, float] = (1.0, 6.0)
+    frame_loss: float = 0.2
+    gust_max_m_s: float = 3.0
+    mean_wind_max_m_s: float = 2.0
+    noise_scale: float = 1.0
+    time_limit_s: float = 180.0
+
+
+def draw_scenarios(spec: CampaignSpec) -> list[dict[str, Any]]:
+    """The scenario overrides of every run (plain data, so they cross process boundaries)."""
+    rng = np.random.default_rng(spec.seed)
+    out = []
+    for i in range(spec.runs):
+        path = spec.paths[i % len(spec.paths)]
+        speed = float(rng.uniform(*spec.speed_range_m_s))
+        heading = float(rng.uniform(-180.0, 180.0))
+        centre = rng.uniform(-12.0, 12.0, size=2)
+        radius = float(rng.uniform(6.0, 10.0))
+        if path == "straight":
+            # start where the whole run stays inside the area for most of the time limit
+            back = min(20.0, 0.5 * speed * 30.0)
+            centre = centre - back * np.array([math.cos(math.radians(heading)), math.sin(math.radians(heading))])
+        out.append(
+            {
+                "seed": int(rng.integers(0, 2**31 - 1)),
+                "time_limit_s": spec.time_limit_s,
+                "area_m": {"x": [-40.0, 40.0], "y": [-40.0, 40.0]},
+                "vehicle": {
+                    "start_xy_m": [float(v) for v in rng.uniform(-5.0, 5.0, size=2)],
+                    "start_yaw_deg": float(rng.uniform(-180.0, 180.0)),
+                },
+                "platform": {
+                    "path": path,
+                    "speed_m_s": round(speed, 3),
+                    "radius_m": round(radius, 3),
+                    "start_xy_m": [round(float(c), 3) for c in centre],
+                    "heading_deg": round(heading, 2),
+                },
+                "camera": {"frame_loss": spec.frame_loss},
+                "wind": {
+                    "mean_m_s": round(float(rng.uniform(0.0, spec.mean_wind_max_m_s)), 3),
+                    "direction_deg": round(float(rng.uniform(-180.0, 180.0)), 2),
+                    "gust_m_s": round(float(rng.uniform(0.0, spec.gust_max_m_s)), 3),
+                },
+                "noise": {"scale": spec.noise_scale},
+            }
+        )
+    return out
+
+
+def _run_one(args: tuple[int, dict[str, Any]]) -> dict[str, Any]:
+    index, overrides = args
+    from sitl.mission_sim import run_mission
+    from sitl.scenario import load_scenario
+
+    scenario = load_scenario("default", overrides=overrides)
+    try:
+        result = run_mission(scenario)
+        row = result.contract()
+        row["reason"] = result.reason
+    except Exception as exc:  # a crash of the software is an outcome to report, not to hide
+        row = {"outcome": "error", "reason": f"{type(exc).__name__}: {exc}", "wall_time_s": 0.0}
+    p = overrides["platform"]
+    row.update(
+        index=index,
+        seed=overrides["seed"],
+        path=p["path"],
+        speed_m_s=p["speed_m_s"],
+        gust_m_s=overrides["wind"]["gust_m_s"],
+        mean_wind_m_s=overrides["wind"]["mean_m_s"],
+    )
+    return row
+
+
+def speed_band(speed: float) -> str:
+    lo = math.floor(speed)
+    return f"{lo}-{lo + 1}"
+
+
+def summarise(rows: list[dict[str, Any]]) -> str:
+    lines = ["# Campaign summary", ""]
+    n = len(rows)
+    landed = [r for r in rows if r["outcome"] == "landed_on_platform"]
+    lines.append(f"{len(landed)} of {n} runs landed on the platform ({100.0 * len(landed) / max(n, 1):.1f}%).")
+    counts: dict[str, int] = {}
+    for r in rows:
+        counts[r["outcome"]] = counts.get(r["outcome"], 0) + 1
+    lines.append("Outcomes: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())) + ".")
+    lines += ["", "| path | speed m/s | runs | landed | rate |", "| --- | --- | --- | --- | --- |"]
+    cells: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for r in rows:
+        cells.setdefault((r["path"], speed_band(r["speed_m_s"])), []).append(r)
+    for (path, band), rs in sorted(cells.items()):
+        ok = sum(1 for r in rs if r["outcome"] == "landed_on_platform")
+        lines.append(f"| {path} | {band} | {len(rs)} | {ok} | {100.0 * ok / len(rs):.0f}% |")
+    if landed:
+        off = np.array([r["touchdown_offset_m"] for r in landed])
+        tl = np.array([r["t_touchdown_s"] for r in landed])
+        lines += [
+            "",
+            "Touchdown offset (m): median {:.3f}, p90 {:.3f}, p99 {:.3f}, max {:.3f}.".format(
+                *np.percentile(off, [50, 90, 99]), off.max()
+            ),
+            "Time to land (s): median {:.1f}, p90 {:.1f}, max {:.1f}.".format(
+                *np.percentile(tl, [50, 90]), tl.max()
+            ),
+        ]
+    failures = [r for r in rows if r["outcome"] != "landed_on_platform"]
+    if failures:
+        lines += ["", "## Failures", "", "| run | seed | path | speed | outcome | reason |"]
+        lines.append("| --- | --- | --- | --- | --- | --- |")
+        for r in failures:
+            cells = (r["index"], r["seed"], r["path"], f"{r['speed_m_s']:.2f}", r["outcome"], r.get("reason", ""))
+            lines.append("| " + " | ".join(str(c) for c in cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("-n", "--runs", type=int, default=200, help="number of missions (default 200)")
+    parser.add_argument("--seed", type=int, default=2017, help="campaign seed")
+    parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="parallel processes")
+    parser.add_argument("--out", type=Path, default=Path("out/campaign"), help="output folder")
+    parser.add_argument("--paths", default="straight,circle,figure8")
+    parser.add_argument("--speed", type=float, nargs=2, default=(1.0, 6.0), metavar=("MIN", "MAX"))
+    parser.add_argument("--frame-loss", type=float, default=0.2)
+    parser.add_argument("--gust", type=float, default=3.0, help="largest gust, m/s")
+    parser.add_argument("--json", action="store_true", help="one JSON line per run on stdout")
+
+
+def main(args: argparse.Namespace) -> int:
+    from companion.cli import UsageError
+
+    if args.runs < 1:
+        raise UsageError("--runs must be at least 1")
+    paths = tuple(p.strip() for p in args.paths.split(",") if p.strip())
+    bad = [p for p in paths if p not in ("straight", "circle", "figure8")]
+    if bad or not paths:
+        raise UsageError(f"--paths: {','.join(bad) or 'empty'} not allowed; allowed: straight, circle, figure8")
+    spec = CampaignSpec(
+        runs=args.runs,
+        seed=args.seed,
+        paths=paths,
+        speed_range_m_s=(float(args.speed[0]), float(args.speed[1])),
+        frame_loss=args.frame_loss,
+        gust_max_m_s=args.gust,
+    )
+    scenarios = draw_scenarios(spec)
+    args.out.mkdir(parents=True, exist_ok=True)
+    start = wall_time()
+    rows: list[dict[str, Any]] = []
+    ctx = multiprocessing.get_context("fork" if sys.platform.startswith("linux") else "spawn")
+    with ctx.Pool(processes=max(1, args.jobs)) as pool:
+        for row in pool.imap_unordered(_run_one, list(enumerate(scenarios))):
+            rows.append(row)
+            done = len(rows)
+            ok = sum(1 for r in rows if r["outcome"] == "landed_on_platform")
+            bar = "#" * int(30 * done / spec.runs)
+            print(f"\r[{bar:<30}] {done}/{spec.runs} landed {ok} ({wall_time() - start:.0f} s)",
+                  end="", file=sys.stderr, flush=True)
+            if args.json:
+                print(json.dumps(row), flush=True)
+    print(file=sys.stderr)
+    rows.sort(key=lambda r: r["index"])
+    keys = sorted({k for r in rows for k in r})
+    with open(args.out / "runs.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=keys)
+        writer.writeheader()
+        writer.writerows(rows)
+    (args.out / "runs.json").write_text(json.dumps(rows, indent=1))
+    summary = summarise(rows)
+    (args.out / "summary.md").write_text(summary)
+    if not args.json:
+        print(summary)
+    return 0 if all(r["outcome"] == "landed_on_platform" for r in rows) else 1
