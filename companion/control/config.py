@@ -16,12 +16,30 @@ class ControlConfig:
     kd_z: float = bounded(5.0, 0.0, 50.0, "1/s")
     k_att_rp: float = bounded(10.0, 0.0, 100.0, "1/s")  # attitude error to body rate, roll/pitch
     k_att_yaw: float = bounded(3.0, 0.0, 100.0, "1/s")
-    max_pos_error_m: float = bounded(1.0, 0.05, 20.0, "m")  # error clipping
+    max_pos_error_m: float = bounded(1.0, 0.05, 20.0, "m")  # error clipping, horizontal, per axis
     max_vel_error_m_s: float = bounded(2.0, 0.05, 20.0, "m/s")
+    max_pos_error_z_m: float = bounded(0.5, 0.05, 20.0, "m")  # error clipping, vertical
+    max_vel_error_z_m_s: float = bounded(1.0, 0.05, 20.0, "m/s")
     max_tilt_deg: float = bounded(50.0, 5.0, 85.0, "deg")
     min_thrust_m_s2: float = bounded(2.0, 0.0, 20.0, "m/s^2")
     max_thrust_m_s2: float = bounded(17.0, 1.0, 60.0, "m/s^2")  # 1.85 g less margin
-    max_rate_rp_rad_s: float = bounded(6.0, 0.1, 30.0, "rad/s")
+    max_rate_rp_rad_s: float = bounded(6.0, 0.1, 30.0, "rad/s")  # norm of the roll/pitch rate
     max_rate_yaw_rad_s: float = bounded(2.0, 0.1, 30.0, "rad/s")
+    # Hover-thrust model (PX4 THR_MDL_FAC = 0: thrust linear in the 0..1 command) and its
+    # one-state Kalman filter, with PX4 mc_hover_thrust_estimator's defaults (HTE_*).
     hover_thrust_init: float = bounded(0.54, 0.05, 0.95)  # PX4 0..1 thrust that holds hover
-    hover_thrust_gain: float = bounded(0.3, 0.0, 10.0, "1/s")  # adaptation rate in flight
+    hover_thrust_std_init: float = bounded(0.1, 0.001, 1.0)  # HTE_HT_ERR_INIT, normalised thrust
+    hover_thrust_noise: float = bounded(0.0036, 0.0001, 1.0, "1/s")  # HTE_HT_NOISE, process std
+    hover_thrust_gate_sd: float = bounded(3.0, 1.0, 10.0, "SD")  # HTE_ACC_GATE
+    hover_thrust_min: float = bounded(0.1, 0.05, 0.95)
+    hover_thrust_max: float = bounded(0.9, 0.05, 0.95)
+    hover_accel_var_init: float = bounded(5.0, 1.0, 400.0, "m^2/s^4")  # vertical accel noise
+
+    def validate(self) -> str:
+        if self.min_thrust_m_s2 >= self.max_thrust_m_s2:
+            return "min_thrust_m_s2: must be below max_thrust_m_s2"
+        if self.hover_thrust_min >= self.hover_thrust_max:
+            return "hover_thrust_min: must be below hover_thrust_max"
+        if not self.hover_thrust_min <= self.hover_thrust_init <= self.hover_thrust_max:
+            return "hover_thrust_init: must lie within [hover_thrust_min, hover_thrust_max]"
+        return ""
