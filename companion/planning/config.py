@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from companion.config.schema import bounded
+from companion.config.schema import bounded, choice
 
 
 @dataclass(frozen=True)
@@ -19,6 +19,9 @@ class PlanningConfig:
     min_section_s: float = bounded(0.02, 1e-4, 1.0, "s")
     switch_distance_m: float = bounded(0.15, 0.0, 100.0, "m")
     floor_clearance_m: float = bounded(0.5, 0.0, 20.0, "m")  # above the deck until landing
+    # how the n durations cover [horizon_min_s, horizon_max_s]: one uniform draw in each of n equal
+    # bins (stratified), the bins' centres (grid), or n independent uniform draws (random)
+    duration_sampling: str = choice("stratified", ("stratified", "grid", "random"))
 
     def validate(self) -> str:
         if self.f_min_m_s2 >= self.f_max_m_s2:
