@@ -7,12 +7,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from companion.config.schema import bounded, from_mapping, merged, read_yaml, section
+from companion.config.schema import bounded, choice, from_mapping, merged, read_yaml, section
 
 
 @dataclass(frozen=True)
 class VehicleModelConfig:
-    model: str = "F450"  # the JSBSim aircraft shipped with the jsbsim wheel
+    # The F450 frame as a JSBSim aircraft generated from this section (sitl/models/quad.py says why
+    # the wheel's own F450 file cannot honour the thrust settings below).
+    model: str = choice("F450", ("F450",))
     mass_kg: float = bounded(1.0, 0.1, 20.0, "kg")
     inertia_kg_m2: tuple[float, float, float] = bounded((0.019, 0.019, 0.0252), 1e-5, 10.0, "kg m^2")
     thrust_to_weight: float = bounded(1.85, 1.05, 6.0)
@@ -21,6 +23,12 @@ class VehicleModelConfig:
     yaw_moment_coeff_m: float = bounded(0.016, 0.0, 1.0, "m")  # rotor drag torque / thrust
     linear_drag_n_s_m: float = bounded(0.2, 0.0, 10.0, "N s/m")
     physics_rate_hz: float = bounded(400.0, 100.0, 2000.0, "Hz")
+    # landing feet at (+-gear_half_span_m, +-gear_half_span_m) in body FRD, gear_height_m below the
+    # centre of mass; 0 puts the centre of mass on the ground (z = 0) when the vehicle rests there
+    gear_half_span_m: float = bounded(0.15, 0.02, 2.0, "m")
+    gear_height_m: float = bounded(0.0, 0.0, 1.0, "m")
+    contact_friction: float = bounded(0.8, 0.0, 2.0)  # Coulomb coefficient, feet on ground or deck
+    motor_thrust_spread: float = bounded(0.0, 0.0, 0.2)  # 1-sigma relative max-thrust scatter per motor
 
 
 @dataclass(frozen=True)

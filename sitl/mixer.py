@@ -1,0 +1,115 @@
+"""PX4's control allocation for a quad X with airmode disabled (MC_AIRMODE = 0).
+
+Follows PX4's ControlAllocator: the effectiveness matrix of the rotors (ActuatorEffectivenessRotors:
+thrust along body -z, moment = position x thrust - KM * thrust for the spin), its pseudo-inverse,
+the normalisation of ControlAllocationPseudoInverse (roll and pitch columns scaled together, yaw by
+its largest entry, thrust by the mean rotor thrust norm), then ControlAllocationSequentialDesaturation
+::mixAirmodeDisabled: mix roll, pitch and thrust; desaturate by only lowering thrust; desaturate
+roll, then pitch; add yaw and desaturate it alone (allowing 15 % headroom above the maximum); lower
+thrust once more; clip to 0..1. Roll and pitch are kept before yaw, and thrust is never raised to
+make room for a torque.
+
+Motor order and spins: PX4 quad_x (sitl/models/quad.py): 1 front right CCW, 2 rear left CCW,
+3 front left CW, 4 rear right CW. Torques are normalised -1..1 in body FRD (roll right, pitch nose
+up, yaw nose right positive), thrust 0..1 (PX4's collective thrust, thrust_body z = -thrust).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from sitl.models.quad import ROTOR_CCW, ROTOR_XY_UNIT
+
+ROTOR_KM = 0.05  # PX4's CA_ROTORn_KM default; cancels out in the normalisation
+YAW_HEADROOM = 0.15  # mixYaw lets yaw use 15 % above the maximum before desaturating
+
+
+def quad_x_effectiveness() -> np.ndarray:
+    """4 x 4 effectiveness (rows roll, pitch, yaw, thrust z; columns motors), unit thrust per motor."""
+    e = np.zeros((4, 4))
+    for i, ((ux, uy), ccw) in enumerate(zip(ROTOR_XY_UNIT, ROTOR_CCW, strict=True)):
+        # position x axis with axis (0, 0, -1): (-y, x, 0); spin moment -KM * axis * ccw
+        e[:, i] = (-uy, ux, ROTOR_KM * ccw, -1.0)
+    return e
+
+
+def _normalised_mix() -> np.ndarray:
+    """PX4's normalised pseudo-inverse: 4 motors x (roll, pitch, yaw, thrust z)."""
+    mix = np.linalg.pinv(quad_x_effectiveness())
+    n_roll = int(np.sum(np.abs(mix[:, 0]) > 1e-3))
+    n_pitch = int(np.sum(np.abs(mix[:, 1]) > 1e-3))
+    roll_scale = np.sqrt(np.sum(mix[:, 0] ** 2) / (n_roll / 2.0))
+    pitch_scale = np.sqrt(np.sum(mix[:, 1] ** 2) / (n_pitch / 2.0))
+    rp_scale = max(roll_scale, pitch_scale)
+    mix[:, 0] /= rp_scale
+    mix[:, 1] /= rp_scale
+    mix[:, 2] /= np.max(mix[:, 2])
+    mix[:, 3] /= np.mean(np.abs(mix[:, 3]))
+    mix[np.abs(mix) < 1e-3] = 0.0
+    return mix
+
+
+MIX = _normalised_mix()  # roll and pitch +-0.707, yaw +-1, thrust z -1 for the quad X
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class MixerOutput:
+    """Motor commands 0..1 (PX4 order) and what the allocation could not deliver."""
+
+    motors: np.ndarray
+    unallocated_torque: np.ndarray  # requested minus allocated (roll, pitch, yaw), normalised units
+    saturation_positive: tuple[bool, bool, bool]  # for RateControl.set_saturation
+    saturation_negative: tuple[bool, bool, bool]
+
+
+def _gain(vec: np.ndarray, sp: np.ndarray, lo: float, hi: float) -> float:
+    """PX4 computeDesaturationGain: the step along ``vec`` that removes as much saturation as it can."""
+    k_min = 0.0
+    k_max = 0.0
+    for i in range(4):
+        if abs(vec[i]) < 0.2:  # weakly effective actuators are not used to desaturate
+            continue
+        if sp[i] < lo:
+            k = (lo - sp[i]) / vec[i]
+            k_min, k_max = min(k_min, k), max(k_max, k)
+        if sp[i] > hi:
+            k = (hi - sp[i]) / vec[i]
+            k_min, k_max = min(k_min, k), max(k_max, k)
+    return k_min + k_max
+
+
+def _desaturate(sp: np.ndarray, vec: np.ndarray, increase_only: bool = False, hi: float = 1.0) -> None:
+    gain = _gain(vec, sp, 0.0, hi)
+    if increase_only and gain < 0.0:
+        return
+    sp += gain * vec
+    sp += 0.5 * _gain(vec, sp, 0.0, hi) * vec
+
+
+def mix(thrust: float, torque: np.ndarray) -> MixerOutput:
+    """Motor commands for collective ``thrust`` (0..1) and normalised body ``torque`` (3, -1..1)."""
+    roll, pitch, yaw = (float(v) for v in torque)
+    control = np.array([roll, pitch, 0.0, -float(thrust)])
+    sp = MIX @ control
+    _desaturate(sp, MIX[:, 3], increase_only=True)  # only lowers thrust (the column is negative)
+    _desaturate(sp, MIX[:, 0])
+    _desaturate(sp, MIX[:, 1])
+    sp += MIX[:, 2] * yaw
+    _desaturate(sp, MIX[:, 2], hi=1.0 + YAW_HEADROOM)
+    _desaturate(sp, MIX[:, 3], increase_only=True)
+    motors = np.clip(sp, 0.0, 1.0)
+    allocated = quad_x_effectiveness_normalised() @ motors
+    unallocated = np.array([roll, pitch, yaw]) - allocated[:3]
+    pos = tuple(bool(u > 1e-6) for u in unallocated)
+    neg = tuple(bool(u < -1e-6) for u in unallocated)
+    return MixerOutput(motors, unallocated, pos, neg)  # type: ignore[arg-type]
+
+
+def quad_x_effectiveness_normalised() -> np.ndarray:
+    """The effectiveness in the normalised units of ``MIX`` (its inverse): torque -1..1, thrust 0..1."""
+    return _EFFECTIVENESS_NORMALISED
+
+
+_EFFECTIVENESS_NORMALISED = np.linalg.pinv(MIX)

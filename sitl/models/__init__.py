@@ -1,0 +1,1 @@
+"""JSBSim aircraft definitions the emulator generates from its configuration."""

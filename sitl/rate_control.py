@@ -1,0 +1,130 @@
+"""PX4's multicopter body-rate controller (src/lib/rate_control, driven as mc_rate_control drives it).
+
+``torque = P * e + I_state - D * angular_accel + FF * rate_sp`` per axis, with ``e = rate_sp - rate``
+(body FRD, rad/s). The integrator: not updated while landed (PX4 passes ``maybe_landed || landed``),
+only towards unsaturating while the allocation is saturated in that direction (``set_saturation``
+from the mixer's unallocated torque, as mc_rate_control does with control_allocator_status), its gain
+reduced for large errors (``1 - (e / 400 deg/s)^2``), and clamped to MC_*_INT_LIM. ``reset()`` is what
+mc_rate_control does while disarmed. Gains are PX4's parameters: P, I, D each multiplied by K.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+# PX4 defaults (mc_rate_control_params.c)
+PX4_RATE_DEFAULTS: dict[str, float] = {
+    "MC_ROLLRATE_P": 0.15,
+    "MC_ROLLRATE_I": 0.2,
+    "MC_ROLLRATE_D": 0.003,
+    "MC_ROLLRATE_FF": 0.0,
+    "MC_ROLLRATE_K": 1.0,
+    "MC_RR_INT_LIM": 0.30,
+    "MC_PITCHRATE_P": 0.15,
+    "MC_PITCHRATE_I": 0.2,
+    "MC_PITCHRATE_D": 0.003,
+    "MC_PITCHRATE_FF": 0.0,
+    "MC_PITCHRATE_K": 1.0,
+    "MC_PR_INT_LIM": 0.30,
+    "MC_YAWRATE_P": 0.2,
+    "MC_YAWRATE_I": 0.1,
+    "MC_YAWRATE_D": 0.0,
+    "MC_YAWRATE_FF": 0.0,
+    "MC_YAWRATE_K": 1.0,
+    "MC_YR_INT_LIM": 0.30,
+}
+
+_AXES = (("ROLLRATE", "RR"), ("PITCHRATE", "PR"), ("YAWRATE", "YR"))
+I_FACTOR_RATE_RAD_S = math.radians(400.0)
+
+
+@dataclass(frozen=True, slots=True)
+class RateGains:
+    """Per-axis (roll, pitch, yaw) gains in PX4's normalised torque per rad/s units."""
+
+    p: tuple[float, float, float]
+    i: tuple[float, float, float]
+    d: tuple[float, float, float]
+    ff: tuple[float, float, float]
+    int_lim: tuple[float, float, float]
+
+    @classmethod
+    def from_params(cls, params: Mapping[str, float] | None = None) -> RateGains:
+        """From PX4 parameter names (MC_ROLLRATE_P ...); missing ones take PX4's defaults."""
+        merged = dict(PX4_RATE_DEFAULTS)
+        if params:
+            merged.update({k: float(v) for k, v in params.items() if k in PX4_RATE_DEFAULTS})
+        for name, value in merged.items():
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{name} must be a finite non-negative number, not {value}")
+
+        def axis(suffix: str) -> tuple[float, float, float]:
+            vals = []
+            for long_name, _ in _AXES:
+                k = merged[f"MC_{long_name}_K"] if suffix in ("P", "I", "D") else 1.0
+                vals.append(k * merged[f"MC_{long_name}_{suffix}"])
+            return vals[0], vals[1], vals[2]
+
+        lims = tuple(merged[f"MC_{short}_INT_LIM"] for _, short in _AXES)
+        return cls(axis("P"), axis("I"), axis("D"), axis("FF"), (lims[0], lims[1], lims[2]))
+
+
+class RateControl:
+    """The body-rate PID of PX4 (see the module docstring)."""
+
+    def __init__(self, gains: RateGains | None = None) -> None:
+        self.gains = gains if gains is not None else RateGains.from_params()
+        self._int = np.zeros(3)
+        self._sat_pos = (False, False, False)
+        self._sat_neg = (False, False, False)
+
+    @property
+    def integrator(self) -> np.ndarray:
+        return self._int.copy()
+
+    def set_gains(self, gains: RateGains) -> None:
+        self.gains = gains
+
+    def set_saturation(self, positive: tuple[bool, bool, bool], negative: tuple[bool, bool, bool]) -> None:
+        """Which torque axes the allocation could not deliver, upwards / downwards (last mix)."""
+        self._sat_pos = positive
+        self._sat_neg = negative
+
+    def reset(self) -> None:
+        """Clear the integrator (PX4 does this while disarmed)."""
+        self._int[:] = 0.0
+
+    def update(
+        self,
+        rate_sp: np.ndarray,
+        rate: np.ndarray,
+        angular_accel: np.ndarray,
+        dt_s: float,
+        landed: bool,
+    ) -> np.ndarray:
+        """Normalised torque (3,) for the rate setpoint and measured rate (body FRD, rad/s).
+
+        ``angular_accel`` (rad/s^2) is the derivative of the measured rate: D acts on it, not on the
+        error, so setpoint steps do not kick. The output is not clipped; the mixer saturates it.
+        """
+        g = self.gains
+        torque = np.empty(3)
+        for i in range(3):
+            sp, e = float(rate_sp[i]), float(rate_sp[i]) - float(rate[i])
+            torque[i] = g.p[i] * e + self._int[i] - g.d[i] * float(angular_accel[i]) + g.ff[i] * sp
+            if landed:
+                continue
+            if self._sat_pos[i]:
+                e = min(e, 0.0)
+            if self._sat_neg[i]:
+                e = max(e, 0.0)
+            i_factor = e / I_FACTOR_RATE_RAD_S
+            i_factor = max(0.0, 1.0 - i_factor * i_factor)
+            value = self._int[i] + i_factor * g.i[i] * e * dt_s
+            if math.isfinite(value):
+                self._int[i] = min(g.int_lim[i], max(-g.int_lim[i], value))
+        return torque
