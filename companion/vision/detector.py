@@ -1,0 +1,607 @@
+"""The paper's tag detector (Falanga et al. 2017, Sec. II-B, Algorithm 1), with OpenCV.
+
+1. threshold: the frame, halved (INTER_AREA), is thresholded against its local mean (51 px block):
+   a pixel is black when clearly darker than its surroundings. Uniform areas, such as the inside of
+   the white square even at close range, stay white; the dark pad border, ring and cross turn black.
+2. quadrangle: outer contours of the white components; candidates are convex quadrangles (or
+   components cut by the image border: the tag partly out of view) that are clearly brighter than the
+   rest of the frame and have holes (the tag's pattern). Largest first.
+3. circle: in the candidate, at full resolution (Otsu threshold inside the candidate, which puts the
+   edges at the mid level between white and black), the ring: a dark ellipse holding a white ellipse
+   holding the dark cross. The ring's two boundaries, sampled as polygons, are matched to the circles
+   of radius 0.5 and 0.4 m by alternating PnP and re-assignment of each point to the nearest circle
+   point (the circle's points have no identity), so the position comes from the whole outline.
+4. cross: the 12 corners of the cross outline (sub-pixel), its 4 inner corners at (±0.06, ±0.06);
+   used alone when the circle is not whole, and with the circle when both are seen.
+5. quad: the 4 corners of the white square, accepted only with evidence of the pattern inside (the
+   dark fraction of the ring and cross, dark at the centre), so that white decoys are rejected.
+6. pnp: RANSAC homography on the model/image correspondences (geometric verification: a candidate
+   with less than 80 % inliers or a large residual is rejected), then PnP (LM) on the inliers.
+   Covariance of the tag centre in the camera frame: sigma^2 (J^T J)^-1 of the reprojection
+   Jacobian, sigma from the residuals (floored at 0.3 px).
+
+Frames: image pixels, camera optical frame (x right, y down, z along the axis), tag frame {P}
+(CONTRACTS.md). Pure and synchronous: ``detect(image, t_s, seq)`` does no IO and keeps no state
+between frames (only the calibration scaled to the image size is cached).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import cv2
+import numpy as np
+
+from companion.messages import DetectionMethod, TagDetection
+from companion.vision.calibration import CameraCalibration
+from companion.vision.config import VisionConfig
+from companion.vision.tag import TagGeometry
+
+DOWNSAMPLE = 2
+BLOCK_PX = 51  # adaptive threshold block on the halved image (102 px at full resolution)
+DARK_MARGIN = 12  # gray levels darker than the local mean to count as black
+MIN_INLIER_FRAC = 0.8
+MAX_RMS_PX = 2.5
+SIGMA_FLOOR_PX = 0.3
+CIRCLE_POINTS = 48  # per ring boundary
+ICP_ITERATIONS = 4
+MAX_CANDIDATES = 8
+# the range-scaled part of the covariance (1 sigma, fraction of the range): lateral, along the line
+# of sight; calibrated on the evaluation set (benchmarks/vision_eval.md), where the errors are
+# dominated by blur and threshold biases that the reprojection residuals do not show
+RANGE_SIGMA = {"circle": (0.0015, 0.004), "cross": (0.002, 0.008), "quad": (0.003, 0.012)}
+
+STAGES = ("threshold", "quadrangle", "circle", "cross", "pnp", "total")
+
+
+def _ms(t0: float) -> float:
+    return (time.perf_counter() - t0) * 1e3
+
+
+def to_gray(image: np.ndarray) -> np.ndarray:
+    """A uint8 single-channel view of ``image`` (gray, BGR or BGRA)."""
+    if image.ndim == 3 and image.shape[2] == 1:
+        image = image[:, :, 0]
+    if image.ndim == 3:
+        code = cv2.COLOR_BGRA2GRAY if image.shape[2] == 4 else cv2.COLOR_BGR2GRAY
+        image = cv2.cvtColor(image, code)
+    if image.dtype != np.uint8:
+        if image.dtype == np.uint16:
+            image = (image >> 8).astype(np.uint8)
+        else:
+            image = np.clip(image, 0, 255).astype(np.uint8)
+    return image
+
+
+def _touches_border(pts: np.ndarray, w: int, h: int, margin: float = 1.5) -> bool:
+    return bool(
+        pts[:, 0].min() <= margin
+        or pts[:, 1].min() <= margin
+        or pts[:, 0].max() >= w - 1 - margin
+        or pts[:, 1].max() >= h - 1 - margin
+    )
+
+
+def _ellipse_fill(contour: np.ndarray) -> tuple[float, tuple]:
+    """How well a contour fills its fitted ellipse (1 = an ellipse) and the ellipse."""
+    ell = cv2.fitEllipse(contour)
+    (_, _), (a, b), _ = ell
+    area_e = math.pi * a * b / 4.0
+    return (abs(cv2.contourArea(contour)) / area_e if area_e > 0 else 0.0), ell
+
+
+def _sample(contour: np.ndarray, n: int) -> np.ndarray:
+    pts = contour.reshape(-1, 2).astype(np.float64)
+    if len(pts) <= n:
+        return pts
+    idx = np.linspace(0, len(pts), n, endpoint=False).astype(int)
+    return pts[idx]
+
+
+class TagDetector:
+    """Algorithm 1 on gray frames; ``detect`` returns the tag centre in the camera frame or None."""
+
+    def __init__(self, vision_cfg: VisionConfig, calib: CameraCalibration, geometry: TagGeometry | None = None):
+        self.cfg = vision_cfg
+        self.calib = calib
+        self.geometry = geometry or TagGeometry.from_config(vision_cfg)
+        self._kernel3 = np.ones((7, 7), np.uint8)
+        self._calib_for: dict[tuple[int, int], CameraCalibration] = {}
+        self.last_stage_ms: dict[str, float] = {}
+        g = self.geometry
+        self._cross_model = g.cross_corners()
+        self._square_model = g.square_corners()
+        self._dark_frac = (
+            math.pi * (g.ring_outer_radius_m**2 - g.ring_inner_radius_m**2)
+            + 2 * g.cross_length_m * g.cross_width_m
+            - g.cross_width_m**2
+        ) / g.square_m**2
+        # points of the tag in {P} (x, y) with their colour, for checking a quadrangle's inside
+        h = 0.5 * g.square_m
+        c_w = 0.5 * (h + g.ring_outer_radius_m)  # between the ring and the square's edge
+        r_ring = g.ring_outer_radius_m - 0.5 * g.ring_width_m
+        r_gap = 0.5 * (g.ring_inner_radius_m + 0.5 * g.cross_length_m)
+        ang = np.arange(8) * np.pi / 4
+        white_pts = [(a * (h + g.ring_outer_radius_m / math.sqrt(2)) / 2, b * (h + g.ring_outer_radius_m
+                      / math.sqrt(2)) / 2) for a in (-1, 1) for b in (-1, 1)]  # fmt: skip
+        white_pts += [(a * c_w, 0.0) for a in (-1, 1)] + [(0.0, b * c_w) for b in (-1, 1)]
+        white_pts += [(r_gap * math.cos(t), r_gap * math.sin(t)) for t in ang[1::2]]
+        dark_pts = [(r_ring * math.cos(t), r_ring * math.sin(t)) for t in ang]
+        arm = 0.25 * g.cross_length_m
+        dark_pts += [(0.0, 0.0), (arm, 0.0), (-arm, 0.0), (0.0, arm), (0.0, -arm)]
+        self._template_pts = np.array(white_pts + dark_pts, np.float32)
+        self._template_white = np.array([True] * len(white_pts) + [False] * len(dark_pts))
+
+    # ------------------------------------------------------------------ public
+    def detect(self, image: np.ndarray, t_s: float, seq: int) -> TagDetection | None:
+        """Detect the tag in ``image`` (gray or colour) captured at ``t_s``."""
+        t_total = time.perf_counter()
+        ms = dict.fromkeys(STAGES, 0.0)
+        gray = to_gray(image)
+        h, w = gray.shape
+        calib = self._calibration(w, h)
+
+        t0 = time.perf_counter()
+        small = cv2.resize(gray, (w // DOWNSAMPLE, h // DOWNSAMPLE), interpolation=cv2.INTER_AREA)
+        binary = cv2.adaptiveThreshold(
+            small, 255, cv2.ADAPTIVE_THRESH_MEAN_C, cv2.THRESH_BINARY, BLOCK_PX, DARK_MARGIN
+        )
+        ms["threshold"] = _ms(t0)
+
+        t0 = time.perf_counter()
+        candidates = self._quadrangles(small, binary)
+        ms["quadrangle"] = _ms(t0)
+
+        result = None
+        for contour in candidates:
+            found = self._verify(gray, contour * DOWNSAMPLE, calib, ms)
+            if found is not None:
+                result = found
+                break
+        ms["total"] = _ms(t_total)
+        self.last_stage_ms = ms
+        if result is None:
+            return None
+        method, rvec, tvec, cov = result
+        r = cv2.Rodrigues(rvec)[0]
+        yaw = math.nan
+        if method in (DetectionMethod.CROSS, DetectionMethod.QUAD):
+            # the tag is symmetric under quarter turns: the yaw is known modulo 90 degrees
+            yaw = (math.atan2(r[1, 0], r[0, 0]) + math.pi / 4) % (math.pi / 2) - math.pi / 4
+        return TagDetection(
+            t_s=t_s,
+            seq=seq,
+            method=method,
+            t_cam_m=tvec.reshape(3).copy(),
+            cov_cam_m2=cov,
+            yaw_cam_rad=yaw,
+            stage_ms=ms,
+        )
+
+    # ------------------------------------------------------------------ stages
+    def _calibration(self, w: int, h: int) -> CameraCalibration:
+        if (w, h) == (self.calib.width, self.calib.height):
+            return self.calib
+        if (w, h) not in self._calib_for:
+            self._calib_for[(w, h)] = self.calib.scaled_to(w, h)
+        return self._calib_for[(w, h)]
+
+    def _quadrangles(self, small: np.ndarray, binary: np.ndarray) -> list[np.ndarray]:
+        """White components that may be the tag's square, largest first (halved-image pixels)."""
+        contours, hierarchy = cv2.findContours(binary, cv2.RETR_TREE, cv2.CHAIN_APPROX_SIMPLE)
+        if hierarchy is None:
+            return []
+        hier = hierarchy[0]
+        depth = [self._depth(hier, i) for i in range(len(contours))]
+        h, w = small.shape
+        min_area = 0.5 * (self.cfg.min_tag_px / DOWNSAMPLE) ** 2
+        out: list[tuple[float, float, np.ndarray]] = []
+        for i, c in enumerate(contours):
+            if depth[i] % 2 == 1 or hier[i][2] == -1:
+                continue  # a hole, or a white component without any hole: no pattern inside
+            area = cv2.contourArea(c)
+            if area < min_area or area > 0.97 * w * h:
+                continue
+            pts = c.reshape(-1, 2)
+            cut = _touches_border(pts, w, h)
+            if not cut:
+                poly = cv2.approxPolyDP(c, 0.04 * cv2.arcLength(c, True), True)
+                if len(poly) != 4 or not cv2.isContourConvex(poly):
+                    continue
+            biggest_hole, nested = 0.0, 0.0
+            j = hier[i][2]
+            while j != -1:
+                a_hole = cv2.contourArea(contours[j])
+                biggest_hole = max(biggest_hole, a_hole)
+                if hier[j][2] != -1 and a_hole > 0.2 * area:
+                    nested = 1.0  # a hole holding white: the ring around the inner disk
+                j = hier[j][0]
+            if biggest_hole < 0.02 * area:
+                continue
+            x, y, bw, bh = cv2.boundingRect(c)
+            m = 3
+            xa, ya = max(0, x - m), max(0, y - m)
+            xb, yb = min(w, x + bw + m), min(h, y + bh + m)
+            mask = np.zeros((yb - ya, xb - xa), np.uint8)
+            cv2.drawContours(mask, [c - (xa, ya)], 0, 255, -1)
+            around = cv2.subtract(cv2.dilate(mask, self._kernel3), mask)
+            patch = small[ya:yb, xa:xb]
+            n_around = cv2.countNonZero(around)
+            if n_around < 8:
+                continue  # nothing around it in the frame (the ground's own outline)
+            mean_in = cv2.mean(patch, mask)[0]
+            mean_around = cv2.mean(patch, around)[0]
+            # the tag's white square is much brighter than the dark pad around it
+            if mean_in < 1.4 * mean_around:
+                continue
+            out.append((nested, area, c.astype(np.float64)))
+        out.sort(key=lambda a: (-a[0], -a[1]))
+        return [c for _, _, c in out[:MAX_CANDIDATES]]
+
+    @staticmethod
+    def _depth(hier: np.ndarray, i: int) -> int:
+        d, p = 0, hier[i][3]
+        while p != -1:
+            d, p = d + 1, hier[p][3]
+        return d
+
+    def _verify(
+        self, gray: np.ndarray, contour: np.ndarray, calib: CameraCalibration, ms: dict[str, float]
+    ) -> tuple[DetectionMethod, np.ndarray, np.ndarray, np.ndarray] | None:
+        """Find the pattern inside one candidate at full resolution and solve its pose."""
+        t0 = time.perf_counter()
+        h, w = gray.shape
+        x, y, bw, bh = cv2.boundingRect(contour.astype(np.int32))
+        m = 4
+        x0, y0 = max(0, x - m), max(0, y - m)
+        x1, y1 = min(w, x + bw + m + DOWNSAMPLE), min(h, y + bh + m + DOWNSAMPLE)
+        roi = gray[y0:y1, x0:x1]
+        mask = np.zeros(roi.shape, np.uint8)
+        cv2.drawContours(mask, [np.round(contour - (x0, y0)).astype(np.int32)], 0, 255, -1)
+        mask = cv2.dilate(mask, np.ones((5, 5), np.uint8))
+        values = roi[mask > 0]
+        if values.size < 16:
+            return None
+        level, _ = cv2.threshold(values.reshape(1, -1), 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+        _, binary = cv2.threshold(roi, level, 255, cv2.THRESH_BINARY)
+        binary = cv2.bitwise_and(binary, mask)
+        contours, hierarchy = cv2.findContours(binary, cv2.RETR_TREE, cv2.CHAIN_APPROX_NONE)
+        if hierarchy is None:
+            ms["circle"] += _ms(t0)
+            return None
+        hier = hierarchy[0]
+        offset = np.array([x0, y0], np.float64)
+        ring = self._find_ring(contours, hier, w, h, offset)
+        ms["circle"] += _ms(t0)
+
+        t0 = time.perf_counter()
+        cross_img = self._find_cross(gray, contours, hier, w, h, offset, ring)
+        ms["cross"] += _ms(t0)
+
+        t0 = time.perf_counter()
+        if ring is not None:
+            return self._solve_circle(ring, cross_img, calib, ms, t0)
+        if cross_img is not None:
+            return self._solve_points(DetectionMethod.CROSS, self._cross_model, cross_img, calib, ms, t0)
+        quad = self._find_quad(gray, contours, hier, binary, w, h, offset)
+        ms["quadrangle"] += _ms(t0)
+        if quad is not None:
+            return self._solve_points(DetectionMethod.QUAD, self._square_model, quad, calib, ms, time.perf_counter())
+        return None
+
+    # ------------------------------------------------------------------ pattern
+    def _find_ring(
+        self, contours: tuple, hier: np.ndarray, w: int, h: int, offset: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """The ring's outer and inner boundaries (full-image pixels), when both are whole."""
+        g = self.geometry
+        cross_ratio = (2 * g.cross_length_m * g.cross_width_m - g.cross_width_m**2) / (
+            math.pi * g.ring_inner_radius_m**2
+        )
+        best = None
+        for i, c in enumerate(contours):
+            parent = hier[i][3]
+            if parent == -1 or len(c) < 12 or hier[i][2] == -1:
+                continue
+            # a hole (odd depth) holding a white disk
+            depth, p = 0, parent
+            while p != -1:
+                depth, p = depth + 1, hier[p][3]
+            if depth % 2 != 1:
+                continue
+            a_out = cv2.contourArea(c)
+            j = hier[i][2]
+            inner, a_in = None, 0.0
+            while j != -1:
+                a = cv2.contourArea(contours[j])
+                if a > a_in:
+                    inner, a_in = j, a
+                j = hier[j][0]
+            if inner is None or len(contours[inner]) < 12 or not 0.45 < a_in / max(a_out, 1e-9) < 0.85:
+                continue
+            k = hier[inner][2]
+            a_cross = 0.0
+            while k != -1:
+                a_cross = max(a_cross, cv2.contourArea(contours[k]))
+                k = hier[k][0]
+            if not 0.5 * cross_ratio < a_cross / max(a_in, 1e-9) < 1.8 * cross_ratio:
+                continue
+            fill_out, _ = _ellipse_fill(c)
+            fill_in, _ = _ellipse_fill(contours[inner])
+            if not (0.93 < fill_out < 1.07 and 0.9 < fill_in < 1.1):
+                continue
+            outer_pts = c.reshape(-1, 2) + offset
+            inner_pts = contours[inner].reshape(-1, 2) + offset
+            if _touches_border(outer_pts, w, h):
+                continue
+            if best is None or a_out > best[0]:
+                best = (a_out, outer_pts, inner_pts)
+        return None if best is None else (best[1], best[2])
+
+    def _find_cross(
+        self,
+        gray: np.ndarray,
+        contours: tuple,
+        hier: np.ndarray,
+        w: int,
+        h: int,
+        offset: np.ndarray,
+        ring: tuple[np.ndarray, np.ndarray] | None,
+    ) -> np.ndarray | None:
+        """The cross outline's 12 corners in model order (full-image pixels, sub-pixel), or None."""
+        best = None
+        for i, c in enumerate(contours):
+            if hier[i][3] == -1 or len(c) < 12:
+                continue
+            depth, p = 0, hier[i][3]
+            while p != -1:
+                depth, p = depth + 1, hier[p][3]
+            if depth % 2 != 1:
+                continue  # the cross is a hole in white
+            area = cv2.contourArea(c)
+            if best is not None and area <= best[0]:
+                continue
+            peri = cv2.arcLength(c, True)
+            poly = cv2.approxPolyDP(c, max(0.8, 0.015 * peri), True).reshape(-1, 2).astype(np.float64)
+            if len(poly) != 12:
+                continue
+            pts = poly + offset
+            if _touches_border(pts, w, h):
+                continue
+            if ring is not None:
+                centre = ring[1].mean(axis=0)
+                if np.linalg.norm(pts.mean(axis=0) - centre) > 0.2 * math.sqrt(cv2.contourArea(ring[1].astype(np.float32))):
+                    continue
+            # alternating convexity: every third corner is concave (the inner corners)
+            d1 = np.roll(pts, -1, axis=0) - pts
+            d0 = pts - np.roll(pts, 1, axis=0)
+            turn = np.sign(d0[:, 0] * d1[:, 1] - d0[:, 1] * d1[:, 0])
+            major = 1.0 if np.sum(turn > 0) == 8 else -1.0
+            concave = np.flatnonzero(turn != major)
+            if len(concave) != 4 or len(np.unique(concave % 3)) != 1:
+                continue
+            start = int(concave[0]) - 2  # model order starts two corners before an inner corner
+            order = np.roll(np.arange(12), -start)
+            pts = pts[order]
+            # the model runs counter-clockwise in {P} (x, y); match the image's orientation to it
+            signed = 0.5 * np.sum(pts[:, 0] * np.roll(pts[:, 1], -1) - np.roll(pts[:, 0], -1) * pts[:, 1])
+            if signed < 0:
+                # reversed traversal: mirror the sequence about the starting inner-corner pattern
+                pts = pts[[1, 0, 11, 10, 9, 8, 7, 6, 5, 4, 3, 2]]
+            best = (area, pts)
+        if best is None:
+            return None
+        pts = best[1]
+        side = np.median(np.linalg.norm(np.roll(pts, -1, axis=0) - pts, axis=1))
+        win = int(max(1, min(5, side * 0.35)))
+        refined = cv2.cornerSubPix(
+            gray,
+            pts.astype(np.float32).reshape(-1, 1, 2),
+            (win, win),
+            (-1, -1),
+            (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.01),
+        )
+        return refined.reshape(-1, 2).astype(np.float64)
+
+    def _find_quad(
+        self,
+        gray: np.ndarray,
+        contours: tuple,
+        hier: np.ndarray,
+        binary: np.ndarray,
+        w: int,
+        h: int,
+        offset: np.ndarray,
+    ) -> np.ndarray | None:
+        """The white square's 4 corners, if it is whole and shows the tag's dark pattern inside."""
+        best_i, best_a = -1, 0.0
+        for i, c in enumerate(contours):
+            if hier[i][3] == -1:
+                a = cv2.contourArea(c)
+                if a > best_a:
+                    best_i, best_a = i, a
+        if best_i < 0:
+            return None
+        c = contours[best_i]
+        poly = cv2.approxPolyDP(c, 0.04 * cv2.arcLength(c, True), True).reshape(-1, 2).astype(np.float64)
+        if len(poly) != 4 or not cv2.isContourConvex(poly.astype(np.int32).reshape(-1, 1, 2)):
+            return None
+        if _touches_border(poly + offset, w, h):
+            return None
+        if not self._pattern_matches(poly, binary):
+            return None
+        side = float(np.sqrt(best_a))
+        win = int(max(1, min(5, side * 0.05)))
+        refined = cv2.cornerSubPix(
+            gray,
+            (poly + offset).astype(np.float32).reshape(-1, 1, 2),
+            (win, win),
+            (-1, -1),
+            (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.01),
+        )
+        pts = refined.reshape(-1, 2).astype(np.float64)
+        signed = 0.5 * np.sum(pts[:, 0] * np.roll(pts[:, 1], -1) - np.roll(pts[:, 0], -1) * pts[:, 1])
+        return pts if signed > 0 else pts[::-1].copy()
+
+    def _pattern_matches(self, poly: np.ndarray, binary: np.ndarray) -> bool:
+        """Whether the binary image inside the quadrangle ``poly`` (ROI pixels) shows the tag's
+        pattern: white in the square's corners and between cross and ring, black on the ring and
+        the cross. The tag is symmetric under quarter turns, so the corner order does not matter."""
+        signed = 0.5 * np.sum(poly[:, 0] * np.roll(poly[:, 1], -1) - np.roll(poly[:, 0], -1) * poly[:, 1])
+        pts = poly if signed > 0 else poly[::-1]
+        hmg = cv2.getPerspectiveTransform(self._square_model[:, :2].astype(np.float32), pts.astype(np.float32))
+        uv = cv2.perspectiveTransform(self._template_pts.reshape(-1, 1, 2), hmg).reshape(-1, 2)
+        ix = np.clip(np.round(uv[:, 0]).astype(int), 0, binary.shape[1] - 1)
+        iy = np.clip(np.round(uv[:, 1]).astype(int), 0, binary.shape[0] - 1)
+        white = binary[iy, ix] > 0
+        return float(np.mean(white == self._template_white)) >= 0.9
+
+    # ------------------------------------------------------------------ pose
+    def _undistort(self, pts: np.ndarray, calib: CameraCalibration) -> np.ndarray:
+        if not calib.has_distortion:
+            return pts
+        out = cv2.undistortPoints(pts.reshape(-1, 1, 2), calib.k, calib.dist, P=calib.k)
+        return out.reshape(-1, 2).astype(np.float64)
+
+    def _solve_points(
+        self,
+        method: DetectionMethod,
+        model: np.ndarray,
+        img: np.ndarray,
+        calib: CameraCalibration,
+        ms: dict[str, float],
+        t0: float,
+    ) -> tuple[DetectionMethod, np.ndarray, np.ndarray, np.ndarray] | None:
+        """PnP on point correspondences with RANSAC verification (more than 4 points)."""
+        pts = self._undistort(img, calib)
+        k = calib.k
+        ok, rvec, tvec = cv2.solvePnP(model, pts, k, None, flags=cv2.SOLVEPNP_IPPE)
+        if not ok:
+            ms["pnp"] += _ms(t0)
+            return None
+        inliers = np.ones(len(pts), bool)
+        if len(pts) > 4:
+            _, mask = cv2.findHomography(model[:, :2], pts, cv2.RANSAC, self.cfg.ransac_reproj_px)
+            if mask is None:
+                ms["pnp"] += _ms(t0)
+                return None
+            inliers = mask.ravel().astype(bool)
+            if inliers.mean() < MIN_INLIER_FRAC:
+                ms["pnp"] += _ms(t0)
+                return None
+            rvec, tvec = cv2.solvePnPRefineLM(model[inliers], pts[inliers], k, None, rvec, tvec)
+        out = self._finish(method, model[inliers], pts[inliers], k, rvec, tvec)
+        ms["pnp"] += _ms(t0)
+        return out
+
+    def _solve_circle(
+        self,
+        ring: tuple[np.ndarray, np.ndarray],
+        cross_img: np.ndarray | None,
+        calib: CameraCalibration,
+        ms: dict[str, float],
+        t0: float,
+    ) -> tuple[DetectionMethod, np.ndarray, np.ndarray, np.ndarray] | None:
+        g = self.geometry
+        k = calib.k
+        outer = self._undistort(_sample(ring[0], CIRCLE_POINTS), calib)
+        inner = self._undistort(_sample(ring[1], CIRCLE_POINTS), calib)
+        cross = None if cross_img is None else self._undistort(cross_img, calib)
+        if cross is not None:
+            ok, rvec, tvec = cv2.solvePnP(self._cross_model, cross, k, None, flags=cv2.SOLVEPNP_IPPE)
+        else:
+            ok, rvec, tvec = self._ellipse_init(outer, k, g.ring_outer_radius_m)
+        if not ok or tvec[2, 0] <= 0:
+            ms["pnp"] += _ms(t0)
+            return None
+        radii = np.concatenate([np.full(len(outer), g.ring_outer_radius_m), np.full(len(inner), g.ring_inner_radius_m)])
+        ring_pts = np.vstack([outer, inner])
+        model = None
+        for _ in range(ICP_ITERATIONS):
+            r = cv2.Rodrigues(rvec)[0]
+            hmg = k @ np.column_stack([r[:, 0], r[:, 1], tvec.reshape(3)])
+            try:
+                h_inv = np.linalg.inv(hmg)
+            except np.linalg.LinAlgError:
+                ms["pnp"] += _ms(t0)
+                return None
+            plane = np.column_stack([ring_pts, np.ones(len(ring_pts))]) @ h_inv.T
+            theta = np.arctan2(plane[:, 1], plane[:, 0])
+            model = np.column_stack([radii * np.cos(theta), radii * np.sin(theta), np.zeros(len(theta))])
+            all_model, all_img = model, ring_pts
+            if cross is not None:
+                all_model = np.vstack([model, self._cross_model])
+                all_img = np.vstack([ring_pts, cross])
+            rvec, tvec = cv2.solvePnPRefineLM(all_model, all_img, k, None, rvec, tvec)
+        assert model is not None
+        all_model, all_img = model, ring_pts
+        if cross is not None:
+            all_model = np.vstack([model, self._cross_model])
+            all_img = np.vstack([ring_pts, cross])
+        _, mask = cv2.findHomography(all_model[:, :2], all_img, cv2.RANSAC, self.cfg.ransac_reproj_px)
+        if mask is None or mask.mean() < MIN_INLIER_FRAC:
+            ms["pnp"] += _ms(t0)
+            return None
+        inl = mask.ravel().astype(bool)
+        rvec, tvec = cv2.solvePnPRefineLM(all_model[inl], all_img[inl], k, None, rvec, tvec)
+        out = self._finish(DetectionMethod.CIRCLE, all_model[inl], all_img[inl], k, rvec, tvec)
+        ms["pnp"] += _ms(t0)
+        return out
+
+    @staticmethod
+    def _ellipse_init(outer: np.ndarray, k: np.ndarray, r: float) -> tuple[bool, np.ndarray, np.ndarray]:
+        """A first pose from the ring's fitted ellipse: its axis ends as 4 points of the circle."""
+        (cx, cy), (a, b), ang = cv2.fitEllipse(outer.astype(np.float32))
+        t = math.radians(ang)
+        u = np.array([math.cos(t), math.sin(t)])
+        v = np.array([-math.sin(t), math.cos(t)])
+        c = np.array([cx, cy])
+        img = np.array([c + 0.5 * a * u, c + 0.5 * b * v, c - 0.5 * a * u, c - 0.5 * b * v])
+        best = (False, np.zeros((3, 1)), np.zeros((3, 1)), math.inf)
+        for pts in (img, img[[0, 3, 2, 1]]):
+            model = np.array([[r, 0, 0], [0, r, 0], [-r, 0, 0], [0, -r, 0]], np.float64)
+            ok, rvec, tvec = cv2.solvePnP(model, pts, k, None, flags=cv2.SOLVEPNP_IPPE)
+            if not ok:
+                continue
+            rot = cv2.Rodrigues(rvec)[0]
+            if rot[2, 2] <= 0:
+                continue
+            proj, _ = cv2.projectPoints(model, rvec, tvec, k, None)
+            err = float(np.sum((proj.reshape(-1, 2) - pts) ** 2))
+            if err < best[3]:
+                best = (True, rvec, tvec, err)
+        ok, rvec, tvec, _ = best
+        return ok, rvec, tvec
+
+    def _finish(
+        self,
+        method: DetectionMethod,
+        model: np.ndarray,
+        img: np.ndarray,
+        k: np.ndarray,
+        rvec: np.ndarray,
+        tvec: np.ndarray,
+    ) -> tuple[DetectionMethod, np.ndarray, np.ndarray, np.ndarray] | None:
+        """Verify the residual and orientation; covariance of the tag centre (camera frame, m^2)."""
+        proj, jac = cv2.projectPoints(model, rvec, tvec, k, None)
+        res = proj.reshape(-1, 2) - img
+        n = len(img)
+        rms = float(np.sqrt(np.mean(np.sum(res**2, axis=1))))
+        rot = cv2.Rodrigues(rvec)[0]
+        if rms > MAX_RMS_PX or tvec[2, 0] <= 0 or rot[2, 2] <= 0.2:
+            return None
+        dof = max(1, 2 * n - 6)
+        sigma2 = max(float(np.sum(res**2)) / dof, SIGMA_FLOOR_PX**2)
+        j = jac[:, :6]
+        info = j.T @ j
+        info += 1e-9 * np.trace(info) * np.eye(6)  # the circle alone leaves the yaw free
+        cov6 = sigma2 * np.linalg.inv(info)
+        cov = 0.5 * (cov6[3:, 3:] + cov6[3:, 3:].T)
+        t = tvec.reshape(3)
+        rng_m = float(np.linalg.norm(t))
+        u = t / rng_m
+        s_lat, s_los = RANGE_SIGMA[method.value]
+        los = np.outer(u, u)
+        cov = cov + (s_lat * rng_m) ** 2 * (np.eye(3) - los) + (s_los * rng_m) ** 2 * los
+        return method, rvec, tvec, cov

@@ -1,0 +1,400 @@
+"""The downward camera of the SITL: 752x480 gray frames of the ground, the platform and its tag.
+
+Every surface is a plane, so a frame is a few perspective warps (OpenCV), no per-pixel Python:
+the ground (z = 0, a textured surface generated once from the seed, with the decoys painted on it:
+white squares, disks, road markings) and the pad on the platform's deck (z = -deck height), over the
+dark silhouette of the vehicle's body. Textures are mip-mapped, and the level whose texel matches the
+pixel footprint is warped, so that small far-away patterns do not alias. Then, in float32: motion blur
+(a line kernel along the image motion of the tag during the exposure), exposure gain, vignetting and
+sensor noise (drawn from a buffer made once). With distortion in the calibration the ideal pinhole
+image is rendered on a larger canvas and remapped through precomputed maps.
+
+Frames: camera optical (x right, y down, z along the axis); world NED; {P} = the platform frame of
+CONTRACTS.md. The camera pose is ``R_wc = R_wb R_bc`` and ``C = p + R_wb t_bc``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from companion.geometry import quat_from_rotvec, quat_mul, quat_to_rot
+from companion.messages import Frame
+from companion.vision.calibration import CameraCalibration
+from companion.vision.tag import TagGeometry
+from sitl.config import RenderConfig
+from sitl.platform import PlatformTruth
+from sitl.truth import VehicleTruth
+
+# reflectances (0..1) and the gray level of a reflectance of 1 at exposure gain 1
+WHITE = 0.90
+BLACK = 0.05
+PAD = 0.15
+BODY = 0.20
+PAINT = 0.85
+FULL_SCALE = 255.0
+
+PAD_TEXELS = 2048  # the finest pad texture level: 1.5 m over 2048 texels (0.7 mm)
+GROUND_RES_M = 0.025  # the finest ground texel
+GROUND_MARGIN_M = 25.0  # ground texture beyond the mission area on each side
+
+
+@dataclass(frozen=True, slots=True)
+class Decoy:
+    """A pattern painted on the ground (world NED x, y in m; size in m; angle in rad)."""
+
+    kind: str  # square | disk | square_dot | stripe | dashes | zebra | ring
+    x_m: float
+    y_m: float
+    size_m: float
+    angle_rad: float
+
+
+def _value_noise(shape: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
+    """Multi-octave value noise in [-1, 1] (float32), for an asphalt / grass-like ground."""
+    h, w = shape
+    out = np.zeros(shape, np.float32)
+    amp_total = 0.0
+    for cells, amp in ((6, 1.0), (25, 0.6), (100, 0.45), (400, 0.35), (1600, 0.3)):
+        gh, gw = max(2, h * cells // max(h, w)), max(2, w * cells // max(h, w))
+        grid = rng.standard_normal((gh, gw)).astype(np.float32)
+        out += amp * cv2.resize(grid, (w, h), interpolation=cv2.INTER_CUBIC)
+        amp_total += amp
+    fine = rng.standard_normal(shape).astype(np.float32)
+    out += 0.25 * fine
+    out /= amp_total
+    return np.clip(out, -1.0, 1.0)
+
+
+def _pyramid(img: np.ndarray, min_size: int) -> list[np.ndarray]:
+    levels = [img]
+    while min(levels[-1].shape) // 2 >= min_size:
+        levels.append(cv2.pyrDown(levels[-1]))
+    return levels
+
+
+def tag_texture(geometry: TagGeometry, texels: int = PAD_TEXELS) -> np.ndarray:
+    """The pad with the ring-and-cross tag, as reflectance x 255 (uint8), top row = {P} +x."""
+    s = geometry.pad_m / texels
+    c = (texels - 1) / 2.0
+    shift = 4
+    one = 1 << shift
+
+    def px(x_m: float, y_m: float) -> tuple[int, int]:
+        return int(round((y_m / s + c) * one)), int(round((c - x_m / s) * one))
+
+    tex = np.full((texels, texels), int(PAD * FULL_SCALE), np.uint8)
+    white, black = int(WHITE * FULL_SCALE), int(BLACK * FULL_SCALE)
+    sq = geometry.square_corners()[:, :2]
+    cv2.fillPoly(tex, [np.array([px(x, y) for x, y in sq], np.int32)], white, cv2.LINE_AA, shift)
+    centre = px(0.0, 0.0)
+    cv2.circle(tex, centre, int(round(geometry.ring_outer_radius_m / s * one)), black, -1, cv2.LINE_AA, shift)
+    cv2.circle(tex, centre, int(round(geometry.ring_inner_radius_m / s * one)), white, -1, cv2.LINE_AA, shift)
+    cross = geometry.cross_corners()[:, :2]
+    cv2.fillPoly(tex, [np.array([px(x, y) for x, y in cross], np.int32)], black, cv2.LINE_AA, shift)
+    return tex
+
+
+def apriltag_texture(geometry: TagGeometry, tag_id: int, texels: int = PAD_TEXELS) -> np.ndarray:
+    """The pad with an AprilTag 36h11 of side ``apriltag_m`` (black border outer edge) on a white
+    quiet zone filling the rest of the pad; top row of the print = {P} +x."""
+    tex = np.full((texels, texels), int(PAD * FULL_SCALE), np.uint8)
+    quiet = min(geometry.pad_m, geometry.apriltag_m * 10.0 / 8.0)
+    q_px = int(round(quiet / geometry.pad_m * texels))
+    o = (texels - q_px) // 2
+    tex[o : o + q_px, o : o + q_px] = int(WHITE * FULL_SCALE)
+    cell = int(round(geometry.apriltag_m / geometry.pad_m * texels / 8.0))
+    dictionary = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11)
+    marker = cv2.aruco.generateImageMarker(dictionary, tag_id, 8 * cell, borderBits=1)
+    levels = np.where(marker > 127, int(WHITE * FULL_SCALE), int(BLACK * FULL_SCALE)).astype(np.uint8)
+    m = 8 * cell
+    o = (texels - m) // 2
+    tex[o : o + m, o : o + m] = levels
+    return tex
+
+
+class CameraRenderer:
+    """Renders the downward camera from the vehicle's true pose (see the module docstring).
+
+    ``render_cfg`` gives the image effects; ``calib`` the intrinsics and distortion; ``r_body_cam``
+    (3x3, columns = camera axes in body FRD) and ``t_body_cam_m`` the mount; ``geometry`` the pad
+    and tag; ``area_m`` the mission area ((x_lo, x_hi), (y_lo, y_hi)) the ground texture covers;
+    ``deck_height_m`` and ``body_size_m`` (length, width) the platform; ``rng`` every random draw.
+    """
+
+    def __init__(
+        self,
+        render_cfg: RenderConfig,
+        calib: CameraCalibration,
+        r_body_cam: np.ndarray,
+        t_body_cam_m: np.ndarray,
+        geometry: TagGeometry,
+        rng: np.random.Generator,
+        area_m: tuple[tuple[float, float], tuple[float, float]] = ((-30.0, 30.0), (-30.0, 30.0)),
+        deck_height_m: float = 0.5,
+        body_size_m: tuple[float, float] = (1.9, 1.6),
+        apriltag_id: int = 0,
+    ) -> None:
+        self.cfg = render_cfg
+        self.calib = calib
+        self.r_bc = np.asarray(r_body_cam, float).reshape(3, 3)
+        self.t_bc = np.asarray(t_body_cam_m, float).reshape(3)
+        self.geometry = geometry
+        self.rng = rng
+        self.deck_height_m = deck_height_m
+        self.body_size_m = body_size_m
+        self.width, self.height = calib.width, calib.height
+        self._canvas_setup()
+        pad = (
+            apriltag_texture(geometry, apriltag_id)
+            if render_cfg.pad_texture == "apriltag"
+            else tag_texture(geometry)
+        )
+        self._pad_levels = _pyramid(pad, 16)
+        self.decoys: list[Decoy] = []
+        self._ground_origin = (area_m[0][0] - GROUND_MARGIN_M, area_m[1][0] - GROUND_MARGIN_M)
+        size_x = area_m[0][1] - area_m[0][0] + 2 * GROUND_MARGIN_M
+        size_y = area_m[1][1] - area_m[1][0] + 2 * GROUND_MARGIN_M
+        ground = self._make_ground((int(size_x / GROUND_RES_M), int(size_y / GROUND_RES_M)))
+        self._ground_levels = _pyramid(ground, 64)
+        n = self.canvas_w * self.canvas_h
+        self._noise = (rng.standard_normal(n + 8192) * render_cfg.noise_std).astype(np.float32)
+        yy, xx = np.mgrid[0 : self.height, 0 : self.width].astype(np.float32)
+        r2 = ((xx - calib.k[0, 2]) / (0.5 * self.width)) ** 2 + ((yy - calib.k[1, 2]) / (0.5 * self.width)) ** 2
+        r2_corner = ((0.5 * self.width) ** 2 + (0.5 * self.height) ** 2) / (0.5 * self.width) ** 2
+        # cos^4-like fall-off, scaled so that the corners lose ``vignetting`` of their brightness
+        self._vignette = (1.0 - render_cfg.vignetting * r2 / r2_corner).astype(np.float32)
+
+    # ---------------------------------------------------------------- set-up
+    def _canvas_setup(self) -> None:
+        """The ideal pinhole canvas (larger than the image when the lens distorts) and the remap."""
+        k = self.calib.k
+        self._maps = None
+        if not self.calib.has_distortion:
+            self.k_ideal = k.copy()
+            self.canvas_w, self.canvas_h = self.width, self.height
+            return
+        ys, xs = np.mgrid[0 : self.height, 0 : self.width].astype(np.float32)
+        pts = np.stack([xs.ravel(), ys.ravel()], axis=1).reshape(-1, 1, 2)
+        ideal = cv2.undistortPoints(pts, k, self.calib.dist, P=k).reshape(-1, 2)
+        lo = np.floor(ideal.min(axis=0)) - 2
+        hi = np.ceil(ideal.max(axis=0)) + 2
+        lo = np.maximum(lo, [-self.width, -self.height])
+        hi = np.minimum(hi, [2 * self.width, 2 * self.height])
+        self.k_ideal = k.copy()
+        self.k_ideal[0, 2] -= lo[0]
+        self.k_ideal[1, 2] -= lo[1]
+        self.canvas_w, self.canvas_h = int(hi[0] - lo[0]), int(hi[1] - lo[1])
+        map_x = (ideal[:, 0] - lo[0]).reshape(self.height, self.width).astype(np.float32)
+        map_y = (ideal[:, 1] - lo[1]).reshape(self.height, self.width).astype(np.float32)
+        self._maps = cv2.convertMaps(map_x, map_y, cv2.CV_16SC2)
+
+    def _make_ground(self, shape: tuple[int, int]) -> np.ndarray:
+        rng = self.rng
+        noise = _value_noise(shape, rng)
+        ground = (0.34 + 0.10 * noise) * FULL_SCALE
+        ground_u8 = np.clip(ground, 0, 255).astype(np.uint8)
+        x0, y0 = self._ground_origin
+        h, w = shape
+        kinds = ("square", "disk", "square_dot", "stripe", "dashes", "zebra", "ring")
+        for _ in range(self.cfg.decoys):
+            kind = kinds[int(rng.integers(len(kinds)))]
+            x = float(rng.uniform(x0 + GROUND_MARGIN_M, x0 + h * GROUND_RES_M - GROUND_MARGIN_M))
+            y = float(rng.uniform(y0 + GROUND_MARGIN_M, y0 + w * GROUND_RES_M - GROUND_MARGIN_M))
+            size = float(rng.uniform(0.4, 2.0))
+            decoy = Decoy(kind, x, y, size, float(rng.uniform(0.0, math.pi)))
+            self.decoys.append(decoy)
+            self._paint(ground_u8, decoy, rng)
+        return ground_u8
+
+    def _paint(self, img: np.ndarray, d: Decoy, rng: np.random.Generator) -> None:
+        """Paint one decoy into the ground texture (rows = world x, columns = world y)."""
+        x0, y0 = self._ground_origin
+        shift, one = 4, 16
+        paint = int(PAINT * FULL_SCALE * rng.uniform(0.8, 1.05))
+        dark = int(BLACK * FULL_SCALE * 2)
+        c, s = math.cos(d.angle_rad), math.sin(d.angle_rad)
+
+        def px(dx: float, dy: float) -> tuple[int, int]:
+            wx, wy = d.x_m + c * dx - s * dy, d.y_m + s * dx + c * dy
+            return int(round((wy - y0) / GROUND_RES_M * one)), int(round((wx - x0) / GROUND_RES_M * one))
+
+        def rect(cx: float, cy: float, lx: float, ly: float, value: int) -> None:
+            pts = [px(cx + a * lx / 2, cy + b * ly / 2) for a, b in ((1, 1), (-1, 1), (-1, -1), (1, -1))]
+            cv2.fillPoly(img, [np.array(pts, np.int32)], value, cv2.LINE_AA, shift)
+
+        r_px = int(round(d.size_m / 2 / GROUND_RES_M * one))
+        if d.kind == "square":
+            rect(0, 0, d.size_m, d.size_m, paint)
+        elif d.kind == "square_dot":  # a white square with a dark disk: not the tag's ring and cross
+            rect(0, 0, d.size_m, d.size_m, paint)
+            cv2.circle(img, px(0, 0), int(r_px * 0.4), dark, -1, cv2.LINE_AA, shift)
+        elif d.kind == "disk":
+            cv2.circle(img, px(0, 0), r_px, paint, -1, cv2.LINE_AA, shift)
+        elif d.kind == "ring":  # a white disk with a dark ring, no cross
+            cv2.circle(img, px(0, 0), r_px, paint, -1, cv2.LINE_AA, shift)
+            cv2.circle(img, px(0, 0), int(r_px * 0.8), dark, -1, cv2.LINE_AA, shift)
+            cv2.circle(img, px(0, 0), int(r_px * 0.6), paint, -1, cv2.LINE_AA, shift)
+        elif d.kind == "stripe":
+            rect(0, 0, 8.0 * d.size_m, 0.15, paint)
+        elif d.kind == "dashes":
+            for i in range(-3, 4):
+                rect(i * 3.0, 0, 1.5, 0.15, paint)
+        else:  # zebra crossing
+            for i in range(-3, 4):
+                rect(0, i * 0.9, 3.0, 0.45, paint)
+
+    # ---------------------------------------------------------------- geometry
+    def camera_pose(self, truth: VehicleTruth) -> tuple[np.ndarray, np.ndarray]:
+        """(R_wc, C_w): camera-to-world rotation and the camera centre in world NED."""
+        r_wb = quat_to_rot(truth.q_wxyz)
+        return r_wb @ self.r_bc, truth.p_m + r_wb @ self.t_bc
+
+    def project(self, r_wc: np.ndarray, c_w: np.ndarray, pts_w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Ideal-canvas pixels (N, 2) and depths (N,) of world points (N, 3)."""
+        p_c = (pts_w - c_w) @ r_wc
+        z = p_c[:, 2]
+        uv = (p_c @ self.k_ideal.T)[:, :2] / np.where(np.abs(z) < 1e-9, 1e-9, z)[:, None]
+        return uv, z
+
+    def _plane_h(self, r_wc: np.ndarray, c_w: np.ndarray, z0: float) -> np.ndarray:
+        """Homography from world plane (x, y) at height z0 (NED) to canvas pixels."""
+        m = np.array([[1.0, 0.0, -c_w[0]], [0.0, 1.0, -c_w[1]], [0.0, 0.0, z0 - c_w[2]]])
+        return self.k_ideal @ r_wc.T @ m
+
+    @staticmethod
+    def _level(levels: list[np.ndarray], texel_m: float, footprint_m: float) -> tuple[np.ndarray, float]:
+        idx = 0
+        while idx + 1 < len(levels) and texel_m * 2 ** (idx + 1) <= footprint_m:
+            idx += 1
+        return levels[idx], texel_m * levels[0].shape[0] / levels[idx].shape[0]
+
+    # ---------------------------------------------------------------- render
+    def render(
+        self,
+        truth: VehicleTruth,
+        platform: PlatformTruth | None,
+        t_s: float,
+        gain: float | None = None,
+    ) -> np.ndarray:
+        """A (height, width) uint8 frame captured at ``t_s`` from ``truth``'s pose (``platform`` None:
+        no platform in the world). ``gain`` overrides the random exposure gain."""
+        del t_s  # the truth and platform are already sampled at the capture time
+        r_wc, c_w = self.camera_pose(truth)
+        height_m = max(0.05, -c_w[2])
+        axis_cos = max(0.2, r_wc[2, 2])
+        footprint = height_m / axis_cos / self.k_ideal[0, 0]
+        size = (self.canvas_w, self.canvas_h)
+
+        tex, texel = self._level(self._ground_levels, GROUND_RES_M, footprint)
+        x0, y0 = self._ground_origin
+        a_g = np.array([[0.0, texel, x0], [texel, 0.0, y0], [0.0, 0.0, 1.0]])
+        img = cv2.warpPerspective(
+            tex, self._plane_h(r_wc, c_w, 0.0) @ a_g, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT
+        )
+        if platform is not None:
+            self._draw_platform(img, r_wc, c_w, platform)
+        work = img.astype(np.float32)
+        if self.cfg.motion_blur and self.cfg.exposure_s > 0.0:
+            work = self._blur(work, truth, platform, r_wc, c_w)
+        if self._maps is not None:
+            work = cv2.remap(work, self._maps[0], self._maps[1], cv2.INTER_LINEAR)
+        g = float(np.exp(self.rng.normal(0.0, self.cfg.exposure_jitter))) if gain is None else gain
+        cv2.multiply(work, self._vignette, dst=work, scale=g)
+        n = self.width * self.height
+        off = int(self.rng.integers(0, self._noise.size - n))
+        cv2.add(work, self._noise[off : off + n].reshape(self.height, self.width), dst=work)
+        np.clip(work, 0.0, 255.0, out=work)
+        return work.astype(np.uint8)
+
+    def render_frame(self, truth: VehicleTruth, platform: PlatformTruth | None, t_s: float, seq: int) -> Frame:
+        """The frame as the companion receives it: the image and its capture time ``t_s``."""
+        return Frame(t_s=t_s, seq=seq, image=self.render(truth, platform, t_s))
+
+    def pad_corners_w(self, platform: PlatformTruth, half_m: float) -> np.ndarray:
+        """(4, 3) world corners of a square of half side ``half_m`` centred on the tag, on the deck."""
+        c, s = math.cos(platform.heading_rad), math.sin(platform.heading_rad)
+        pts = []
+        for a, b in ((1, 1), (-1, 1), (-1, -1), (1, -1)):
+            x, y = a * half_m, b * half_m
+            pts.append([platform.p_m[0] + c * x - s * y, platform.p_m[1] + s * x + c * y, platform.p_m[2]])
+        return np.array(pts)
+
+    def _draw_platform(self, img: np.ndarray, r_wc: np.ndarray, c_w: np.ndarray, platform: PlatformTruth) -> None:
+        c, s = math.cos(platform.heading_rad), math.sin(platform.heading_rad)
+        lx, ly = 0.5 * self.body_size_m[0], 0.5 * self.body_size_m[1]
+        box = []
+        for z in (platform.p_m[2], 0.0):
+            for a, b in ((1, 1), (-1, 1), (-1, -1), (1, -1)):
+                x, y = a * lx, b * ly
+                box.append([platform.p_m[0] + c * x - s * y, platform.p_m[1] + s * x + c * y, z])
+        uv, z = self.project(r_wc, c_w, np.array(box))
+        if np.any(z <= 0.05):
+            return  # the platform is beside or behind the camera: nothing sensible to draw
+        hull = cv2.convexHull(np.round(uv * 16).astype(np.int32))
+        cv2.fillConvexPoly(img, hull, int(BODY * FULL_SCALE), cv2.LINE_AA, 4)
+
+        corners_uv, _ = self.project(r_wc, c_w, self.pad_corners_w(platform, 0.5 * self.geometry.pad_m))
+        lo = np.maximum(np.floor(corners_uv.min(axis=0)) - 1, 0).astype(int)
+        hi = np.minimum(np.ceil(corners_uv.max(axis=0)) + 2, [self.canvas_w, self.canvas_h]).astype(int)
+        if np.any(hi <= lo):
+            return
+        depth = float(np.linalg.norm(platform.p_m - c_w))
+        footprint = depth / self.k_ideal[0, 0]
+        tex, texel = self._level(self._pad_levels, self.geometry.pad_m / PAD_TEXELS, footprint)
+        n = tex.shape[0]
+        cc = (n - 1) / 2.0
+        # texel (u = column, v = row) -> {P}: x = (cc - v) texel, y = (u - cc) texel
+        a_p = np.array([[0.0, -texel, cc * texel], [texel, 0.0, -cc * texel], [0.0, 0.0, 1.0]])
+        p_to_w = np.array([[c, -s, platform.p_m[0]], [s, c, platform.p_m[1]], [0.0, 0.0, 1.0]])
+        shift = np.array([[1.0, 0.0, -lo[0]], [0.0, 1.0, -lo[1]], [0.0, 0.0, 1.0]])
+        h = shift @ self._plane_h(r_wc, c_w, platform.p_m[2]) @ p_to_w @ a_p
+        roi = img[lo[1] : hi[1], lo[0] : hi[0]].copy()
+        cv2.warpPerspective(
+            tex, h, (hi[0] - lo[0], hi[1] - lo[1]), dst=roi, flags=cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_TRANSPARENT,
+        )  # fmt: skip
+        img[lo[1] : hi[1], lo[0] : hi[0]] = roi
+
+    def _blur(
+        self,
+        work: np.ndarray,
+        truth: VehicleTruth,
+        platform: PlatformTruth | None,
+        r_wc: np.ndarray,
+        c_w: np.ndarray,
+    ) -> np.ndarray:
+        """Linear motion blur along the image motion of the tag centre (or of the ground point on the
+        optical axis when no platform is in view) over the exposure: one kernel for the frame."""
+        dt = self.cfg.exposure_s
+        q2 = quat_mul(truth.q_wxyz, quat_from_rotvec(truth.rates_rad_s * dt))
+        r_wb2 = quat_to_rot(q2)
+        r_wc2, c_w2 = r_wb2 @ self.r_bc, truth.p_m + truth.v_m_s * dt + r_wb2 @ self.t_bc
+        target = None
+        if platform is not None:
+            uv, z = self.project(r_wc, c_w, platform.p_m[None, :])
+            if z[0] > 0.1 and 0 <= uv[0, 0] < self.canvas_w and 0 <= uv[0, 1] < self.canvas_h:
+                target, target2 = platform.p_m, platform.p_m + platform.v_m_s * dt
+        if target is None:
+            axis = r_wc[:, 2]
+            lam = -c_w[2] / axis[2] if axis[2] > 1e-3 else 10.0
+            target = target2 = c_w + lam * axis
+        uv1, _ = self.project(r_wc, c_w, np.asarray(target)[None, :])
+        uv2, _ = self.project(r_wc2, c_w2, np.asarray(target2)[None, :])
+        d = uv2[0] - uv1[0]
+        length = float(np.hypot(d[0], d[1]))
+        if not math.isfinite(length) or length < 1.0:
+            return work
+        length = min(length, 40.0)
+        k = 2 * int(math.ceil(length / 2)) + 1
+        kernel = np.zeros((k, k), np.float32)
+        u = d / max(np.hypot(d[0], d[1]), 1e-9) * length / 2
+        cc = k // 2
+        p1 = (int(round((cc - u[0]) * 16)), int(round((cc - u[1]) * 16)))
+        p2 = (int(round((cc + u[0]) * 16)), int(round((cc + u[1]) * 16)))
+        cv2.line(kernel, p1, p2, 1.0, 1, cv2.LINE_AA, 4)
+        kernel /= kernel.sum()
+        return cv2.filter2D(work, -1, kernel, borderType=cv2.BORDER_REFLECT)
