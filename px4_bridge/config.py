@@ -28,3 +28,13 @@ class BridgeConfig:
     rate_distance_sensor_hz: float = bounded(50.0, 0.0, 500.0, "Hz")
     rate_extended_sys_state_hz: float = bounded(5.0, 0.0, 100.0, "Hz")
     rate_battery_status_hz: float = bounded(1.0, 0.0, 100.0, "Hz")
+    # --- added by the bridge (all optional, defaults shown) ---
+    vio_component_id: int = bounded(197, 1, 255)  # MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY
+    heartbeat_timeout_s: float = bounded(3.0, 0.5, 30.0, "s")  # autopilot lost after this silence
+    command_in_progress_timeout_s: float = bounded(5.0, 0.1, 120.0, "s")  # after MAV_RESULT_IN_PROGRESS
+    stream_retry_s: float = bounded(5.0, 0.5, 120.0, "s")  # re-request a stream whose request timed out
+    offboard_warmup_s: float = bounded(1.5, 1.0, 10.0, "s")  # setpoint streaming before OFFBOARD (PX4: >1 s)
+    time_offset_window_s: float = bounded(10.0, 0.5, 600.0, "s")  # running-minimum window of the offset
+    time_reboot_backstep_s: float = bounded(0.5, 0.01, 60.0, "s")  # boot time going back this far = reboot
+    tcp_reconnect_s: float = bounded(1.0, 0.05, 60.0, "s")
+    service_rate_hz: float = bounded(20.0, 1.0, 200.0, "Hz")  # Bridge: command retries / stream requests

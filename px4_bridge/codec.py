@@ -1,0 +1,579 @@
+"""MAVLink 2 bytes <-> the typed messages of companion/messages.py (synchronous, no IO).
+
+Decoding. Incoming bytes are framed here and each frame is checked by pymavlink's
+``MAVLink.decode`` (CRC with CRC_EXTRA, length, signature). The framing is ours, not pymavlink's
+``parse_buffer``, for one reason: after a bad frame pymavlink discards the whole claimed length,
+so one stray 0xFD in garbage can swallow the good packet behind it. Here a frame that fails is
+skipped by one byte only and the search for the next start byte resumes inside it (what the
+reference C parser achieves byte by byte). Nothing raises: every rejected byte or frame is counted
+in ``stats`` under its reason and logged at debug level.
+
+In stream mode (TCP, serial) an incomplete frame waits for the next call; in datagram mode (UDP,
+lockstep) every call is a whole datagram and what is left at its end is counted as truncated.
+
+Times. Autopilot stamps are converted to the companion clock with ``AutopilotClockOffset``
+(running minimum of receive minus stamp, see timesync.py); ``t_s`` of a stamped message is its
+measurement time on the companion clock, of an unstamped one its arrival. The visual-inertial
+ODOMETRY (component ``vio_component_id``) is stamped with the exposure time on the same system
+clock; it is converted with the autopilot's offset (not with its own, which would absorb the VIO
+latency) and ``VisualPose.t_received_s`` keeps the arrival.
+
+Encoding. One ``pymavlink`` MAVLink object owns the sequence number (and, later, signing); the
+encoders return packed bytes and the caller (``AutopilotLink``) queues them in order.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import re
+from collections import Counter
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from companion.messages import (
+    AttitudeSample,
+    AutoSubMode,
+    BatteryState,
+    CommandAck,
+    ExtendedState,
+    Heartbeat,
+    ImuSample,
+    LandedState,
+    LocalPosition,
+    MainMode,
+    Odometry,
+    RangeSample,
+    RateSetpoint,
+    StatusText,
+    SystemStatus,
+    VisualPose,
+)
+from px4_bridge.timesync import AutopilotClockOffset
+
+log = logging.getLogger(__name__)
+
+Message = Any  # one of the dataclasses of companion.messages
+
+_STX_V1 = 0xFE
+_STX_V2 = 0xFD
+_STX = re.compile(b"[\xfd\xfe]")
+_HEADER_V1 = 6
+_HEADER_V2 = 10
+_SIGNATURE = 13
+_CRC = 2
+_STATUSTEXT_LEN = 50
+_UINT16_MAX = 65535
+
+MAV_STATE_ACTIVE = mavlink.MAV_STATE_ACTIVE
+MAV_STATE_CRITICAL = mavlink.MAV_STATE_CRITICAL
+TYPE_MASK_BODY_RATES = 128  # ATTITUDE_IGNORE: rates and thrust used
+
+# ODOMETRY frames PX4 uses for its local (world) frame: NED, or FRD when it has no heading reference.
+# Both are "the world" of this project (PX4's local frame, CONTRACTS.md).
+_WORLD_FRAMES = frozenset(
+    {
+        mavlink.MAV_FRAME_LOCAL_NED,
+        mavlink.MAV_FRAME_LOCAL_FRD,
+        14,  # MAV_FRAME_MOCAP_NED (removed from common.xml; older PX4 and VIO drivers send it)
+        16,  # MAV_FRAME_VISION_NED (idem)
+        18,  # MAV_FRAME_ESTIM_NED (idem)
+    }
+)
+_BODY_FRD = mavlink.MAV_FRAME_BODY_FRD
+
+
+# --------------------------------------------------------------------------------------------
+# PX4 custom mode packing (PX4_FACTS.md: main << 16 | sub << 24; the low 16 bits are unused)
+# --------------------------------------------------------------------------------------------
+
+
+def px4_custom_mode(main: int, sub: int = 0) -> int:
+    """HEARTBEAT/DO_SET_MODE custom_mode of a PX4 mode: ``main << 16 | sub << 24``."""
+    if not (0 <= main <= 255 and 0 <= sub <= 255):
+        raise ValueError(f"PX4 main/sub mode out of range: {main}, {sub}")
+    return (main << 16) | (sub << 24)
+
+
+def px4_mode_of(custom_mode: int) -> tuple[int, int]:
+    """(main, sub) from a PX4 custom_mode."""
+    return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+
+
+def _quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """R(q) @ v for q = (w, x, y, z), normalised here."""
+    n = float(np.linalg.norm(q))
+    if not math.isfinite(n) or n < 1e-9:
+        return np.full(3, np.nan)
+    w, x, y, z = q / n
+    r = np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+    return r @ v
+
+
+def _vec(a: float, b: float, c: float) -> np.ndarray:
+    return np.array((a, b, c), dtype=np.float64)
+
+
+class MavlinkCodec:
+    """Frame, check and convert MAVLink 2 from one autopilot; encode the companion's messages.
+
+    ``system_id`` / ``component_id``: this companion (191 = MAV_COMP_ID_ONBOARD_COMPUTER).
+    Only messages from ``target_system`` are converted (others are counted as ``other_system``);
+    the HEARTBEAT, telemetry and ODOMETRY -> Odometry are taken from ``autopilot_component_id``,
+    ODOMETRY from ``vio_component_id`` becomes VisualPose.
+    """
+
+    def __init__(
+        self,
+        system_id: int,
+        component_id: int,
+        vio_component_id: int = 197,
+        *,
+        target_system: int = 1,
+        autopilot_component_id: int = 1,
+        datagrams: bool = False,
+        offset_window_s: float = 10.0,
+        reboot_backstep_s: float = 0.5,
+    ) -> None:
+        self.system_id = system_id
+        self.component_id = component_id
+        self.vio_component_id = vio_component_id
+        self.target_system = target_system
+        self.autopilot_component_id = autopilot_component_id
+        self.datagrams = datagrams
+        self._mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        self._buf = bytearray()
+        self.stats: Counter[str] = Counter()
+        self.clock = AutopilotClockOffset(offset_window_s, reboot_backstep_s)
+        self.home_amsl_m = math.nan  # from HOME_POSITION / GLOBAL_POSITION_INT, for NAV_TAKEOFF
+        self._chunks: dict[tuple[int, int], list[str]] = {}  # (component, id) -> STATUSTEXT parts
+        self._handlers = {
+            mavlink.MAVLINK_MSG_ID_HEARTBEAT: self._heartbeat,
+            mavlink.MAVLINK_MSG_ID_HIGHRES_IMU: self._highres_imu,
+            mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: self._attitude_quaternion,
+            mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: self._local_position_ned,
+            mavlink.MAVLINK_MSG_ID_ODOMETRY: self._odometry,
+            mavlink.MAVLINK_MSG_ID_DISTANCE_SENSOR: self._distance_sensor,
+            mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self._extended_sys_state,
+            mavlink.MAVLINK_MSG_ID_SYS_STATUS: self._sys_status,
+            mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: self._battery_status,
+            mavlink.MAVLINK_MSG_ID_STATUSTEXT: self._statustext,
+            mavlink.MAVLINK_MSG_ID_COMMAND_ACK: self._command_ack,
+            mavlink.MAVLINK_MSG_ID_HOME_POSITION: self._home_position,
+            mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self._global_position_int,
+        }
+
+    @property
+    def mav(self) -> mavlink.MAVLink:
+        """The one pymavlink object that numbers (and would sign) every outgoing packet."""
+        return self._mav
+
+    # ----------------------------------------------------------------------------------------
+    # decoding
+    # ----------------------------------------------------------------------------------------
+
+    def decode(self, data: bytes, t_s: float) -> list[Message]:
+        """Feed received bytes (arrival time ``t_s``, companion clock); return converted messages."""
+        out: list[Message] = []
+        for raw in self.frames(data):
+            try:
+                msg = self._convert(raw, t_s)
+            except Exception as exc:  # a bug or absurd values must not kill the link
+                self.stats["convert_error"] += 1
+                log.debug("cannot convert %s: %s", raw.get_type(), exc)
+                continue
+            if msg is not None:
+                out.append(msg)
+        return out
+
+    def frames(self, data: bytes) -> list[mavlink.MAVLink_message]:
+        """Frame and check ``data`` (plus what an earlier call left); return pymavlink messages."""
+        buf = self._buf
+        buf += data
+        out: list[mavlink.MAVLink_message] = []
+        n = len(buf)
+        i = 0
+        stats = self.stats
+        while i < n:
+            m = _STX.search(buf, i)
+            if m is None:
+                stats["garbage_bytes"] += n - i
+                i = n
+                break
+            j = m.start()
+            if j > i:
+                stats["garbage_bytes"] += j - i
+            v2 = buf[j] == _STX_V2
+            header = _HEADER_V2 if v2 else _HEADER_V1
+            if n - j < 3:
+                i = j
+                break
+            length = header + buf[j + 1] + _CRC
+            if v2:
+                flags = buf[j + 2]
+                if flags & ~mavlink.MAVLINK_IFLAG_SIGNED:
+                    stats["bad_incompat_flags"] += 1
+                    i = j + 1
+                    continue
+                if flags & mavlink.MAVLINK_IFLAG_SIGNED:
+                    length += _SIGNATURE
+            if j + length > n:
+                if self.datagrams:
+                    stats["truncated"] += 1
+                    log.debug("truncated frame: %d of %d bytes", n - j, length)
+                    i = j + 1
+                    continue
+                i = j
+                break
+            frame = bytearray(buf[j : j + length])
+            try:
+                msg = self._mav.decode(frame)
+            except mavlink.MAVError as exc:
+                text = str(exc.message)
+                reason = (
+                    "bad_crc" if "CRC" in text else "bad_signature" if "signature" in text else "malformed"
+                )
+                stats[reason] += 1
+                log.debug("dropped frame (%s): %s", reason, text)
+                i = j + 1
+                continue
+            except Exception as exc:  # pymavlink raising something else on absurd input
+                stats["malformed"] += 1
+                log.debug("dropped frame (malformed): %s", exc)
+                i = j + 1
+                continue
+            if isinstance(msg, mavlink.MAVLink_unknown):
+                stats["unknown_id"] += 1
+                # Its CRC cannot be checked; skip it whole only when the framing is consistent
+                # (another start byte or the end right after it), else it may be garbage.
+                end = j + length
+                consistent = end == n or buf[end] in (_STX_V1, _STX_V2)
+                i = end if consistent else j + 1
+                continue
+            stats["packets_ok"] += 1
+            out.append(msg)
+            i = j + length
+        if self.datagrams:
+            if i < n:
+                stats["truncated"] += 1
+            self._buf = bytearray()
+        else:
+            self._buf = bytearray(buf[i:])
+        return out
+
+    def _convert(self, raw: mavlink.MAVLink_message, t_s: float) -> Message | None:
+        sysid = raw.get_srcSystem()
+        if sysid != self.target_system:
+            self.stats["other_system"] += 1
+            return None
+        handler = self._handlers.get(raw.get_msgId())
+        if handler is None:
+            self.stats["not_converted"] += 1
+            return None
+        return handler(raw, raw.get_srcComponent(), t_s)
+
+    def _stamp(self, t_autopilot_s: float, t_rx: float) -> float:
+        """Measurement time on the companion clock; feeds the offset estimate."""
+        if self.clock.observe(t_autopilot_s, t_rx):
+            self.stats["reboots"] += 1
+            log.info("autopilot boot time went backwards: reboot (%d)", self.clock.reboots)
+        return self.clock.to_companion(t_autopilot_s, t_rx)
+
+    def _from_autopilot(self, comp: int, name: str) -> bool:
+        if comp == self.autopilot_component_id:
+            return True
+        self.stats[f"{name}_other_component"] += 1
+        return False
+
+    def _heartbeat(self, m: Any, comp: int, t: float) -> Heartbeat | None:
+        if not self._from_autopilot(comp, "heartbeat") or m.autopilot == mavlink.MAV_AUTOPILOT_INVALID:
+            return None
+        main_mode, sub_mode = MainMode.UNKNOWN, AutoSubMode.NONE
+        if m.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            main, sub = px4_mode_of(m.custom_mode)
+            if main in MainMode._value2member_map_:
+                main_mode = MainMode(main)
+            else:
+                self.stats["unknown_mode"] += 1
+            if main_mode == MainMode.AUTO and sub in AutoSubMode._value2member_map_:
+                sub_mode = AutoSubMode(sub)
+        return Heartbeat(
+            t_s=t,
+            armed=bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED),
+            main_mode=main_mode,
+            sub_mode=sub_mode,
+            system_status=int(m.system_status),
+            autopilot=int(m.autopilot),
+            vehicle_type=int(m.type),
+            system_id=self.target_system,
+            component_id=comp,
+        )
+
+    def _highres_imu(self, m: Any, comp: int, t: float) -> ImuSample | None:
+        if not self._from_autopilot(comp, "highres_imu"):
+            return None
+        t_ap = m.time_usec * 1e-6
+        return ImuSample(
+            t_s=self._stamp(t_ap, t),
+            accel_m_s2=_vec(m.xacc, m.yacc, m.zacc),
+            gyro_rad_s=_vec(m.xgyro, m.ygyro, m.zgyro),
+            t_autopilot_s=t_ap,
+        )
+
+    def _attitude_quaternion(self, m: Any, comp: int, t: float) -> AttitudeSample | None:
+        if not self._from_autopilot(comp, "attitude_quaternion"):
+            return None
+        return AttitudeSample(
+            t_s=self._stamp(m.time_boot_ms * 1e-3, t),
+            q_wxyz=np.array((m.q1, m.q2, m.q3, m.q4), dtype=np.float64),
+            rates_rad_s=_vec(m.rollspeed, m.pitchspeed, m.yawspeed),
+        )
+
+    def _local_position_ned(self, m: Any, comp: int, t: float) -> LocalPosition | None:
+        if not self._from_autopilot(comp, "local_position_ned"):
+            return None
+        return LocalPosition(
+            t_s=self._stamp(m.time_boot_ms * 1e-3, t),
+            p_m=_vec(m.x, m.y, m.z),
+            v_m_s=_vec(m.vx, m.vy, m.vz),
+        )
+
+    def _odometry(self, m: Any, comp: int, t: float) -> Odometry | VisualPose | None:
+        if comp != self.vio_component_id and comp != self.autopilot_component_id:
+            self.stats["odometry_other_component"] += 1
+            return None
+        if m.frame_id not in _WORLD_FRAMES:
+            self.stats["odometry_frame_unsupported"] += 1
+            return None
+        q = np.array(m.q, dtype=np.float64)
+        cov = m.pose_covariance
+        pos_var = _vec(cov[0], cov[6], cov[11])
+        att_var = _vec(cov[15], cov[18], cov[20])
+        p = _vec(m.x, m.y, m.z)
+        t_ap = m.time_usec * 1e-6
+        if comp == self.vio_component_id:
+            if self.clock.synced:
+                t_meas = self.clock.to_companion(t_ap, t)
+            else:
+                self.stats["vio_unsynced"] += 1
+                t_meas = t
+            return VisualPose(
+                t_s=t_meas, p_m=p, q_wxyz=q, pos_var_m2=pos_var, att_var_rad2=att_var, t_received_s=t
+            )
+        v = _vec(m.vx, m.vy, m.vz)
+        if m.child_frame_id == _BODY_FRD:
+            v = _quat_rotate(q, v)
+        elif m.child_frame_id not in _WORLD_FRAMES:
+            self.stats["odometry_velocity_frame_unsupported"] += 1
+            v = np.full(3, np.nan)
+        return Odometry(
+            t_s=self._stamp(t_ap, t),
+            p_m=p,
+            q_wxyz=q,
+            v_m_s=v,
+            rates_rad_s=_vec(m.rollspeed, m.pitchspeed, m.yawspeed),
+            pos_var_m2=pos_var,
+        )
+
+    def _distance_sensor(self, m: Any, comp: int, t: float) -> RangeSample | None:
+        if m.orientation != mavlink.MAV_SENSOR_ROTATION_PITCH_270:
+            self.stats["distance_sensor_not_downward"] += 1
+            return None
+        lo_m, hi_m, d_m = m.min_distance * 0.01, m.max_distance * 0.01, m.current_distance * 0.01
+        if not (lo_m <= d_m <= hi_m):
+            d_m = math.nan
+        return RangeSample(
+            t_s=self._stamp(m.time_boot_ms * 1e-3, t),
+            distance_m=d_m,
+            min_m=lo_m,
+            max_m=hi_m,
+            signal_quality=int(m.signal_quality),
+        )
+
+    def _extended_sys_state(self, m: Any, comp: int, t: float) -> ExtendedState | None:
+        if not self._from_autopilot(comp, "extended_sys_state"):
+            return None
+        state = m.landed_state
+        landed = LandedState(state) if state in LandedState._value2member_map_ else LandedState.UNDEFINED
+        return ExtendedState(t_s=t, landed_state=landed)
+
+    def _sys_status(self, m: Any, comp: int, t: float) -> SystemStatus | None:
+        if not self._from_autopilot(comp, "sys_status"):
+            return None
+        return SystemStatus(
+            t_s=t,
+            sensors_present=int(m.onboard_control_sensors_present),
+            sensors_enabled=int(m.onboard_control_sensors_enabled),
+            sensors_health=int(m.onboard_control_sensors_health),
+            voltage_v=math.nan if m.voltage_battery == _UINT16_MAX else m.voltage_battery * 1e-3,
+            remaining_frac=math.nan if m.battery_remaining < 0 else m.battery_remaining * 0.01,
+            drop_rate_comm_pct=m.drop_rate_comm * 0.01,
+        )
+
+    def _battery_status(self, m: Any, comp: int, t: float) -> BatteryState:
+        # cells 1..10 in voltages (UINT16_MAX = not present), 11..14 in voltages_ext (0 = not present)
+        cells = [v for v in m.voltages if v != _UINT16_MAX] + [
+            v for v in getattr(m, "voltages_ext", ()) if v not in (0, _UINT16_MAX)
+        ]
+        return BatteryState(
+            t_s=t,
+            voltage_v=sum(cells) * 1e-3 if cells else math.nan,
+            current_a=math.nan if m.current_battery < 0 else m.current_battery * 0.01,
+            remaining_frac=math.nan if m.battery_remaining < 0 else m.battery_remaining * 0.01,
+        )
+
+    def _statustext(self, m: Any, comp: int, t: float) -> StatusText | None:
+        raw = getattr(m, "_text_raw", m.text)
+        text = raw.split(b"\x00", 1)[0].decode("ascii", "replace") if isinstance(raw, bytes) else raw
+        last = len(raw.split(b"\x00", 1)[0] if isinstance(raw, bytes) else raw) < _STATUSTEXT_LEN
+        if m.id == 0:
+            return StatusText(t_s=t, severity=int(m.severity), text=text, component_id=comp)
+        key = (comp, m.id)
+        parts = self._chunks.get(key)
+        if m.chunk_seq == 0:
+            if parts is not None:
+                self.stats["statustext_chunk_lost"] += 1
+            parts = []
+            self._chunks[key] = parts
+        elif parts is None or len(parts) != m.chunk_seq:
+            self.stats["statustext_chunk_lost"] += 1
+            self._chunks.pop(key, None)
+            return None
+        parts.append(text)
+        if not last:
+            if len(self._chunks) > 16:  # stale partial texts from chunks that never ended
+                self._chunks.pop(next(iter(self._chunks)))
+                self.stats["statustext_chunk_lost"] += 1
+            return None
+        del self._chunks[key]
+        return StatusText(t_s=t, severity=int(m.severity), text="".join(parts), component_id=comp)
+
+    def _command_ack(self, m: Any, comp: int, t: float) -> CommandAck | None:
+        target_sys = getattr(m, "target_system", 0)
+        target_comp = getattr(m, "target_component", 0)
+        if (target_sys not in (0, self.system_id)) or (target_comp not in (0, self.component_id)):
+            self.stats["ack_for_other"] += 1
+            return None
+        return CommandAck(t_s=t, command=int(m.command), result=int(m.result))
+
+    def _home_position(self, m: Any, comp: int, t: float) -> None:
+        self.home_amsl_m = m.altitude * 1e-3
+        return None
+
+    def _global_position_int(self, m: Any, comp: int, t: float) -> None:
+        if not self._from_autopilot(comp, "global_position_int"):
+            return None
+        self.home_amsl_m = (m.alt - m.relative_alt) * 1e-3
+        return None
+
+    # ----------------------------------------------------------------------------------------
+    # encoding (each call takes the next sequence number)
+    # ----------------------------------------------------------------------------------------
+
+    def _pack(self, msg: mavlink.MAVLink_message) -> bytes:
+        buf = msg.pack(self._mav)
+        self._mav.seq = (self._mav.seq + 1) % 256
+        self._mav.total_packets_sent += 1
+        self._mav.total_bytes_sent += len(buf)
+        return buf
+
+    def encode_heartbeat(self, system_status: int = MAV_STATE_ACTIVE) -> bytes:
+        """HEARTBEAT of the companion: MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID."""
+        return self._pack(
+            self._mav.heartbeat_encode(
+                mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, system_status
+            )
+        )
+
+    def encode_rate_setpoint(
+        self, sp: RateSetpoint, target_system: int, target_component: int
+    ) -> bytes | None:
+        """SET_ATTITUDE_TARGET, type_mask 128: body rates FRD (rad/s), thrust 0..1.
+
+        ``time_boot_ms`` is the setpoint's time on the companion clock. Non-finite values are not
+        sent (None, counted): a missing setpoint is PX4's offboard loss, a NaN one is undefined.
+        """
+        rates = sp.rates_rad_s
+        if not (math.isfinite(sp.thrust_norm) and all(math.isfinite(float(r)) for r in rates)):
+            self.stats["setpoint_not_finite"] += 1
+            return None
+        thrust = min(max(float(sp.thrust_norm), 0.0), 1.0)
+        return self._pack(
+            self._mav.set_attitude_target_encode(
+                int(sp.t_s * 1000.0) & 0xFFFFFFFF,
+                target_system,
+                target_component,
+                TYPE_MASK_BODY_RATES,
+                (1.0, 0.0, 0.0, 0.0),
+                float(rates[0]),
+                float(rates[1]),
+                float(rates[2]),
+                thrust,
+            )
+        )
+
+    def encode_command_long(
+        self,
+        command: int,
+        params: Sequence[float],
+        target_system: int,
+        target_component: int,
+        confirmation: int = 0,
+    ) -> bytes:
+        """COMMAND_LONG with seven params (NaN allowed where MAVLink allows it)."""
+        if len(params) != 7:
+            raise ValueError(f"COMMAND_LONG needs 7 params, got {len(params)}")
+        p = [float(x) for x in params]
+        return self._pack(
+            self._mav.command_long_encode(
+                target_system, target_component, command, confirmation & 0xFF, *p
+            )
+        )
+
+    def encode_set_message_interval(
+        self, message_id: int, rate_hz: float, target_system: int, target_component: int, confirmation: int = 0
+    ) -> bytes:
+        """MAV_CMD_SET_MESSAGE_INTERVAL (511): rate > 0 Hz, 0 = autopilot default, < 0 = disable."""
+        return self.encode_command_long(
+            mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+            (message_id, interval_us(rate_hz), 0, 0, 0, 0, 0),
+            target_system,
+            target_component,
+            confirmation,
+        )
+
+    def encode_statustext(self, severity: int, text: str, chunk_id: int = 1) -> list[bytes]:
+        """STATUSTEXT, split into 50-character chunks (MAVLink 2) when longer.
+
+        A text of at most 50 characters is one message with id 0. A longer one is sent as chunks
+        0, 1, .. sharing ``chunk_id`` (1..65535); a receiver knows the last chunk by its NUL, so
+        a text whose length is a multiple of 50 gets a final empty chunk.
+        """
+        data = text.encode("ascii", "replace")
+        if len(data) <= _STATUSTEXT_LEN:
+            return [self._pack(self._mav.statustext_encode(severity, data))]
+        if not 1 <= chunk_id <= 65535:
+            raise ValueError(f"STATUSTEXT chunk id must be 1..65535, got {chunk_id}")
+        parts = [data[k : k + _STATUSTEXT_LEN] for k in range(0, len(data), _STATUSTEXT_LEN)]
+        if len(parts[-1]) == _STATUSTEXT_LEN:
+            parts.append(b"")
+        return [
+            self._pack(self._mav.statustext_encode(severity, part, chunk_id, seq))
+            for seq, part in enumerate(parts)
+        ]
+
+
+def interval_us(rate_hz: float) -> float:
+    """SET_MESSAGE_INTERVAL param2: microseconds between messages; 0 default, -1 disabled."""
+    if rate_hz > 0.0:
+        return float(round(1e6 / rate_hz))
+    return 0.0 if rate_hz == 0.0 else -1.0

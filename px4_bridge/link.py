@@ -1,0 +1,206 @@
+"""The bridge's synchronous core: one autopilot link driven by bytes in and time.
+
+``AutopilotLink`` combines the codec, the command sender and the stream requester; it does no IO
+and reads no clock, so lockstep SITL moves bytes through it on a SimClock and the asyncio
+``Bridge`` wraps the very same object.
+
+One sender: every outgoing packet is encoded by the codec's single pymavlink object (sequence
+numbers, later signing) and appended to one FIFO that ``drain()`` empties in order.
+
+Heartbeat: sent at ``heartbeat_rate_hz`` only while the caller says the control loop is healthy
+(MAVLink: heartbeats come from the code that knows the component's health, not from a timer).
+Status ACTIVE while healthy; when health is lost one HEARTBEAT with MAV_STATE_CRITICAL is sent at
+once, then none until health returns (PX4 then sees the onboard computer go silent); on recovery
+an ACTIVE heartbeat goes out immediately.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections import Counter, deque
+from typing import Any
+
+from companion.messages import CommandAck, CommandRequest, Heartbeat, RateSetpoint
+from px4_bridge.codec import MAV_STATE_ACTIVE, MAV_STATE_CRITICAL, MavlinkCodec
+from px4_bridge.commands import CommandSender, CommandTicket
+from px4_bridge.config import BridgeConfig
+from px4_bridge.streams import StreamRequester, configured_rates
+
+log = logging.getLogger(__name__)
+
+OFFBOARD_MAX_GAP_S = 0.5  # PX4 wants setpoints at more than 2 Hz before it accepts OFFBOARD
+MAX_QUEUED_PACKETS = 2000  # ~10 s of traffic; beyond that the transport is gone, drop the oldest
+
+
+def is_datagram_url(url: str) -> bool:
+    return url.split("://", 1)[0] in ("udp", "udpin", "udpout")
+
+
+class AutopilotLink:
+    """Bytes and time in, typed messages and packets out. See the module docstring."""
+
+    def __init__(self, cfg: BridgeConfig, *, datagrams: bool | None = None) -> None:
+        self.cfg = cfg
+        self.codec = MavlinkCodec(
+            cfg.system_id,
+            cfg.component_id,
+            cfg.vio_component_id,
+            target_system=cfg.target_system,
+            autopilot_component_id=cfg.target_component or 1,
+            datagrams=is_datagram_url(cfg.url) if datagrams is None else datagrams,
+            offset_window_s=cfg.time_offset_window_s,
+            reboot_backstep_s=cfg.time_reboot_backstep_s,
+        )
+        self.commands = CommandSender(
+            cfg.command_timeout_s, cfg.command_retries, cfg.command_in_progress_timeout_s
+        )
+        self.streams = StreamRequester(configured_rates(cfg), cfg.stream_retry_s)
+        self._out: deque[bytes] = deque()
+        self._stats: Counter[str] = Counter()
+        self._last_heartbeat: Heartbeat | None = None
+        self._t_last_heartbeat_s = -math.inf
+        self._hb_period_s = 1.0 / cfg.heartbeat_rate_hz
+        self._t_next_hb_s = -math.inf
+        self._was_healthy = False
+        self._reboots_seen = 0
+        self._sp_run_start_s = math.nan
+        self._sp_last_s = -math.inf
+        self._statustext_id = 0
+
+    # --- in -------------------------------------------------------------------------------
+
+    def receive(self, data: bytes, t_s: float) -> list[Any]:
+        """Decode bytes received at ``t_s``; handle acks, heartbeats and reboots; return messages."""
+        msgs = self.codec.decode(data, t_s)
+        rerequest = False
+        for m in msgs:
+            if isinstance(m, Heartbeat):
+                gap = t_s - self._t_last_heartbeat_s
+                if self._last_heartbeat is None:
+                    log.info("autopilot heartbeat: system %d", m.system_id)
+                    rerequest = True
+                elif gap > self.cfg.heartbeat_timeout_s:
+                    log.warning("autopilot heartbeat back after %.1f s", gap)
+                    self._stats["autopilot_reconnects"] += 1
+                    rerequest = True
+                self._last_heartbeat = m
+                self._t_last_heartbeat_s = t_s
+            elif isinstance(m, CommandAck):
+                self.commands.on_ack(m)
+        if self.codec.clock.reboots != self._reboots_seen:
+            self._reboots_seen = self.codec.clock.reboots
+            self._stats["autopilot_reboots"] += 1
+            rerequest = self._last_heartbeat is not None or rerequest
+        if rerequest:
+            self.streams.request_all(t_s)
+        self.service(t_s)
+        return msgs
+
+    # --- time -----------------------------------------------------------------------------
+
+    def tick(self, t_s: float, healthy: bool) -> None:
+        """The control loop's tick: heartbeat by health, then ``service``."""
+        if healthy:
+            if not self._was_healthy or t_s >= self._t_next_hb_s:
+                self._queue(self.codec.encode_heartbeat(MAV_STATE_ACTIVE))
+                self._stats["heartbeats_sent"] += 1
+                late = t_s - self._t_next_hb_s
+                # keep the rate without drift, but do not burst after a long pause
+                self._t_next_hb_s = (
+                    self._t_next_hb_s + self._hb_period_s
+                    if 0.0 <= late < self._hb_period_s
+                    else t_s + self._hb_period_s
+                )
+        elif self._was_healthy:
+            self._queue(self.codec.encode_heartbeat(MAV_STATE_CRITICAL))
+            self._stats["heartbeats_critical_sent"] += 1
+        self._was_healthy = healthy
+        self.service(t_s)
+
+    def service(self, t_s: float) -> None:
+        """Command retries and timeouts, stream-rate requests: what is due at ``t_s``."""
+        self.commands.tick(t_s)
+        if self.autopilot_connected(t_s):
+            for spec in self.streams.due(t_s):
+                self.streams.track(spec, self.commands.submit_spec(spec, t_s))
+        self._flush_commands()
+
+    # --- out ------------------------------------------------------------------------------
+
+    def submit(self, req: CommandRequest) -> CommandTicket:
+        """Send ``req`` (at ``req.t_s``) with ack, timeout and retry; ``ticket.result`` when done."""
+        armed = self._last_heartbeat.armed if self._last_heartbeat is not None else False
+        ticket = self.commands.submit(req, req.t_s, armed=armed, home_amsl_m=self.codec.home_amsl_m)
+        self._flush_commands()
+        return ticket
+
+    def send_setpoint(self, sp: RateSetpoint) -> bool:
+        """Queue SET_ATTITUDE_TARGET (body rates, thrust); False when not finite (not sent)."""
+        buf = self.codec.encode_rate_setpoint(sp, self.cfg.target_system, self.cfg.target_component)
+        if buf is None:
+            return False
+        self._queue(buf)
+        self._stats["setpoints_sent"] += 1
+        if not (sp.t_s - self._sp_last_s < OFFBOARD_MAX_GAP_S):
+            self._sp_run_start_s = sp.t_s
+        self._sp_last_s = sp.t_s
+        return True
+
+    def send_statustext(self, severity: int, text: str, t_s: float = math.nan) -> None:
+        """Queue STATUSTEXT (chunked when longer than 50 characters)."""
+        self._statustext_id = self._statustext_id % 65535 + 1
+        for buf in self.codec.encode_statustext(severity, text, self._statustext_id):
+            self._queue(buf)
+        self._stats["statustexts_sent"] += 1
+
+    def drain(self) -> list[bytes]:
+        """Every packet queued since the last call, in encoding order."""
+        out = list(self._out)
+        self._out.clear()
+        return out
+
+    # --- state ----------------------------------------------------------------------------
+
+    def autopilot_connected(self, t_s: float) -> bool:
+        return t_s - self._t_last_heartbeat_s <= self.cfg.heartbeat_timeout_s
+
+    @property
+    def last_heartbeat(self) -> Heartbeat | None:
+        return self._last_heartbeat
+
+    @property
+    def t_last_heartbeat_s(self) -> float:
+        return self._t_last_heartbeat_s
+
+    def setpoint_stream_ready(self, t_s: float) -> bool:
+        """True when setpoints have streamed without a gap of 0.5 s for ``offboard_warmup_s``."""
+        if not (t_s - self._sp_last_s < OFFBOARD_MAX_GAP_S):
+            return False
+        return self._sp_last_s - self._sp_run_start_s >= self.cfg.offboard_warmup_s
+
+    @property
+    def stats(self) -> Counter[str]:
+        """Every counter of the link: framing and decoding, commands, what was sent."""
+        total: Counter[str] = Counter()
+        total.update(self.codec.stats)
+        total.update({f"command_{k}": v for k, v in self.commands.stats.items()})
+        total.update(self._stats)
+        return total
+
+    # --- internals ------------------------------------------------------------------------
+
+    def _flush_commands(self) -> None:
+        for spec, confirmation in self.commands.take_sends():
+            self._queue(
+                self.codec.encode_command_long(
+                    spec.command, spec.params, self.cfg.target_system, self.cfg.target_component, confirmation
+                )
+            )
+            self._stats["commands_sent"] += 1
+
+    def _queue(self, buf: bytes) -> None:
+        if len(self._out) >= MAX_QUEUED_PACKETS:
+            self._out.popleft()
+            self._stats["dropped_queue_full"] += 1
+        self._out.append(buf)

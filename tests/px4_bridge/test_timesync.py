@@ -1,0 +1,49 @@
+import math
+
+import numpy as np
+import pytest
+
+from px4_bridge.timesync import AutopilotClockOffset
+
+
+def test_running_minimum_rejects_latency_jitter():
+    rng = np.random.default_rng(3)
+    clock = AutopilotClockOffset(window_s=5.0)
+    true_offset = 1234.5
+    errors = []
+    for k in range(2000):  # 200 Hz for 10 s
+        t_ap = 30.0 + k * 0.005
+        latency = 0.0004 + rng.exponential(0.003)  # 0.4 ms minimum, 3 ms mean jitter
+        t_rx = t_ap + true_offset + latency
+        clock.observe(t_ap, t_rx)
+        errors.append(clock.to_companion(t_ap, t_rx) - (t_ap + true_offset))
+    late = np.array(errors[200:])
+    assert clock.offset_s - true_offset == pytest.approx(0.0004, abs=0.0002)
+    assert np.max(np.abs(late)) < 0.001  # within 1 ms after the first second
+    assert clock.reboots == 0
+
+
+def test_offset_follows_drift_through_the_window():
+    clock = AutopilotClockOffset(window_s=2.0)
+    for k in range(1000):
+        t_ap = k * 0.01
+        drift = 50e-6 * t_ap  # 50 ppm
+        clock.observe(t_ap, t_ap + 10.0 + drift + 0.001)
+    assert clock.offset_s == pytest.approx(10.0 + 0.001 + 50e-6 * (9.99 - 2.0), abs=2e-5)
+
+
+def test_reboot_resets_the_estimate():
+    clock = AutopilotClockOffset(window_s=10.0, reboot_backstep_s=0.5)
+    assert math.isnan(clock.offset_s) and clock.to_companion(5.0, 7.0) == 7.0
+    for k in range(100):
+        clock.observe(100.0 + k * 0.01, 200.0 + k * 0.01)
+    assert clock.offset_s == pytest.approx(100.0)
+    # a backward step inside the tolerance (a stream stamping its sample time) is not a reboot
+    assert clock.observe(100.6, 201.0) is False
+    # the autopilot rebooted: boot time 0.2 s at companion time 230 s
+    assert clock.observe(0.2, 230.0) is True
+    assert clock.reboots == 1
+    assert clock.offset_s == pytest.approx(229.8)
+    assert clock.to_companion(1.0, 231.0) == pytest.approx(230.8)
+    # never later than the arrival
+    assert clock.to_companion(5.0, 231.0) == 231.0
