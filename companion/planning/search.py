@@ -42,7 +42,8 @@ REASONS = tuple(r.label for r in InputFeasibility) + ("position",)
 @dataclass(frozen=True, eq=False)
 class CandidateBatch:
     """One cycle's candidates, solved and tested: ``input_code`` (N,) InputFeasibility codes,
-    ``position_ok`` (N,) True where the floor is not crossed (all True without a floor)."""
+    ``position_ok`` (N,) False only where the plane test ran and the floor is crossed (it runs only
+    on the input-feasible candidates; all True without a floor)."""
 
     t0_s: float
     primitives: PrimitiveBatch
@@ -56,8 +57,9 @@ class CandidateBatch:
     def reasons(self) -> dict[str, int]:
         counts = np.bincount(self.input_code.astype(np.intp), minlength=len(InputFeasibility))
         out = {r.label: int(counts[r]) for r in InputFeasibility}
-        out["feasible"] -= int(np.count_nonzero(~self.position_ok & (self.input_code == 0)))
-        out["position"] = int(np.count_nonzero(~self.position_ok & (self.input_code == 0)))
+        crossing = int(np.count_nonzero(~self.position_ok))
+        out["feasible"] -= crossing
+        out["position"] = crossing
         return out
 
     def cheapest_feasible(self) -> int | None:
@@ -87,7 +89,7 @@ def evaluate_candidates(
     if floor is None:
         pos_ok = np.ones(len(prims), dtype=bool)
     else:
-        pos_ok = np.zeros(len(prims), dtype=bool)
+        pos_ok = np.ones(len(prims), dtype=bool)
         # the plane test only matters where the input test passed
         passed = np.flatnonzero(codes == InputFeasibility.FEASIBLE)
         if passed.size:
