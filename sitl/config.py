@@ -45,6 +45,7 @@ class SensorConfig:
     vio_drift_m_s: float = bounded(0.002, 0.0, 1.0, "m/s")  # random-walk rate of the VIO origin
     estimate_pos_noise_m: float = bounded(0.02, 0.0, 5.0, "m")  # PX4's own estimate (truth + noise)
     estimate_vel_noise_m_s: float = bounded(0.03, 0.0, 5.0, "m/s")
+    estimate_att_noise_rad: float = bounded(0.005, 0.0, 1.0, "rad")
     range_rate_hz: float = bounded(50.0, 1.0, 1000.0, "Hz")
     range_min_m: float = bounded(0.2, 0.0, 10.0, "m")
     range_max_m: float = bounded(14.0, 0.5, 100.0, "m")
@@ -60,6 +61,9 @@ class BatteryConfig:
     cells: int = bounded(3, 1, 14)
     hover_current_a: float = bounded(12.0, 0.0, 500.0, "A")
     start_frac: float = bounded(1.0, 0.0, 1.0)
+    hover_thrust_frac: float = bounded(0.54, 0.05, 1.0)  # hover_current_a is drawn here: 1 / thrust-to-weight
+    idle_current_a: float = bounded(0.5, 0.0, 50.0, "A")  # electronics, motors stopped
+    internal_resistance_ohm: float = bounded(0.03, 0.0, 1.0, "ohm")  # whole pack
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,271 @@
+"""Sensor models of the emulated vehicle: IMU, PX4's own estimate, visual-inertial odometry, rangefinder.
+
+Each model takes its ``SensorConfig`` numbers, a ``numpy.random.Generator`` and a ``noise_scale``
+(the scenario's ``noise.scale``, multiplying every noise, bias and drift), and turns a
+``VehicleTruth`` into a plain reading dataclass defined here; the MAVLink endpoint encodes them.
+``sample(truth, t_s, ...)`` measures now; ``poll(truth, t_s, ...)`` measures only when the model's
+next sample time has come (call it every physics step) and returns None otherwise. Frames: world NED,
+body FRD, quaternions (w, x, y, z) body -> world; times in seconds of simulation time.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.geometry import quat_from_rotvec, quat_mul, quat_to_rot
+from sitl.config import SensorConfig
+from sitl.surface import Surface
+from sitl.truth import VehicleTruth
+
+ESTIMATE_CORRELATION_S = 2.0  # EKF2's output error wanders slowly rather than jumping per sample
+
+
+class _Schedule:
+    """Sample times every ``period_s``, phase kept, skipping ahead after a gap."""
+
+    def __init__(self, rate_hz: float) -> None:
+        self.period_s = 1.0 / rate_hz
+        self._next_s = -math.inf
+
+    def due(self, t_s: float) -> bool:
+        # a small tolerance so that a physics step landing a rounding error early still samples
+        if t_s + 1e-9 < self._next_s:
+            return False
+        if self._next_s == -math.inf or t_s - self._next_s > self.period_s:
+            self._next_s = t_s
+        self._next_s += self.period_s
+        return True
+
+
+# ---------------------------------------------------------------------------------------------- IMU
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class ImuReading:
+    """Specific force and angular rate in body FRD as the IMU reports them (HIGHRES_IMU)."""
+
+    t_s: float
+    accel_m_s2: np.ndarray  # about (0, 0, -9.81) at rest
+    gyro_rad_s: np.ndarray
+
+
+class Imu:
+    """White noise per sample, a constant random bias per run, and an injectable bias step."""
+
+    def __init__(self, cfg: SensorConfig, rng: np.random.Generator, noise_scale: float = 1.0) -> None:
+        self.cfg = cfg
+        self._rng = rng
+        self._scale = float(noise_scale)
+        self.accel_bias_m_s2 = rng.normal(0.0, cfg.accel_bias_m_s2 * self._scale, 3)
+        self.gyro_bias_rad_s = rng.normal(0.0, cfg.gyro_bias_rad_s * self._scale, 3)
+        self._accel_step = np.zeros(3)
+        self._gyro_step = np.zeros(3)
+        self._schedule = _Schedule(cfg.imu_rate_hz)
+
+    @property
+    def period_s(self) -> float:
+        return self._schedule.period_s
+
+    def set_bias_step(
+        self, accel_m_s2: np.ndarray | None = None, gyro_rad_s: np.ndarray | None = None
+    ) -> None:
+        """Add a bias from now on (fault injection); replaces an earlier step, zeros clear it."""
+        if accel_m_s2 is not None:
+            self._accel_step = np.asarray(accel_m_s2, dtype=float).reshape(3).copy()
+        if gyro_rad_s is not None:
+            self._gyro_step = np.asarray(gyro_rad_s, dtype=float).reshape(3).copy()
+
+    def sample(self, truth: VehicleTruth, t_s: float) -> ImuReading:
+        c, s = self.cfg, self._scale
+        accel = (
+            truth.specific_force_m_s2
+            + self.accel_bias_m_s2
+            + self._accel_step
+            + self._rng.normal(0.0, c.accel_noise_m_s2 * s, 3)
+        )
+        gyro = (
+            truth.rates_rad_s
+            + self.gyro_bias_rad_s
+            + self._gyro_step
+            + self._rng.normal(0.0, c.gyro_noise_rad_s * s, 3)
+        )
+        return ImuReading(t_s, accel, gyro)
+
+    def poll(self, truth: VehicleTruth, t_s: float) -> ImuReading | None:
+        return self.sample(truth, t_s) if self._schedule.due(t_s) else None
+
+
+# ------------------------------------------------------------------------------- PX4's own estimate
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class EstimateReading:
+    """What PX4's EKF2 publishes (LOCAL_POSITION_NED, ATTITUDE_QUATERNION, ODOMETRY)."""
+
+    t_s: float
+    p_m: np.ndarray  # world NED
+    v_m_s: np.ndarray  # world NED
+    q_wxyz: np.ndarray  # body FRD -> world NED
+    rates_rad_s: np.ndarray  # body FRD, bias-corrected gyro
+    pos_var_m2: np.ndarray  # diagonal of the position covariance
+    vel_var_m2_s2: np.ndarray
+    att_var_rad2: np.ndarray
+
+
+class Px4Estimate:
+    """Truth plus slowly wandering errors (first-order Gauss-Markov, ``ESTIMATE_CORRELATION_S``).
+
+    The stationary 1-sigma of the errors are the config's ``estimate_pos_noise_m``,
+    ``estimate_vel_noise_m_s`` and ``estimate_att_noise_rad``; the rates carry the gyro's white noise.
+    The errors advance exactly for the time elapsed between calls, so any call pattern is consistent.
+    """
+
+    def __init__(self, cfg: SensorConfig, rng: np.random.Generator, noise_scale: float = 1.0) -> None:
+        self.cfg = cfg
+        self._rng = rng
+        s = float(noise_scale)
+        self._sigma = (cfg.estimate_pos_noise_m * s, cfg.estimate_vel_noise_m_s * s, cfg.estimate_att_noise_rad * s)
+        self._gyro_sigma = cfg.gyro_noise_rad_s * s
+        self._err = [rng.normal(0.0, sig, 3) for sig in self._sigma]
+        self._t_s: float | None = None
+
+    def _advance(self, t_s: float) -> None:
+        if self._t_s is not None and t_s > self._t_s:
+            a = math.exp(-(t_s - self._t_s) / ESTIMATE_CORRELATION_S)
+            b = math.sqrt(max(0.0, 1.0 - a * a))
+            for i, sig in enumerate(self._sigma):
+                self._err[i] = a * self._err[i] + b * self._rng.normal(0.0, sig, 3)
+        self._t_s = t_s if self._t_s is None else max(self._t_s, t_s)
+
+    def sample(self, truth: VehicleTruth, t_s: float) -> EstimateReading:
+        self._advance(t_s)
+        e_p, e_v, e_att = self._err
+        q = quat_mul(truth.q_wxyz, quat_from_rotvec(e_att))
+        rates = truth.rates_rad_s + self._rng.normal(0.0, self._gyro_sigma, 3)
+        sp, sv, sa = self._sigma
+        return EstimateReading(
+            t_s,
+            truth.p_m + e_p,
+            truth.v_m_s + e_v,
+            q / np.linalg.norm(q),
+            rates,
+            np.full(3, sp * sp),
+            np.full(3, sv * sv),
+            np.full(3, sa * sa),
+        )
+
+
+# ------------------------------------------------------------------------- visual-inertial odometry
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class VioReading:
+    """A visual-inertial pose measured at ``t_s`` (exposure) and available at ``t_available_s``."""
+
+    t_s: float
+    t_available_s: float
+    p_m: np.ndarray  # world NED, including the drift of the VIO origin
+    q_wxyz: np.ndarray
+    pos_var_m2: np.ndarray
+    att_var_rad2: np.ndarray
+
+
+class VisualInertialOdometry:
+    """Poses at ``vio_rate_hz``, delivered ``vio_latency_s`` after their measurement time.
+
+    Errors: white noise on position (``vio_pos_noise_m``) and attitude (``vio_att_noise_rad``) per
+    sample, plus a random walk of the VIO origin: each axis gains independent increments with
+    variance ``vio_drift_m_s^2 * dt``, so its 1-sigma after ``T`` seconds is ``vio_drift_m_s * sqrt(T)``.
+    """
+
+    def __init__(self, cfg: SensorConfig, rng: np.random.Generator, noise_scale: float = 1.0) -> None:
+        self.cfg = cfg
+        self._rng = rng
+        s = float(noise_scale)
+        self._pos_sigma = cfg.vio_pos_noise_m * s
+        self._att_sigma = cfg.vio_att_noise_rad * s
+        self._drift_sigma = cfg.vio_drift_m_s * s
+        self.latency_s = cfg.vio_latency_s
+        self.origin_drift_m = np.zeros(3)
+        self._t_drift_s: float | None = None
+        self._schedule = _Schedule(cfg.vio_rate_hz)
+        self._pending: deque[VioReading] = deque()
+
+    def _drift_to(self, t_s: float) -> None:
+        if self._t_drift_s is not None and t_s > self._t_drift_s:
+            dt = t_s - self._t_drift_s
+            self.origin_drift_m = self.origin_drift_m + self._rng.normal(
+                0.0, self._drift_sigma * math.sqrt(dt), 3
+            )
+        self._t_drift_s = t_s if self._t_drift_s is None else max(self._t_drift_s, t_s)
+
+    def sample(self, truth: VehicleTruth, t_s: float) -> VioReading:
+        """Measure now (``t_s`` is the truth's time); the reading is available after the latency."""
+        self._drift_to(t_s)
+        p = truth.p_m + self.origin_drift_m + self._rng.normal(0.0, self._pos_sigma, 3)
+        q = quat_mul(truth.q_wxyz, quat_from_rotvec(self._rng.normal(0.0, self._att_sigma, 3)))
+        return VioReading(
+            t_s,
+            t_s + self.latency_s,
+            p,
+            q / np.linalg.norm(q),
+            np.full(3, self._pos_sigma**2),
+            np.full(3, self._att_sigma**2),
+        )
+
+    def poll(self, truth: VehicleTruth, t_s: float) -> list[VioReading]:
+        """Measure if due, and return the readings whose delivery time has come (oldest first)."""
+        if self._schedule.due(t_s):
+            self._pending.append(self.sample(truth, t_s))
+        out = []
+        while self._pending and self._pending[0].t_available_s <= t_s + 1e-9:
+            out.append(self._pending.popleft())
+        return out
+
+
+# ------------------------------------------------------------------------------------ rangefinder
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class RangeReading:
+    """DISTANCE_SENSOR, downward: distance along the body z axis; NaN when invalid."""
+
+    t_s: float
+    distance_m: float
+    min_m: float
+    max_m: float
+    signal_quality: int  # MAVLink: 1 invalid, 100 best
+    true_distance_m: float  # noiseless ray length (inf when the ray misses), for logs and tests
+    kind: str  # what the ray hit: "ground" | "deck" | ""
+
+
+class Rangefinder:
+    """TeraRanger One under the centre of mass, looking along body z (down).
+
+    The ray follows the tilt, so over flat ground it reads height / cos(tilt), and it hits the deck
+    (top or side) where the deck is. Readings outside ``range_min_m`` .. ``range_max_m`` and random
+    dropouts (probability ``range_dropout``, not scaled) are NaN; valid ones carry white noise.
+    """
+
+    def __init__(self, cfg: SensorConfig, rng: np.random.Generator, noise_scale: float = 1.0) -> None:
+        self.cfg = cfg
+        self._rng = rng
+        self._sigma = cfg.range_noise_m * float(noise_scale)
+        self._schedule = _Schedule(cfg.range_rate_hz)
+
+    def sample(self, truth: VehicleTruth, t_s: float, surface: Surface) -> RangeReading:
+        c = self.cfg
+        axis = quat_to_rot(truth.q_wxyz)[:, 2]
+        true_d, kind = surface.ray_distance(truth.p_m, axis, t_s)
+        noise = self._rng.normal(0.0, self._sigma)
+        dropped = self._rng.random() < c.range_dropout
+        valid = c.range_min_m <= true_d <= c.range_max_m and not dropped
+        distance = true_d + noise if valid else math.nan
+        return RangeReading(t_s, distance, c.range_min_m, c.range_max_m, 100 if valid else 1, true_d, kind)
+
+    def poll(self, truth: VehicleTruth, t_s: float, surface: Surface) -> RangeReading | None:
+        return self.sample(truth, t_s, surface) if self._schedule.due(t_s) else None
