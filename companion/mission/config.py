@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from companion.config.schema import bounded
+from companion.config.schema import bounded, choice
 
 
 @dataclass(frozen=True)
@@ -24,3 +24,22 @@ class MissionConfig:
     search_time_s: float = bounded(10.0, 0.0, 300.0, "s")
     battery_low_frac: float = bounded(0.2, 0.0, 1.0)
     area_margin_m: float = bounded(5.0, 0.0, 100.0, "m")
+    # --- added with the state machine ---
+    takeoff_timeout_s: float = bounded(12.0, 1.0, 120.0, "s")  # TAKEOFF longer than this -> PX4 land
+    takeoff_tolerance_m: float = bounded(0.15, 0.01, 2.0, "m")  # takeoff height reached within this
+    hover_speed_m_s: float = bounded(0.3, 0.01, 5.0, "m/s")  # "hovering" below this speed
+    waypoint_radius_m: float = bounded(1.0, 0.1, 20.0, "m")  # a waypoint counts as reached within
+    lane_overlap_frac: float = bounded(0.2, 0.0, 0.9)  # camera footprints of adjacent lanes overlap
+    match_dwell_s: float = bounded(0.5, 0.0, 10.0, "s")  # matched this long before LANDING
+    preflight_timeout_s: float = bounded(30.0, 1.0, 600.0, "s")  # arm + OFFBOARD within this
+    preflight_attempts: int = bounded(3, 1, 100)  # PREFLIGHT entries before giving up
+    request_interval_s: float = bounded(2.0, 0.1, 30.0, "s")  # re-send an unanswered request after
+    battery_action: str = choice("land", ("land", "hold"))  # battery low, far from the platform
+    battery_platform_distance_m: float = bounded(5.0, 0.0, 100.0, "m")  # "close" to the platform
+
+    def validate(self) -> str:
+        if self.takeoff_timeout_s <= self.takeoff_time_s:
+            return "takeoff_timeout_s: must be longer than takeoff_time_s"
+        if self.motor_off_height_m >= self.tracking_height_m:
+            return "motor_off_height_m: must be below tracking_height_m"
+        return ""

@@ -1,0 +1,429 @@
+"""The mission state machine: takeoff, exploration, platform tracking, landing (paper Sec. II-F), plus
+the losses of the platform and the failsafes.
+
+In the style of rpg_quadrotor_control's autopilot and PX4's failsafe framework: one enum of states,
+one dispatch per tick, each state a method returning the target, every transition through
+``_transition`` (which enforces the global rules and records the entry time), and the failsafe
+policy in one function ordered by severity, evaluated before the state's own logic. Pure: no IO,
+no clock; time comes with the inputs, so tests script scenarios by advancing time by hand.
+
+Global rules:
+- no state estimate -> nothing that needs one is entered; in flight the vehicle is handed to
+  PX4's AUTO.LAND;
+- PX4 leaving OFFBOARD, disarming or losing the link in flight -> PILOT: stop streaming, send
+  nothing, report; never fight the pilot or PX4's own failsafe;
+- the failsafe states (PX4_LAND, PX4_HOLD, PILOT) and LANDED are final for this mission;
+- no flight is started on a low battery, and at most ``preflight_attempts`` are made.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.geometry import euler_from_quat
+from companion.messages import AutoSubMode, CommandKind, LandedState, MainMode, PlatformEstimate
+from companion.mission.commands import (
+    Descend,
+    Idle,
+    MissionCommand,
+    MissionInputs,
+    MissionState,
+    Target,
+    TrackPlatform,
+    Waypoint,
+    platform_position_at,
+    platform_velocity,
+)
+from companion.mission.config import MissionConfig
+from companion.mission.exploration import footprint_width_m, lawnmower, search_spiral
+
+S = MissionState
+
+# the states in which the companion flies the vehicle in OFFBOARD
+OFFBOARD_STATES = frozenset({S.TAKEOFF, S.EXPLORATION, S.TRACKING, S.LANDING, S.LOST, S.SEARCH})
+FINAL_STATES = frozenset({S.LANDED, S.PX4_LAND, S.PX4_HOLD, S.PILOT})
+NEEDS_ESTIMATE = OFFBOARD_STATES
+# tick times are sums of floats: durations compare with this tolerance so "after 2 s" means 2 s
+_TIME_EPS_S = 1e-6
+
+
+@dataclass(frozen=True, slots=True)
+class Transition:
+    """One recorded transition."""
+
+    t_s: float
+    from_state: MissionState
+    to_state: MissionState
+    reason: str
+
+
+class MissionStateMachine:
+    """``tick(inputs) -> MissionCommand``, once per control cycle.
+
+    ``image_width_px`` and ``fx_px`` are the downward camera's (the lawnmower lanes are spaced by
+    its footprint at the exploration height).
+    """
+
+    def __init__(self, cfg: MissionConfig, image_width_px: int = 752, fx_px: float = 420.0, t_s: float = 0.0):
+        self.cfg = cfg
+        self.state = S.IDLE
+        self.entered_t_s = t_s
+        self.history: list[Transition] = []
+        self.lane_spacing_m = footprint_width_m(cfg.exploration_height_m, image_width_px, fx_px) * (
+            1.0 - cfg.lane_overlap_frac
+        )
+        self._dispatch: dict[MissionState, Callable[[MissionInputs], tuple[Target, bool]]] = {
+            S.IDLE: self._idle,
+            S.PREFLIGHT: self._preflight,
+            S.TAKEOFF: self._takeoff,
+            S.EXPLORATION: self._exploration,
+            S.TRACKING: self._tracking,
+            S.LANDING: self._landing,
+            S.LOST: self._lost,
+            S.SEARCH: self._search,
+            S.LANDED: self._landed,
+            S.PX4_LAND: self._px4_land,
+            S.PX4_HOLD: self._px4_hold,
+            S.PILOT: self._pilot,
+        }
+        self._in: MissionInputs | None = None
+        self._requests: list[CommandKind] = []
+        self._texts: list[str] = []
+        self._last_request_t_s: dict[CommandKind, float] = {}
+        self._preflight_entries = 0
+        self._visual_pose_ready = False
+        self._takeoff_p_m = np.zeros(3)
+        self._yaw_rad = 0.0
+        self._ground_z_m = 0.0
+        self._pattern: list[tuple[np.ndarray, float]] = []
+        self._pattern_index = 0
+        self._matched_since_t_s = math.nan
+        self._lost_t_s = math.nan
+        self._last_platform: PlatformEstimate | None = None
+        self._handover_confirmed = False
+
+    # ------------------------------------------------------------------ tick and transitions
+
+    def tick(self, inp: MissionInputs) -> MissionCommand:
+        self._in = inp
+        self._requests = []
+        self._texts = []
+        if inp.platform is not None:
+            self._last_platform = inp.platform
+        reaction = self._failsafe(inp)
+        if reaction is not None:
+            self._transition(reaction[0], inp.t_s, reaction[1])
+        # a state left during its own step hands over to the new state's step in the same tick
+        target: Target = Idle()
+        stream = False
+        for _ in range(4):
+            before = self.state
+            target, stream = self._dispatch[self.state](inp)
+            if self.state is before:
+                break
+        return MissionCommand(
+            t_s=inp.t_s,
+            state=self.state,
+            target=target,
+            requests=tuple(self._requests),
+            statustext="; ".join(self._texts) if self._texts else None,
+            stream_setpoints=stream,
+            visual_pose_ready=self._visual_pose_ready,
+        )
+
+    def _transition(self, to: MissionState, t_s: float, reason: str) -> None:
+        """The only place the state changes; enforces the global rules and records the entry."""
+        inp = self._in
+        assert inp is not None
+        if self.state in FINAL_STATES or to is self.state:
+            return
+        if to in NEEDS_ESTIMATE and _estimate_lost(inp):
+            if self.state in OFFBOARD_STATES or inp.armed:
+                to, reason = S.PX4_LAND, f"{reason}, but no state estimate"
+            else:
+                to, reason = S.IDLE, f"{reason}, but no state estimate"
+            if to is self.state:
+                return
+        if to is S.PREFLIGHT and _battery_low(inp, self.cfg):
+            return
+        self.history.append(Transition(t_s, self.state, to, reason))
+        self._texts.append(f"{self.state.value} -> {to.value}: {reason}")
+        self.state = to
+        self.entered_t_s = t_s
+        self._last_request_t_s.clear()
+        self._enter(to, inp)
+
+    def _enter(self, state: MissionState, inp: MissionInputs) -> None:
+        p = np.asarray(inp.vehicle.p_m, dtype=float)
+        if state is S.IDLE and inp.armed:
+            self._request(CommandKind.DISARM, inp.t_s)
+        elif state is S.PREFLIGHT:
+            self._preflight_entries += 1
+        elif state is S.TAKEOFF:
+            self._takeoff_p_m = p.copy()
+            self._ground_z_m = float(p[2])
+            self._yaw_rad = euler_from_quat(inp.vehicle.q_wxyz)[2]
+        elif state is S.EXPLORATION:
+            self._visual_pose_ready = True
+            self._start_pattern(p)
+        elif state is S.TRACKING:
+            self._matched_since_t_s = math.nan
+        elif state is S.LOST:
+            self._lost_t_s = inp.t_s
+        elif state is S.SEARCH:
+            self._pattern = [(o, self._yaw_rad) for o in search_spiral(self.lane_spacing_m)]
+            self._pattern_index = 0
+        elif state is S.LANDED and inp.armed:
+            self._request(CommandKind.FORCE_DISARM, inp.t_s)
+        elif state is S.PX4_LAND:
+            self._handover_confirmed = False
+            self._request(CommandKind.SET_MODE_LAND, inp.t_s)
+        elif state is S.PX4_HOLD:
+            self._handover_confirmed = False
+            self._request(CommandKind.SET_MODE_HOLD, inp.t_s)
+
+    def _request(self, kind: CommandKind, t_s: float) -> None:
+        """Ask PX4 for ``kind`` unless it was asked less than ``request_interval_s`` ago."""
+        if t_s - self._last_request_t_s.get(kind, -math.inf) >= self.cfg.request_interval_s - _TIME_EPS_S:
+            self._requests.append(kind)
+            self._last_request_t_s[kind] = t_s
+
+    # ------------------------------------------------------------------ failsafe policy
+
+    def _failsafe(self, inp: MissionInputs) -> tuple[MissionState, str] | None:
+        """The most severe reaction that applies now, or None. Ordered by severity."""
+        s, cfg = self.state, self.cfg
+        if s is S.PREFLIGHT:
+            if not inp.link_ok:
+                return S.IDLE, "link to PX4 lost"
+            if _battery_low(inp, cfg):
+                return S.IDLE, f"battery low ({inp.battery_frac:.0%})"
+            if inp.armed and inp.landed_state is LandedState.IN_AIR:
+                return S.PILOT, "vehicle already flying: not taking over"
+            return None
+        if s not in OFFBOARD_STATES:
+            return None
+        if not inp.link_ok:
+            return S.PILOT, "link to PX4 lost: PX4's offboard-loss failsafe acts"
+        if not inp.armed:
+            if s is S.LANDING and self._height_above_deck_m(inp) < cfg.commit_height_m:
+                return S.LANDED, "disarmed by PX4 on the deck"
+            return S.PILOT, "disarmed by PX4"
+        if inp.main_mode is not MainMode.OFFBOARD:
+            return S.PILOT, f"PX4 left OFFBOARD ({inp.main_mode.name}): standing back"
+        if _estimate_lost(inp):
+            return S.PX4_LAND, "state estimate lost"
+        if _outside_area(inp, cfg.area_margin_m):
+            return S.PX4_HOLD, "mission area left"
+        if _battery_low(inp, cfg) and not self._landing_on_low_battery(inp):
+            reason = f"battery low ({inp.battery_frac:.0%})"
+            return (S.PX4_LAND, reason) if cfg.battery_action == "land" else (S.PX4_HOLD, reason)
+        return None
+
+    # ------------------------------------------------------------------ states
+
+    def _idle(self, inp: MissionInputs) -> tuple[Target, bool]:
+        cfg = self.cfg
+        # after a failed attempt, give PX4 a request interval to take the disarm before retrying
+        rested = self._preflight_entries == 0 or self._in_state_s(inp) >= cfg.request_interval_s
+        if inp.start_requested and inp.link_ok and rested and self._preflight_entries < cfg.preflight_attempts:
+            self._transition(S.PREFLIGHT, inp.t_s, "start")
+        return Idle(), False
+
+    def _preflight(self, inp: MissionInputs) -> tuple[Target, bool]:
+        estimate_ok = not _estimate_lost(inp)
+        if inp.t_s - self.entered_t_s > self.cfg.preflight_timeout_s:
+            self._transition(S.IDLE, inp.t_s, "ARM / OFFBOARD not achieved in time")
+        elif inp.armed and inp.main_mode is MainMode.OFFBOARD:
+            self._transition(S.TAKEOFF, inp.t_s, "armed in OFFBOARD")
+        elif estimate_ok and inp.setpoint_stream_ready:
+            self._request(CommandKind.SET_MODE_OFFBOARD if inp.armed else CommandKind.ARM, inp.t_s)
+        # PX4 accepts OFFBOARD only after setpoints have streamed for a while: stream from the start
+        return Idle(), estimate_ok
+
+    def _takeoff(self, inp: MissionInputs) -> tuple[Target, bool]:
+        cfg = self.cfg
+        height = self._height_above_ground_m(inp)
+        speed = float(np.linalg.norm(inp.vehicle.v_m_s))
+        if height >= cfg.takeoff_height_m - cfg.takeoff_tolerance_m and speed < cfg.hover_speed_m_s:
+            self._transition(S.EXPLORATION, inp.t_s, f"hovering at {height:.2f} m")
+        elif inp.t_s - self.entered_t_s > cfg.takeoff_timeout_s:
+            self._transition(S.PX4_LAND, inp.t_s, f"takeoff not done in {cfg.takeoff_timeout_s:.0f} s")
+        goal = self._takeoff_p_m + np.array([0.0, 0.0, -cfg.takeoff_height_m])
+        return Waypoint(goal, self._yaw_rad, cfg.takeoff_height_m / cfg.takeoff_time_s), True
+
+    def _exploration(self, inp: MissionInputs) -> tuple[Target, bool]:
+        if self._platform_seen(inp, since_t_s=-math.inf):
+            self._transition(S.TRACKING, inp.t_s, "platform detected")
+        p = np.asarray(inp.vehicle.p_m, dtype=float)
+        wp, yaw = self._pattern[self._pattern_index]
+        if float(np.linalg.norm(p - wp)) < self.cfg.waypoint_radius_m:
+            self._pattern_index += 1
+            if self._pattern_index == len(self._pattern):
+                self._start_pattern(p)  # covered: sweep again from the corner we are at
+            wp, yaw = self._pattern[self._pattern_index]
+        return Waypoint(wp, yaw, self.cfg.exploration_speed_m_s), True
+
+    def _tracking(self, inp: MissionInputs) -> tuple[Target, bool]:
+        cfg = self.cfg
+        platform = inp.platform
+        if platform is None or platform.lost:
+            self._transition(S.LOST, inp.t_s, "platform lost")
+        else:
+            e_xy, e_v = self._match_errors(inp, platform)
+            if _battery_low(inp, cfg) and e_xy < 0.5 * cfg.abort_error_m:
+                # no time for the match dwell; half the abort radius keeps the landing from aborting at once
+                self._transition(S.LANDING, inp.t_s, f"battery low: landing now ({e_xy:.2f} m off)")
+            elif e_xy < cfg.match_position_m and e_v < cfg.match_velocity_m_s:
+                if math.isnan(self._matched_since_t_s):
+                    self._matched_since_t_s = inp.t_s
+                if inp.t_s - self._matched_since_t_s >= cfg.match_dwell_s - _TIME_EPS_S:
+                    self._transition(S.LANDING, inp.t_s, f"above the deck ({e_xy:.2f} m, {e_v:.2f} m/s)")
+            else:
+                self._matched_since_t_s = math.nan
+        return TrackPlatform(cfg.tracking_height_m), True
+
+    def _landing(self, inp: MissionInputs) -> tuple[Target, bool]:
+        cfg = self.cfg
+        height = self._height_above_deck_m(inp)
+        committed = height <= cfg.commit_height_m  # NaN (unknown height) is not committed
+        platform = inp.platform
+        if (platform is None or platform.lost) and not committed:
+            self._transition(S.LOST, inp.t_s, "platform lost while landing")
+        elif height < cfg.motor_off_height_m:
+            self._transition(S.LANDED, inp.t_s, f"{height:.2f} m above the deck: motors off")
+        elif platform is not None and not committed:
+            e_xy, _ = self._match_errors(inp, platform)
+            if e_xy > cfg.abort_error_m:
+                self._transition(S.TRACKING, inp.t_s, f"landing aborted: {e_xy:.2f} m off the deck")
+        return Descend(cfg.landing_descent_m_s), True
+
+    def _lost(self, inp: MissionInputs) -> tuple[Target, bool]:
+        if self._platform_seen(inp, since_t_s=self._lost_t_s):
+            self._transition(S.TRACKING, inp.t_s, "platform seen again")
+        elif self._in_state_s(inp) >= self.cfg.lost_predict_s:
+            self._transition(S.SEARCH, inp.t_s, f"not seen for {self.cfg.lost_predict_s:.1f} s")
+        return TrackPlatform(self.cfg.tracking_height_m), True
+
+    def _search(self, inp: MissionInputs) -> tuple[Target, bool]:
+        cfg = self.cfg
+        if self._platform_seen(inp, since_t_s=self._lost_t_s):
+            self._transition(S.TRACKING, inp.t_s, "platform seen again")
+        elif self._in_state_s(inp) >= cfg.search_time_s:
+            self._transition(S.EXPLORATION, inp.t_s, f"not found in {cfg.search_time_s:.0f} s of search")
+        p = np.asarray(inp.vehicle.p_m, dtype=float)
+        centre = p if self._last_platform is None else platform_position_at(self._last_platform, inp.t_s)
+        height = np.array([0.0, 0.0, self._ground_z_m - cfg.exploration_height_m])
+        offset, yaw = self._pattern[self._pattern_index]
+        wp = np.array([centre[0], centre[1], 0.0]) + offset + height
+        if float(np.linalg.norm(p - wp)) < cfg.waypoint_radius_m:
+            self._pattern_index = (self._pattern_index + 1) % len(self._pattern)
+            offset, yaw = self._pattern[self._pattern_index]
+            wp = np.array([centre[0], centre[1], 0.0]) + offset + height
+        return Waypoint(wp, yaw, cfg.exploration_speed_m_s), True
+
+    def _landed(self, inp: MissionInputs) -> tuple[Target, bool]:
+        if inp.armed:
+            self._request(CommandKind.FORCE_DISARM, inp.t_s)
+        # keep streaming while PX4 is still armed so it does not fall into the offboard-loss failsafe
+        return Idle(), inp.armed
+
+    def _px4_land(self, inp: MissionInputs) -> tuple[Target, bool]:
+        self._confirm_handover(inp, AutoSubMode.LAND, CommandKind.SET_MODE_LAND)
+        return Idle(), False
+
+    def _px4_hold(self, inp: MissionInputs) -> tuple[Target, bool]:
+        self._confirm_handover(inp, AutoSubMode.LOITER, CommandKind.SET_MODE_HOLD)
+        return Idle(), False
+
+    def _pilot(self, inp: MissionInputs) -> tuple[Target, bool]:
+        return Idle(), False
+
+    # ------------------------------------------------------------------ helpers
+
+    def _in_state_s(self, inp: MissionInputs) -> float:
+        """Time in the current state, rounded up by the float tolerance."""
+        return inp.t_s - self.entered_t_s + _TIME_EPS_S
+
+    def _confirm_handover(self, inp: MissionInputs, sub_mode: AutoSubMode, kind: CommandKind) -> None:
+        """Repeat the mode request until PX4 is seen in it once; after that the pilot may change it."""
+        if inp.main_mode is MainMode.AUTO and inp.sub_mode is sub_mode:
+            self._handover_confirmed = True
+        if not self._handover_confirmed and inp.armed and inp.link_ok:
+            self._request(kind, inp.t_s)
+
+    def _landing_on_low_battery(self, inp: MissionInputs) -> bool:
+        """Low battery and a landing on the platform under way or close: land there rather than hand over."""
+        if self.state is S.LANDING:
+            return True
+        if self.state is not S.TRACKING or inp.platform is None or inp.platform.lost:
+            return False
+        e_xy, _ = self._match_errors(inp, inp.platform)
+        return e_xy <= self.cfg.battery_platform_distance_m
+
+    def _start_pattern(self, p_m: np.ndarray) -> None:
+        z = self._ground_z_m - self.cfg.exploration_height_m
+        assert self._in is not None
+        self._pattern = lawnmower(self._in.area_m, z, self.lane_spacing_m, p_m[:2])
+        self._pattern_index = 0
+
+    def _platform_seen(self, inp: MissionInputs, since_t_s: float) -> bool:
+        """A live platform estimate with a detection newer than ``since_t_s``."""
+        return (
+            inp.platform is not None
+            and not inp.platform.lost
+            and math.isfinite(inp.last_detection_t_s)
+            and inp.last_detection_t_s > since_t_s
+        )
+
+    def _match_errors(self, inp: MissionInputs, platform: PlatformEstimate) -> tuple[float, float]:
+        """(horizontal distance to the deck centre, horizontal velocity difference) now."""
+        d = platform_position_at(platform, inp.t_s) - np.asarray(inp.vehicle.p_m, dtype=float)
+        dv = platform_velocity(platform) - np.asarray(inp.vehicle.v_m_s, dtype=float)
+        return math.hypot(d[0], d[1]), math.hypot(dv[0], dv[1])
+
+    def _height_above_ground_m(self, inp: MissionInputs) -> float:
+        rng = _range_vertical_m(inp)
+        return rng if math.isfinite(rng) else self._ground_z_m - float(inp.vehicle.p_m[2])
+
+    def _height_above_deck_m(self, inp: MissionInputs) -> float:
+        """Rangefinder when valid, else the estimate against the platform's deck height (NaN if neither)."""
+        rng = _range_vertical_m(inp)
+        if math.isfinite(rng):
+            return rng
+        platform = inp.platform if inp.platform is not None else self._last_platform
+        if platform is None:
+            return math.nan
+        return float(platform.p_m[2]) - float(inp.vehicle.p_m[2])
+
+
+def _range_vertical_m(inp: MissionInputs) -> float:
+    """The rangefinder distance (along body z) as a height: times the cosine of the tilt."""
+    if not math.isfinite(inp.range_m):
+        return math.nan
+    w, x, y, _ = inp.vehicle.q_wxyz
+    return inp.range_m * (1.0 - 2.0 * (x * x + y * y))
+
+
+def _estimate_lost(inp: MissionInputs) -> bool:
+    v = inp.vehicle
+    return bool(
+        v.estimate_invalid
+        or not np.all(np.isfinite(v.p_m))
+        or not np.all(np.isfinite(v.v_m_s))
+        or not np.all(np.isfinite(v.q_wxyz))
+    )
+
+
+def _battery_low(inp: MissionInputs, cfg: MissionConfig) -> bool:
+    return math.isfinite(inp.battery_frac) and inp.battery_frac < cfg.battery_low_frac
+
+
+def _outside_area(inp: MissionInputs, margin_m: float) -> bool:
+    x_min, x_max, y_min, y_max = inp.area_m
+    x, y = float(inp.vehicle.p_m[0]), float(inp.vehicle.p_m[1])
+    return not (x_min - margin_m <= x <= x_max + margin_m and y_min - margin_m <= y <= y_max + margin_m)

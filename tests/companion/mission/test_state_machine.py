@@ -1,0 +1,406 @@
+"""MissionStateMachine: whole scenarios scripted tick by tick, asserting states, times and requests."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from companion.config.schema import ConfigError, from_mapping
+from companion.messages import CommandKind, LandedState, MainMode
+from companion.mission.commands import Descend, Idle, MissionState, TrackPlatform, Waypoint
+from companion.mission.config import MissionConfig
+from companion.mission.exploration import lawnmower
+from tests.companion.mission.flight_script import AREA_M, DECK_Z_M, FlightScript
+
+S = MissionState
+K = CommandKind
+
+
+def _tracking(script: FlightScript) -> float:
+    """Fly the nominal mission up to TRACKING; the time TRACKING was entered."""
+    script.run_until(S.EXPLORATION, 20.0)
+    script.advance(2.0)
+    script.platform_visible = True
+    return script.run_until(S.TRACKING, 1.0)
+
+
+def _landing(script: FlightScript) -> float:
+    _tracking(script)
+    return script.run_until(S.LANDING, 20.0)
+
+
+def test_nominal_mission_sequence_times_and_requests() -> None:
+    f = FlightScript()
+    t_takeoff = f.run_until(S.TAKEOFF, 5.0)
+    # the stream has to run 1 s before PX4 takes OFFBOARD: ARM and OFFBOARD come after it
+    assert f.requests[:2] == [(1.0, K.ARM), (1.05, K.SET_MODE_OFFBOARD)]
+    assert t_takeoff == pytest.approx(1.1)
+    assert all(c.stream_setpoints and isinstance(c.target, Idle) for c in f.log if c.state is S.PREFLIGHT)
+    t_explore = f.run_until(S.EXPLORATION, 20.0)
+    # 2 m at takeoff_height / takeoff_time = 0.5 m/s: 4 s, plus the tick that sees it
+    assert t_explore - t_takeoff == pytest.approx(f.cfg.takeoff_time_s, abs=0.1)
+    assert not any(c.visual_pose_ready for c in f.log if c.state is S.TAKEOFF)
+    assert f.log[-1].visual_pose_ready
+    f.advance(2.0)
+    f.platform_visible = True
+    t_track = f.run_until(S.TRACKING, 1.0)
+    t_land = f.run_until(S.LANDING, 20.0)
+    assert isinstance(f.log[-1].target, Descend)
+    t_landed = f.run_until(S.LANDED, 20.0)
+    assert f.states() == [S.IDLE, S.PREFLIGHT, S.TAKEOFF, S.EXPLORATION, S.TRACKING, S.LANDING, S.LANDED]
+    # the scripted vehicle catches up with the deck, then the dwell starts LANDING
+    assert t_land - t_track > f.cfg.match_dwell_s
+    # from 2 m above the deck to 0.25 m at 0.6 m/s
+    assert t_landed - t_land == pytest.approx((2.0 - f.cfg.motor_off_height_m) / 0.6, abs=0.1)
+    assert f.requests[-1] == (t_landed, K.FORCE_DISARM)
+    assert f.log[-1].stream_setpoints  # still armed on this tick: keep PX4 out of offboard loss
+    f.tick()
+    assert not f.armed and f.log[-1].stream_setpoints is False and f.log[-1].requests == ()
+    # every transition was reported
+    texts = [c.statustext for c in f.log if c.statustext]
+    assert len(texts) == len(f.machine.history)
+    assert texts[-1].startswith("landing -> landed")
+
+
+def test_tracking_waits_for_the_match_dwell_and_the_target_follows_the_platform() -> None:
+    f = FlightScript(cfg=replace(MissionConfig(), match_dwell_s=1.0))
+    t_track = _tracking(f)
+    assert isinstance(f.log[-1].target, TrackPlatform)
+    assert f.log[-1].target.height_above_deck_m == f.cfg.tracking_height_m
+    # hold the vehicle 0.5 m off the deck: never matched
+    f.tracking_offset_m = np.array([0.5, 0.0, 0.0])
+    f.advance(10.0)
+    assert f.machine.state is S.TRACKING
+    f.tracking_offset_m = np.zeros(3)
+    t0 = f.t_s
+    t_land = f.run_until(S.LANDING, 5.0)
+    assert t_land - t0 >= 1.0 and t_land - t0 < 1.2
+    assert t_land > t_track
+
+
+def test_preflight_waits_for_estimate_and_stream_then_retries_arm_and_gives_up() -> None:
+    f = FlightScript(estimate_ok=False, px4_accepts_arm=False)
+    f.advance(3.0)
+    assert f.machine.state is S.PREFLIGHT
+    assert f.requests == []  # nothing without an estimate
+    assert not any(c.stream_setpoints for c in f.log)
+    f.estimate_ok = True
+    t0 = f.t_s
+    f.advance(10.0)
+    arms = [t for t, k in f.requests if k is K.ARM]
+    # first ARM once the stream ran 1 s, then every request_interval_s
+    assert arms[0] == pytest.approx(t0 + 1.0)
+    assert np.allclose(np.diff(arms), f.cfg.request_interval_s)
+    t_idle = f.run_until(S.IDLE, 40.0)
+    assert t_idle == pytest.approx(f.cfg.preflight_timeout_s + f.dt_s, abs=0.06)
+    assert f.machine.history[-1].reason == "ARM / OFFBOARD not achieved in time"
+    # retried after a request interval, up to preflight_attempts, then it stays in IDLE
+    t_retry = f.run_until(S.PREFLIGHT, 5.0)
+    assert t_retry - t_idle == pytest.approx(f.cfg.request_interval_s, abs=1e-6)
+    f.advance(3 * f.cfg.preflight_timeout_s + 5.0)
+    assert f.states().count(S.PREFLIGHT) == f.cfg.preflight_attempts
+    assert f.machine.state is S.IDLE
+
+
+def test_no_start_on_low_battery_and_none_when_already_flying() -> None:
+    f = FlightScript(battery_frac=0.1)
+    f.advance(5.0)
+    assert f.states() == [S.IDLE] and f.requests == []
+    g = FlightScript(armed=True, main_mode=MainMode.POSCTL)
+    g.p_m = np.array([0.0, 0.0, -5.0])
+    g.advance(1.0)
+    assert g.states() == [S.IDLE, S.PREFLIGHT, S.PILOT]
+    assert g.requests == [] and not g.log[-1].stream_setpoints
+
+
+def test_takeoff_timeout_hands_to_px4_land() -> None:
+    f = FlightScript()
+    t_takeoff = f.run_until(S.TAKEOFF, 5.0)
+    f.v_m_s[:] = 0.0
+    # the vehicle does not climb (a motor problem, say): freeze it on the ground
+    while f.machine.state is S.TAKEOFF:
+        f.machine.tick(f.inputs())
+        f.t_s = round(f.t_s + f.dt_s, 9)
+    assert f.machine.state is S.PX4_LAND
+    assert f.machine.entered_t_s - t_takeoff == pytest.approx(f.cfg.takeoff_timeout_s, abs=0.06)
+    assert f.machine.history[-1].reason.startswith("takeoff not done")
+
+
+def test_estimate_lost_in_flight_hands_to_px4_land_and_does_not_fight_the_pilot_after() -> None:
+    f = FlightScript()
+    f.run_until(S.EXPLORATION, 20.0)
+    f.advance(1.0)
+    f.estimate_ok = False
+    t_lost = f.t_s
+    f.tick()
+    assert f.machine.state is S.PX4_LAND and f.machine.entered_t_s == t_lost
+    assert f.log[-1].requests == (K.SET_MODE_LAND,)
+    assert f.log[-1].stream_setpoints is False
+    assert f.main_mode is MainMode.AUTO
+    # PX4 is in AUTO.LAND: the request is not repeated; the pilot takes POSCTL: nothing is sent
+    f.advance(3.0)
+    f.main_mode = MainMode.POSCTL
+    f.advance(10.0)
+    assert f.requests_between(t_lost + 0.01, f.t_s) == []
+    assert f.machine.state is S.PX4_LAND
+
+
+def test_px4_land_request_is_repeated_until_px4_is_seen_in_land() -> None:
+    f = FlightScript()
+    f.run_until(S.EXPLORATION, 20.0)
+    f.estimate_ok = False
+    cmd = f.machine.tick(f.inputs())  # tick the machine alone: PX4 does not answer
+    assert cmd.requests == (K.SET_MODE_LAND,)
+    t0 = f.t_s
+    sent = []
+    for k in range(1, 100):
+        c = f.machine.tick(replace(f.inputs(), t_s=t0 + k * 0.05))
+        sent += [(round(c.t_s - t0, 2), r) for r in c.requests]
+    assert sent == [(2.0, K.SET_MODE_LAND), (4.0, K.SET_MODE_LAND)]
+
+
+def test_estimate_lost_before_takeoff_never_enters_offboard_flight() -> None:
+    f = FlightScript()
+    while K.SET_MODE_OFFBOARD not in f.tick().requests:
+        pass
+    f.estimate_ok = False  # lost just as PX4 switches to OFFBOARD
+    f.tick()
+    assert S.TAKEOFF not in f.states()
+    assert f.machine.state is S.PX4_LAND
+    assert f.machine.history[-1].reason == "armed in OFFBOARD, but no state estimate"
+    # lost after ARM and before OFFBOARD: no OFFBOARD request, no stream, then IDLE with a DISARM
+    g = FlightScript()
+    while K.ARM not in g.tick().requests:
+        pass
+    g.estimate_ok = False
+    t0 = g.t_s
+    t_idle = g.run_until(S.IDLE, 40.0)
+    assert g.requests_between(t0, t_idle - 0.01) == []
+    assert g.requests[-1] == (t_idle, K.DISARM) and not g.armed
+
+
+@pytest.mark.parametrize(
+    "state",
+    [S.TAKEOFF, S.EXPLORATION, S.TRACKING, S.LANDING],
+)
+def test_px4_leaving_offboard_puts_the_companion_aside(state: MissionState) -> None:
+    f = FlightScript()
+    if state in (S.TRACKING, S.LANDING):
+        _tracking(f) if state is S.TRACKING else _landing(f)
+    else:
+        f.run_until(state, 20.0)
+    f.main_mode = MainMode.POSCTL  # the pilot flips the switch
+    t_switch = f.t_s
+    f.advance(5.0)
+    assert f.machine.state is S.PILOT
+    assert f.machine.entered_t_s == t_switch
+    assert f.requests_between(t_switch, f.t_s) == []
+    assert all(not c.stream_setpoints for c in f.log if c.t_s >= t_switch)
+    assert "PX4 left OFFBOARD (POSCTL)" in (f.log[-100].statustext or "")
+    # final: an estimate loss or low battery afterwards changes nothing
+    f.estimate_ok = False
+    f.battery_frac = 0.05
+    f.advance(2.0)
+    assert f.machine.state is S.PILOT and f.requests_between(t_switch, f.t_s) == []
+
+
+def test_link_lost_and_disarm_in_flight_go_to_pilot() -> None:
+    f = FlightScript()
+    f.run_until(S.EXPLORATION, 20.0)
+    f.link_ok = False
+    f.tick()
+    assert f.machine.state is S.PILOT and f.log[-1].requests == ()
+    g = FlightScript()
+    g.run_until(S.EXPLORATION, 20.0)
+    g.armed = False  # PX4 killed the motors in the air
+    g.tick()
+    assert g.machine.state is S.PILOT
+    assert g.machine.history[-1].reason == "disarmed by PX4"
+
+
+def test_leaving_the_mission_area_requests_hold() -> None:
+    f = FlightScript(area_m=(-30.0, 30.0, -30.0, 30.0))
+    _tracking(f)
+    # the platform drives north out of the area; tracking follows it until 5 m past the edge
+    f.platform_heading_rad = 0.0
+    f.platform_speed_m_s = 3.0
+    f.platform_p0_m = np.array([20.0, 0.0, DECK_Z_M]) - f.platform_v_m_s() * f.t_s
+    f.tracking_offset_m = np.array([-2.0, 0.0, 0.0])  # trail behind: never matched
+    f.run_until(S.PX4_HOLD, 20.0)
+    assert f.machine.history[-1].reason == "mission area left"
+    assert f.log[-1].requests == (K.SET_MODE_HOLD,) and not f.log[-1].stream_setpoints
+    x_seen = f.p_m[0] - f.v_m_s[0] * f.dt_s  # where the machine saw the vehicle on that tick
+    assert 35.0 < x_seen <= 35.0 + 3.0 * f.dt_s + 1e-9  # within one 3 m/s tick of area + margin
+    f.advance(5.0)
+    assert f.main_mode is MainMode.AUTO and f.requests_between(f.t_s - 4.9, f.t_s) == []
+
+
+def test_battery_low_far_from_the_platform_lands_or_holds_per_config() -> None:
+    for action, expected, request in (("land", S.PX4_LAND, K.SET_MODE_LAND), ("hold", S.PX4_HOLD, K.SET_MODE_HOLD)):
+        f = FlightScript(cfg=replace(MissionConfig(), battery_action=action))
+        f.run_until(S.EXPLORATION, 20.0)
+        f.battery_frac = 0.15
+        f.tick()
+        assert f.machine.state is expected and f.log[-1].requests == (request,)
+        assert f.machine.history[-1].reason == "battery low (15%)"
+
+
+def test_battery_low_while_tracking_close_lands_on_the_platform() -> None:
+    f = FlightScript(cfg=replace(MissionConfig(), match_dwell_s=5.0))
+    _tracking(f)
+    f.tracking_offset_m = np.array([3.0, 0.0, 0.0])  # 3 m from the deck, within 5 m
+    f.advance(8.0)
+    assert f.machine.state is S.TRACKING
+    f.battery_frac = 0.1
+    f.advance(2.0)
+    assert f.machine.state is S.TRACKING  # close enough to stay, too far (3 m) to start landing
+    # within half the abort radius: landing at once, without the 5 s match dwell
+    f.tracking_offset_m = np.array([0.2, 0.0, 0.0])
+    t0 = f.t_s
+    t_land = f.run_until(S.LANDING, 1.0)
+    assert t_land - t0 < 0.5  # the time the scripted vehicle takes to close 2.8 m
+    assert f.machine.history[-1].reason == "battery low: landing now (0.20 m off)"
+    f.run_until(S.LANDED, 20.0)
+    assert f.states()[-3:] == [S.TRACKING, S.LANDING, S.LANDED]
+
+
+def test_battery_low_while_tracking_far_hands_to_px4() -> None:
+    f = FlightScript()
+    _tracking(f)
+    f.tracking_offset_m = np.array([8.0, 0.0, 0.0])
+    f.advance(3.0)
+    f.battery_frac = 0.1
+    f.tick()
+    assert f.machine.state is S.PX4_LAND
+
+
+def test_battery_low_during_landing_continues_the_landing() -> None:
+    f = FlightScript()
+    _landing(f)
+    f.battery_frac = 0.05
+    f.run_until(S.LANDED, 10.0)
+    assert f.states()[-2:] == [S.LANDING, S.LANDED]
+
+
+def test_landing_aborts_above_the_commit_height_and_not_below() -> None:
+    f = FlightScript()
+    t_land = _landing(f)
+    f.advance(0.5)  # still well above the commit height
+    f.tracking_offset_m = np.array([0.0, 0.8, 0.0])  # a gust pushes the vehicle off the deck
+    t_off = f.t_s
+    t_track = f.run_until(S.TRACKING, 1.0)
+    assert t_track == pytest.approx(t_off, abs=0.11)  # the scripted vehicle needs two ticks to drift 0.8 m
+    reason = f.machine.history[-1].reason
+    assert reason.startswith("landing aborted: ") and float(reason.split()[2]) > f.cfg.abort_error_m
+    assert t_track > t_land
+    # back on the deck: matched again, a new landing; 0.8 m off below the commit height does not abort
+    f.tracking_offset_m = np.zeros(3)
+    f.run_until(S.LANDING, 5.0)
+    while f.machine.state is S.LANDING and f.range_m() > f.cfg.commit_height_m - 0.05:
+        f.tick()
+    f.tracking_offset_m = np.array([0.0, 0.7, 0.0])  # still over the 1.5 m pad: the rangefinder sees the deck
+    f.run_until(S.LANDED, 5.0)
+    assert f.states()[-4:] == [S.LANDING, S.TRACKING, S.LANDING, S.LANDED]
+
+
+def test_platform_lost_predict_then_search_then_exploration() -> None:
+    f = FlightScript()
+    _tracking(f)
+    f.tracking_offset_m = np.array([5.0, 0.0, 0.0])  # keep it from landing
+    f.advance(1.0)
+    f.platform_visible = False
+    t_hidden = f.t_s
+    t_lost = f.run_until(S.LOST, 2.0)
+    assert t_lost - t_hidden == pytest.approx(0.55, abs=0.06)  # the estimate's lost flag after 0.5 s
+    assert isinstance(f.log[-1].target, TrackPlatform)  # keep following the prediction
+    t_search = f.run_until(S.SEARCH, 5.0)
+    assert t_search - t_lost == pytest.approx(f.cfg.lost_predict_s, abs=0.06)
+    target = f.log[-1].target
+    assert isinstance(target, Waypoint)
+    # the spiral starts at the prediction, at the exploration height
+    predicted = f.platform_p_m(f.t_s - f.dt_s)
+    assert np.allclose(target.p_m[:2], predicted[:2], atol=1e-6)
+    assert target.p_m[2] == pytest.approx(-f.cfg.exploration_height_m)
+    t_explore = f.run_until(S.EXPLORATION, 15.0)
+    assert t_explore - t_search == pytest.approx(f.cfg.search_time_s, abs=0.06)
+    assert f.states()[-4:] == [S.TRACKING, S.LOST, S.SEARCH, S.EXPLORATION]
+
+
+@pytest.mark.parametrize("seen_in", [S.LOST, S.SEARCH])
+def test_platform_seen_again_resumes_tracking(seen_in: MissionState) -> None:
+    f = FlightScript()
+    _tracking(f)
+    f.tracking_offset_m = np.array([5.0, 0.0, 0.0])
+    f.platform_visible = False
+    f.run_until(seen_in, 10.0)
+    f.advance(0.5)
+    f.platform_visible = True
+    t_seen = f.t_s
+    t_track = f.run_until(S.TRACKING, 1.0)
+    assert t_track == pytest.approx(t_seen, abs=1e-9)
+    assert f.machine.history[-1].reason == "platform seen again"
+
+
+def test_landing_platform_lost_low_keeps_landing_and_disarm_on_deck_is_landed() -> None:
+    f = FlightScript()
+    _landing(f)
+    while f.range_m() > 0.5:
+        f.tick()
+    f.platform_visible = False  # too close for the camera: the prediction and the rangefinder carry on
+    f.advance(0.4)
+    assert f.machine.state is S.LANDING
+    f.armed = False  # PX4's land detector disarmed on the deck
+    f.tick()
+    assert f.machine.state is S.LANDED
+    assert f.machine.history[-1].reason == "disarmed by PX4 on the deck"
+    assert f.log[-1].requests == ()
+
+
+def test_transitions_out_of_final_states_are_refused() -> None:
+    f = FlightScript()
+    f.run_until(S.EXPLORATION, 20.0)
+    f.main_mode = MainMode.POSCTL
+    f.tick()
+    n = len(f.machine.history)
+    f.machine._transition(S.TRACKING, f.t_s, "test")
+    assert f.machine.state is S.PILOT and len(f.machine.history) == n
+
+
+def test_without_rangefinder_and_battery_reading_the_mission_still_lands_on_the_estimate() -> None:
+    f = FlightScript(battery_frac=math.nan, rangefinder_ok=False)
+    t_land = _landing(f)
+    assert f.inputs().landed_state is LandedState.IN_AIR and math.isnan(f.inputs().range_m)
+    t_landed = f.run_until(S.LANDED, 20.0)
+    # the deck height comes from the platform estimate: 2 m down to 0.25 m at 0.6 m/s
+    assert t_landed - t_land == pytest.approx((2.0 - f.cfg.motor_off_height_m) / 0.6, abs=0.1)
+
+
+def test_exploration_flies_the_lawnmower_and_sweeps_again() -> None:
+    f = FlightScript()
+    f.run_until(S.EXPLORATION, 20.0)
+    expected = lawnmower(AREA_M, -f.cfg.exploration_height_m, f.machine.lane_spacing_m, np.zeros(2))
+    flown: list[np.ndarray] = []
+    for _ in range(int(120.0 / f.dt_s)):
+        target = f.tick().target
+        assert isinstance(target, Waypoint) and target.speed_m_s == f.cfg.exploration_speed_m_s
+        if not flown or not np.array_equal(flown[-1], target.p_m):
+            flown.append(target.p_m)
+    n = len(expected)
+    assert len(flown) > n + 2  # a second sweep has begun
+    for got, (want, _) in zip(flown[:n], expected, strict=True):
+        np.testing.assert_allclose(got, want)
+    # the second sweep starts at the corner where the first ended (already reached), going back
+    np.testing.assert_allclose(flown[n], expected[-2][0])
+    np.testing.assert_allclose(flown[n + 1], expected[-3][0])
+
+
+def test_config_bounds_and_cross_checks() -> None:
+    with pytest.raises(ConfigError, match="mission.takeoff_timeout_s"):
+        from_mapping(MissionConfig, {"takeoff_timeout_s": 3.0}, "test.yaml", prefix="mission")
+    with pytest.raises(ConfigError, match="battery_action"):
+        from_mapping(MissionConfig, {"battery_action": "panic"}, "test.yaml")
+    with pytest.raises(ConfigError, match="lane_overlap_frac"):
+        from_mapping(MissionConfig, {"lane_overlap_frac": 1.5}, "test.yaml")
