@@ -71,6 +71,7 @@ _UINT16_MAX = 65535
 MAV_STATE_ACTIVE = mavlink.MAV_STATE_ACTIVE
 MAV_STATE_CRITICAL = mavlink.MAV_STATE_CRITICAL
 TYPE_MASK_BODY_RATES = 128  # ATTITUDE_IGNORE: rates and thrust used
+VIO_MAX_AGE_S = 5.0  # a VIO stamp this far from the autopilot's boot time is on another clock
 
 # ODOMETRY frames PX4 uses for its local (world) frame: NED, or FRD when it has no heading reference.
 # Both are "the world" of this project (PX4's local frame, CONTRACTS.md).
@@ -361,11 +362,15 @@ class MavlinkCodec:
         p = _vec(m.x, m.y, m.z)
         t_ap = m.time_usec * 1e-6
         if comp == self.vio_component_id:
-            if self.clock.synced:
-                t_meas = self.clock.to_companion(t_ap, t)
-            else:
+            if not self.clock.synced:
                 self.stats["vio_unsynced"] += 1
                 t_meas = t
+            elif abs(t_ap - self.clock.autopilot_uptime_s) > VIO_MAX_AGE_S:
+                # not on the autopilot's boot clock (e.g. Unix time): only the arrival is known
+                self.stats["vio_time_mismatch"] += 1
+                t_meas = t
+            else:
+                t_meas = self.clock.to_companion(t_ap, t)
             return VisualPose(
                 t_s=t_meas, p_m=p, q_wxyz=q, pos_var_m2=pos_var, att_var_rad2=att_var, t_received_s=t
             )

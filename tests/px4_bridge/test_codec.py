@@ -178,6 +178,9 @@ def test_vio_odometry_keeps_its_latency_on_the_companion_clock():
     c2 = codec()
     (vp2,) = c2.decode(odometry(vio, 19_940_000), 7.0)
     assert vp2.t_s == 7.0 and c2.stats["vio_unsynced"] == 1
+    # a VIO stamped in Unix time is not on the autopilot's clock: arrival time, counted
+    (vp3,) = c.decode(odometry(vio, 1_765_000_000_000_000), 50.1)
+    assert vp3.t_s == 50.1 and c.stats["vio_time_mismatch"] == 1
 
 
 def test_distance_sensor_cm_to_m_and_out_of_range():
