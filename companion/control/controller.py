@@ -39,6 +39,11 @@ _ALMOST_ZERO_THRUST_M_S2 = 0.01
 _IDENTITY_Q = np.array([1.0, 0.0, 0.0, 0.0])
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    # np.cross handles general shapes and costs ~10x this for a pair of 3-vectors
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
 def _finite_or(v: np.ndarray, default: float) -> np.ndarray:
     v = np.asarray(v, dtype=float)
     return np.where(np.isfinite(v), v, default)
@@ -79,7 +84,7 @@ def attitude_from_thrust(t_m_s2: np.ndarray, yaw_rad: float, q_est: np.ndarray) 
     y_c = np.array([-sy, cy, 0.0])
     n = float(np.linalg.norm(t_m_s2))
     z_b = r_est[:, 2] if n < _ALMOST_ZERO_THRUST_M_S2 else -np.asarray(t_m_s2, dtype=float) / n
-    x_b = np.cross(y_c, z_b)
+    x_b = _cross(y_c, z_b)
     x_norm = float(np.linalg.norm(x_b))
     if x_norm < _ALMOST_ZERO:
         x_est = r_est[:, 0]
@@ -88,7 +93,7 @@ def attitude_from_thrust(t_m_s2: np.ndarray, yaw_rad: float, q_est: np.ndarray) 
         if x_norm < _ALMOST_ZERO:
             x_b, x_norm = x_c, 1.0
     x_b = x_b / x_norm
-    y_b = np.cross(z_b, x_b)
+    y_b = _cross(z_b, x_b)
     y_b /= np.linalg.norm(y_b)
     return np.column_stack((x_b, y_b, z_b))
 
@@ -133,7 +138,7 @@ def reference_rates(
     cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
     x_c = np.array([cy, sy, 0.0])
     y_c = np.array([-sy, cy, 0.0])
-    denom = float(np.linalg.norm(np.cross(y_c, z_b)))
+    denom = float(np.linalg.norm(_cross(y_c, z_b)))
     w_z = 0.0 if denom < _ALMOST_ZERO else (yaw_rate_rad_s * float(x_c @ x_b) + w_y * float(y_c @ z_b)) / denom
     return np.array([w_x, w_y, w_z])
 
