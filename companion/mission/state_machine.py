@@ -258,7 +258,7 @@ class MissionStateMachine:
 
     def _exploration(self, inp: MissionInputs) -> tuple[Target, bool]:
         if self._platform_seen(inp, since_t_s=-math.inf):
-            self._transition(S.TRACKING, inp.t_s, "platform detected")
+            return self._go(S.TRACKING, inp, "platform detected")
         p = np.asarray(inp.vehicle.p_m, dtype=float)
         wp, yaw = self._pattern[self._pattern_index]
         if float(np.linalg.norm(p - wp)) < self.cfg.waypoint_radius_m:
@@ -312,9 +312,9 @@ class MissionStateMachine:
     def _search(self, inp: MissionInputs) -> tuple[Target, bool]:
         cfg = self.cfg
         if self._platform_seen(inp, since_t_s=self._lost_t_s):
-            self._transition(S.TRACKING, inp.t_s, "platform seen again")
-        elif self._in_state_s(inp) >= cfg.search_time_s:
-            self._transition(S.EXPLORATION, inp.t_s, f"not found in {cfg.search_time_s:.0f} s of search")
+            return self._go(S.TRACKING, inp, "platform seen again")
+        if self._in_state_s(inp) >= cfg.search_time_s:
+            return self._go(S.EXPLORATION, inp, f"not found in {cfg.search_time_s:.0f} s of search")
         p = np.asarray(inp.vehicle.p_m, dtype=float)
         centre = p if self._last_platform is None else platform_position_at(self._last_platform, inp.t_s)
         height = np.array([0.0, 0.0, self._ground_z_m - cfg.exploration_height_m])
@@ -344,6 +344,11 @@ class MissionStateMachine:
         return Idle(), False
 
     # ------------------------------------------------------------------ helpers
+
+    def _go(self, to: MissionState, inp: MissionInputs, reason: str) -> tuple[Target, bool]:
+        """Transition from inside a state's step; the entered state's step gives this tick's target."""
+        self._transition(to, inp.t_s, reason)
+        return Idle(), False
 
     def _in_state_s(self, inp: MissionInputs) -> float:
         """Time in the current state, rounded up by the float tolerance."""
