@@ -24,6 +24,7 @@ from companion.messages import (
     CommandResult,
     CommandStatus,
     RateSetpoint,
+    StatusText,
 )
 from px4_bridge.commands import CommandTicket, describe
 from px4_bridge.config import BridgeConfig
@@ -33,6 +34,10 @@ from px4_bridge.transport import Transport, open_transport
 log = logging.getLogger(__name__)
 
 MessageCallback = Callable[[Any], None]
+
+# MAV_SEVERITY -> logging level, so PX4's own messages ("Preflight Fail: ...") reach the log
+_SEVERITY_LEVEL = {0: logging.CRITICAL, 1: logging.CRITICAL, 2: logging.CRITICAL, 3: logging.ERROR,
+                   4: logging.WARNING, 5: logging.INFO, 6: logging.INFO, 7: logging.DEBUG}
 
 
 class CommandFailed(Exception):
@@ -91,6 +96,8 @@ class Bridge:
         if self.link.last_heartbeat is not None and self._heartbeat_event is not None:
             self._heartbeat_event.set()
         for m in msgs:
+            if isinstance(m, StatusText):
+                log.log(_SEVERITY_LEVEL.get(m.severity, logging.DEBUG), "autopilot: %s", m.text)
             for cb in list(self._subscribers):
                 try:
                     cb(m)

@@ -296,7 +296,10 @@ class MavlinkCodec:
         return False
 
     def _heartbeat(self, m: Any, comp: int, t: float) -> Heartbeat | None:
-        if not self._from_autopilot(comp, "heartbeat") or m.autopilot == mavlink.MAV_AUTOPILOT_INVALID:
+        if not self._from_autopilot(comp, "heartbeat"):
+            return None
+        if m.autopilot == mavlink.MAV_AUTOPILOT_INVALID:  # a companion or peripheral, not PX4
+            self.stats["heartbeat_not_autopilot"] += 1
             return None
         main_mode, sub_mode = MainMode.UNKNOWN, AutoSubMode.NONE
         if m.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:

@@ -181,6 +181,16 @@ class UdpTransport(Transport):
         except OSError as exc:
             raise UsageError(f"cannot open MAVLink {ep.scheme}:// on {local}: {exc.strerror or exc}") from exc
         self._transport = transport
+        if self._peer is not None:
+            # resolve the autopilot's host once: sendto with a name would resolve on every packet
+            try:
+                infos = await loop.getaddrinfo(self._peer[0], self._peer[1], family=socket.AF_INET,
+                                               type=socket.SOCK_DGRAM)
+            except OSError as exc:
+                transport.close()
+                self._transport = None
+                raise UsageError(f"cannot resolve MAVLink peer {ep.host!r}: {exc}") from exc
+            self._peer = infos[0][4][:2]
 
     def _received(self, data: bytes, addr: tuple[str, int]) -> None:
         if self.endpoint.scheme == "udpin":

@@ -80,7 +80,8 @@ def test_udp_unanswered_command_raises_after_retries():
         fake = UdpFakeAutopilot(("127.0.0.1", local), time.monotonic)
         fake.ap.silent.add(mavlink.MAV_CMD_COMPONENT_ARM_DISARM)
         ap_port = await fake.start()
-        cfg = BridgeConfig(url=f"udp://{local}@127.0.0.1:{ap_port}", command_timeout_s=0.1, command_retries=2)
+        # a host name is resolved once, at start
+        cfg = BridgeConfig(url=f"udp://{local}@localhost:{ap_port}", command_timeout_s=0.1, command_retries=2)
         bridge = Bridge(cfg, clock)
         await bridge.start()
         try:

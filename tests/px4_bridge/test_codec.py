@@ -414,3 +414,25 @@ def test_random_bytes_never_raise(data):
         c.decode(data[::-1], 0.1)
         bad = sum(v for k, v in c.stats.items() if k != "packets_ok")
         assert bad > 0 or len(data) == 0 or c.stats["packets_ok"] > 0 or not datagrams
+
+
+def test_signed_packets_frame_and_verify():
+    key = bytes(range(32))
+    tx = ap()
+    # (setup_signing is on pymavlink's mavfile; on the bare MAVLink object the state is set directly)
+    tx.signing.secret_key, tx.signing.sign_outgoing, tx.signing.timestamp = key, True, 1000
+    hb = heartbeat(tx, 0x00060000)
+    ack = tx.command_ack_encode(400, 0).pack(tx)
+    assert len(hb) == 12 + 9 + 13  # header + payload + crc + signature
+    # with the key: both decode
+    c = codec()
+    c.mav.signing.secret_key = key
+    assert [type(m) for m in c.decode(hb + ack, 1.0)] == [Heartbeat, CommandAck]
+    assert c.mav.signing.goodsig_count == 2
+    # with another key: rejected and counted, never raised
+    c2 = codec()
+    c2.mav.signing.secret_key = bytes(32 * [7])
+    assert c2.decode(hb + ack, 1.0) == []
+    assert c2.stats["bad_signature"] == 2
+    # without signing configured, signed packets are still framed and read
+    assert [type(m) for m in codec().decode(hb + ack, 1.0)] == [Heartbeat, CommandAck]

@@ -170,3 +170,18 @@ def test_stats_and_connection_state():
     assert st["heartbeats_sent"] == 1 and st["packets_ok"] >= 4
     assert ls.link.autopilot_connected(ls.t)
     assert not ls.link.autopilot_connected(ls.t + 3.5)
+
+
+def test_in_progress_ack_through_the_link():
+    ls = Lockstep()
+    ls.ap.in_progress.add(mavlink.MAV_CMD_NAV_TAKEOFF)
+    ls.run(1.0)
+    t0 = ls.t
+    takeoff = ls.link.submit(CommandRequest(ls.t, CommandKind.TAKEOFF, altitude_m=2.5))
+    ls.run(2.0)
+    assert not takeoff.done and takeoff.in_progress
+    sent = [m for _, m in ls.sent_of("COMMAND_LONG", t0) if m.command == 22]
+    assert len(sent) == 1  # IN_PROGRESS stops the retries
+    for buf in ls.ap.later:
+        ls.link.receive(buf, ls.t)
+    assert takeoff.result.status is CommandStatus.ACCEPTED and takeoff.result.attempts == 1
