@@ -17,3 +17,4 @@ params:
   COM_FAIL_ACT_T: 5.0
   COM_DISARM_LAND: 2.0
   COM_RCL_EXCEPT: 4        # bit 2: ignore RC loss in offboard
+  MPC_THR_HOVER: 0.54      # thrust-to-weight 1.85 with thrust linear in the command

@@ -1,0 +1,351 @@
+"""The PX4 emulator: a vehicle that a MAVLink client cannot tell from PX4 SITL, stepped in lockstep.
+
+``Px4Emulator(cfg, scenario, rng)`` owns the world (dynamics, surface with the moving deck, wind,
+battery, sensors) and PX4's side (parameters, commander, land detector, position and attitude
+control, rate control, mixer, MAVLink endpoint). The caller advances time with ``step(dt_s)`` and
+moves bytes with ``receive(data, t_s, link)`` / ``drain(link)``; nothing here reads a clock, and a
+seed gives the same run every time (all randomness comes from ``rng``, split once per model).
+
+One step at time t (state at t -> t + dt): sensors sample the truth (PX4's estimate every step; IMU,
+rangefinder, VIO on their schedules; delivered VIO poses go out as ODOMETRY from component 197);
+the commander handles the commands and setpoints received since the last step; the setpoint source
+is the offboard setpoint in OFFBOARD (body rates + thrust, or attitude + thrust) and the internal
+position control in Hold / Land / Takeoff / Return / the fallbacks, nothing when disarmed or
+terminated; rate control -> mixer -> ``Multirotor.step``; battery; land detector; telemetry due at
+t + dt; a ground-truth sample every ``RECORD_PERIOD_S``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.geometry import euler_from_quat
+from sitl.battery import Battery
+from sitl.config import SitlConfig
+from sitl.dynamics import Multirotor, Touchdown
+from sitl.mixer import mix
+from sitl.platform import PlatformTruth
+from sitl.px4.commander import (
+    Commander,
+    CommanderInputs,
+    CommanderOutput,
+    NavState,
+    VehicleCommand,
+)
+from sitl.px4.endpoint import AttitudeTarget, Px4Endpoint, Telemetry, VioMeasurement
+from sitl.px4.land_detector import LandDetector, LandDetectorInputs
+from sitl.px4.params import ParamStore
+from sitl.px4.position_control import AutoInputs, AutoSetpoints, PositionControl, attitude_rates
+from sitl.rate_control import RateControl, RateGains
+from sitl.scenario import Scenario
+from sitl.sensors import Imu, ImuReading, Px4Estimate, Rangefinder, RangeReading, VisualInertialOdometry
+from sitl.surface import Surface
+from sitl.truth import VehicleTruth
+from sitl.wind import Wind
+
+log = logging.getLogger(__name__)
+
+RECORD_PERIOD_S = 0.02  # ground truth at 50 Hz
+LINKS = ("api", "gcs")
+
+# MAV_LANDED_STATE
+LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 1, 2, 3, 4
+
+_AUTO_MODE = {
+    NavState.AUTO_LOITER: "hold",
+    NavState.POSCTL: "hold",  # without RC the fallbacks hold position
+    NavState.ALTCTL: "hold",
+    NavState.STAB: "hold",
+    NavState.AUTO_TAKEOFF: "takeoff",
+    NavState.AUTO_LAND: "land",
+    NavState.DESCEND: "land",
+    NavState.AUTO_RTL: "rtl",
+}
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class TruthSample:
+    """One ground-truth record (world NED)."""
+
+    t_s: float
+    p_m: np.ndarray
+    v_m_s: np.ndarray
+    q_wxyz: np.ndarray
+    platform_p_m: np.ndarray
+    platform_v_m_s: np.ndarray
+    nav_state: int
+    armed: bool
+
+
+def battery_warning(remaining: float, params: ParamStore, previous: int) -> int:
+    """PX4's battery warning level from the remaining fraction (latched: it never improves)."""
+    level = 0
+    if remaining < float(params["BAT_EMERGEN_THR"]):
+        level = 3
+    elif remaining < float(params["BAT_CRIT_THR"]):
+        level = 2
+    elif remaining < float(params["BAT_LOW_THR"]):
+        level = 1
+    return max(level, previous)
+
+
+class Px4Emulator:
+    """PX4 SITL in a box (see the module docstring). Links are "api" (14540) and "gcs" (14550)."""
+
+    def __init__(self, cfg: SitlConfig, scenario: Scenario, rng: np.random.Generator,
+                 params_source: str = "config/sitl.yaml") -> None:
+        self.cfg = cfg
+        self.scenario = scenario
+        self.params = ParamStore(cfg.params, params_source)
+        self.params.set("MAV_SYS_ID", cfg.link.system_id)
+        self.params.set("MAV_COMP_ID", cfg.link.component_id)
+        (r_dyn, r_imu, r_est, r_vio, r_range, r_wind) = rng.spawn(6)
+        noise = scenario.noise.scale
+        start = np.array([scenario.vehicle.start_xy_m[0], scenario.vehicle.start_xy_m[1], 0.0])
+        self._platform = scenario.platform_path()
+        self._surface = Surface(self._platform, scenario.platform.pad_size_m)
+        self._dyn = Multirotor(cfg.vehicle, start, math.radians(scenario.vehicle.start_yaw_deg), r_dyn)
+        self._imu = Imu(cfg.sensors, r_imu, noise)
+        self._estimate = Px4Estimate(cfg.sensors, r_est, noise)
+        self._vio = VisualInertialOdometry(cfg.sensors, r_vio, noise)
+        self._range = Rangefinder(cfg.sensors, r_range, noise)
+        self._wind = Wind(scenario.wind.mean_m_s, scenario.wind.direction_deg, scenario.wind.gust_m_s, r_wind)
+        self._battery = Battery(cfg.battery)
+        self.endpoint = Px4Endpoint(cfg.link, cfg.origin, self.params)
+        self.commander = Commander(self.params)
+        self.land_detector = LandDetector(self.params)
+        self._pos_ctl = PositionControl(self.params)
+        self._auto = AutoSetpoints(self.params)
+        self._rate_ctl = RateControl(self._rate_gains())
+        self._gains_version = self.params.version
+        self._t_s = 0.0
+        self._home_m = start.copy()
+        self._commands: list[VehicleCommand] = []
+        self._setpoint_times: list[float] = []
+        self._setpoint: AttitudeTarget | None = None
+        self._imu_last: ImuReading | None = None
+        self._range_last: RangeReading | None = None
+        self._battery_warning = 0
+        self._thrust = 0.0
+        self._descent = False
+        self._climb_controlled = False
+        self._next_record_s = 0.0
+        self.recorder: list[TruthSample] = []
+        self.output: CommanderOutput = self.commander.update(0.0, CommanderInputs())
+        self._est = self._estimate.sample(self._dyn.truth, 0.0)
+
+    def _rate_gains(self) -> RateGains:
+        names = ("ROLLRATE", "PITCHRATE", "YAWRATE")
+        values = {f"MC_{n}_{k}": self.params[f"MC_{n}_{k}"] for n in names for k in ("P", "I", "D", "FF", "K")}
+        values.update({f"MC_{s}_INT_LIM": self.params[f"MC_{s}_INT_LIM"] for s in ("RR", "PR", "YR")})
+        return RateGains.from_params(values)
+
+    # ---------------------------------------------------------------------------- properties
+    @property
+    def t_s(self) -> float:
+        return self._t_s
+
+    @property
+    def truth(self) -> VehicleTruth:
+        return self._dyn.truth
+
+    @property
+    def platform_truth(self) -> PlatformTruth:
+        return self._platform.state(self._t_s)
+
+    @property
+    def surface(self) -> Surface:
+        return self._surface
+
+    @property
+    def touchdowns(self) -> list[Touchdown]:
+        return list(self._dyn.touchdowns)
+
+    @property
+    def home_m(self) -> np.ndarray:
+        return self._home_m.copy()
+
+    # ------------------------------------------------------------------------------- links
+    def receive(self, data: bytes, t_s: float, link: str = "api") -> None:
+        """Bytes from a peer on ``link`` ("api" | "gcs"), heard at ``t_s`` (handled next step)."""
+        if link not in LINKS:
+            raise ValueError(f"link must be one of {LINKS}, not {link!r}")
+        got = self.endpoint.receive(data, t_s, link)
+        self._commands.extend(got.commands)
+        for sp in got.setpoints:
+            self._setpoint = sp
+            self._setpoint_times.append(t_s)
+
+    def drain(self, link: str = "api") -> list[bytes]:
+        """The MAVLink packets queued for ``link`` since the last drain, in order."""
+        return self.endpoint.drain(link)
+
+    # -------------------------------------------------------------------------------- step
+    def step(self, dt_s: float) -> None:
+        """Advance the world and the autopilot by ``dt_s`` seconds."""
+        if not dt_s > 0.0:
+            raise ValueError(f"dt_s must be positive, not {dt_s}")
+        t = self._t_s
+        truth = self._dyn.truth
+        est = self._estimate.sample(truth, t)
+        self._est = est
+        imu = self._imu.poll(truth, t)
+        if imu is not None:
+            self._imu_last = imu
+        rng_reading = self._range.poll(truth, t, self._surface)
+        if rng_reading is not None:
+            self._range_last = rng_reading
+        for vio in self._vio.poll(truth, t):
+            self.endpoint.send_vio(VioMeasurement(
+                vio.t_s, vio.p_m, vio.q_wxyz, np.full(3, np.nan), np.full(3, np.nan),
+                math.sqrt(float(vio.pos_var_m2[0])), math.sqrt(float(vio.att_var_rad2[0])),
+            ))
+
+        out = self._commander_step(t)
+        rates_sp, thrust = self._setpoint_source(t, dt_s, out)
+        if self.params.version != self._gains_version:
+            self._rate_ctl.set_gains(self._rate_gains())
+            self._gains_version = self.params.version
+        flags = self.land_detector.flags
+        if out.armed and not out.terminated:
+            torque = self._rate_ctl.update(rates_sp, est.rates_rad_s, self._dyn.angular_accel_rad_s2, dt_s,
+                                           flags.landed or flags.maybe_landed)
+            mixed = mix(thrust, torque)
+            self._rate_ctl.set_saturation(mixed.saturation_positive, mixed.saturation_negative)
+            motors = mixed.motors
+        else:
+            self._rate_ctl.reset()
+            motors = np.zeros(4)
+            thrust = 0.0
+        self._thrust = thrust
+        wind = self._wind.at(t) + np.array([self.params["SIM_WIND_N"], self.params["SIM_WIND_E"], 0.0])
+        self._dyn.step(dt_s, motors, wind, self._surface, t)
+        self._battery.step(dt_s, float(np.mean(motors)))
+        self._t_s = t + dt_s
+        self.land_detector.update(self._t_s, LandDetectorInputs(
+            armed=out.armed and not out.terminated,
+            v_ned_m_s=est.v_m_s,
+            rates_rad_s=est.rates_rad_s,
+            specific_force_m_s2=self._dyn.truth.specific_force_m_s2,
+            thrust=thrust,
+            climb_rate_controlled=self._climb_controlled,
+            descent_commanded=self._descent,
+        ))
+        self.endpoint.emit(self._telemetry())
+        if self._t_s + 1e-9 >= self._next_record_s:
+            self._record()
+
+    def _commander_step(self, t: float) -> CommanderOutput:
+        remaining = self._battery.remaining_frac
+        self._battery_warning = battery_warning(remaining, self.params, self._battery_warning)
+        was_armed = self.output.armed
+        out = self.commander.update(t, CommanderInputs(
+            land=self.land_detector.flags,
+            commands=tuple(self._commands),
+            setpoint_times_s=tuple(self._setpoint_times),
+            battery_warning=self._battery_warning,
+            height_above_home_m=float(self._home_m[2] - self._est.p_m[2]),
+            home_alt_amsl_m=self.cfg.origin.alt_m - float(self._home_m[2]),
+        ))
+        self._commands = []
+        self._setpoint_times = []
+        for reply in out.replies:
+            self.endpoint.ack(reply.link, reply.command, reply.result, reply.source_system, reply.source_component)
+        for severity, text in out.texts:
+            self.endpoint.statustext(severity, text)
+        if out.armed and not was_armed:
+            self._home_m = self._est.p_m.copy()  # PX4 sets home when it arms on the ground
+        self.output = out
+        return out
+
+    def _setpoint_source(self, t: float, dt_s: float, out: CommanderOutput) -> tuple[np.ndarray, float]:
+        e = self._est
+        self._climb_controlled = False
+        self._descent = False
+        if not out.armed or out.terminated:
+            self._pos_ctl.reset()
+            return np.zeros(3), 0.0
+        if out.nav_state == NavState.OFFBOARD and self._setpoint is not None:
+            self._pos_ctl.reset()
+            sp = self._setpoint
+            if np.all(np.isfinite(sp.q_wxyz)):
+                rates = attitude_rates(e.q_wxyz, sp.q_wxyz, self.params, float(sp.rates_rad_s[2]))
+                return rates, sp.thrust
+            return sp.rates_rad_s.copy(), sp.thrust
+        mode = _AUTO_MODE.get(out.nav_state)
+        if mode is None:  # no controller for this state: motors idle
+            return np.zeros(3), 0.0
+        flags = self.land_detector.flags
+        rng_m = self._range_last.distance_m if self._range_last is not None else math.nan
+        auto = self._auto.setpoint(AutoInputs(
+            t_s=t, mode=mode, mode_entered_t_s=out.mode_entered_t_s, p_m=e.p_m, v_m_s=e.v_m_s,
+            yaw_rad=euler_from_quat(e.q_wxyz)[2], home_m=self._home_m, takeoff_height_m=out.takeoff_height_m,
+            distance_bottom_m=rng_m, ground_contact=flags.ground_contact, maybe_landed=flags.maybe_landed,
+            landed=flags.landed,
+        ))
+        cmd = self._pos_ctl.update(dt_s, e.p_m, e.v_m_s, e.q_wxyz, auto)
+        self._climb_controlled = True
+        self._descent = bool(cmd.v_sp_m_s[2] > 0.9 * float(self.params["MPC_LAND_CRWL"])) or auto.idle
+        return cmd.rates_rad_s, cmd.thrust
+
+    # --------------------------------------------------------------------------- telemetry
+    def _landed_state(self) -> int:
+        if self.land_detector.flags.landed:
+            return LANDED_ON_GROUND
+        nav = self.output.nav_state
+        if nav == NavState.AUTO_TAKEOFF:
+            return LANDED_TAKEOFF
+        if nav in (NavState.AUTO_LAND, NavState.DESCEND):
+            return LANDED_LANDING
+        return LANDED_IN_AIR
+
+    def _telemetry(self) -> Telemetry:
+        e = self._est
+        truth = self._dyn.truth
+        if self._imu_last is not None:
+            accel, gyro = self._imu_last.accel_m_s2, self._imu_last.gyro_rad_s
+        else:
+            accel, gyro = truth.specific_force_m_s2, truth.rates_rad_s
+        rng = self._range_last
+        out = self.output
+        return Telemetry(
+            t_s=self._t_s,
+            armed=out.armed,
+            nav_state=out.nav_state,
+            custom_mode=out.custom_mode,
+            system_status=out.system_status,
+            landed_state=self._landed_state(),
+            p_m=e.p_m,
+            v_m_s=e.v_m_s,
+            q_wxyz=e.q_wxyz,
+            rates_rad_s=e.rates_rad_s,
+            accel_m_s2=accel,
+            gyro_rad_s=gyro,
+            range_m=rng.distance_m if rng is not None else math.nan,
+            range_min_m=self.cfg.sensors.range_min_m,
+            range_max_m=self.cfg.sensors.range_max_m,
+            battery_v=self._battery.voltage_v,
+            battery_a=self._battery.current_a,
+            battery_remaining=self._battery.remaining_frac,
+            battery_used_mah=self._battery.used_mah,
+            battery_warning=self._battery_warning,
+            home_m=self._home_m,
+            cells=self.cfg.battery.cells,
+            pos_std_m=math.sqrt(float(e.pos_var_m2[0])),
+            vel_std_m_s=math.sqrt(float(e.vel_var_m2_s2[0])),
+        )
+
+    def _record(self) -> None:
+        truth = self._dyn.truth
+        plat = self._platform.state(self._t_s)
+        self.recorder.append(TruthSample(
+            self._t_s, truth.p_m.copy(), truth.v_m_s.copy(), truth.q_wxyz.copy(), plat.p_m.copy(),
+            plat.v_m_s.copy(), int(self.output.nav_state), self.output.armed,
+        ))
+        self._next_record_s += RECORD_PERIOD_S
+        if self._next_record_s < self._t_s:
+            self._next_record_s = self._t_s + RECORD_PERIOD_S

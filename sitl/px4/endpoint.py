@@ -1,0 +1,521 @@
+"""The emulator's MAVLink 2 endpoint: what PX4's mavlink module sends and accepts, per link.
+
+System 1 / component 1 (from LinkConfig), MAVLink 2 with pymavlink's ``development`` dialect (the
+superset of ``common`` that PX4 builds). Per link ("api", "gcs") one pymavlink ``MAVLink`` object
+for the autopilot and one for the visual-inertial odometry component (197), so each has its own
+sequence numbers; ``mav(link)`` exposes the autopilot's, for signing later.
+
+Sent: HEARTBEAT 1 Hz (MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4, PX4's base_mode and custom_mode),
+streams at PX4-like default rates (``DEFAULT_RATES_HZ``, PX4's "onboard" mode on the API link and
+"normal" on the GCS link) or at SET_MESSAGE_INTERVAL's, one-shot answers to MAV_CMD_REQUEST_MESSAGE,
+AUTOPILOT_VERSION for MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, COMMAND_ACK, PARAM_VALUE, STATUSTEXT,
+TIMESYNC replies, and the VIO component's ODOMETRY whenever a measurement is delivered.
+
+Received: HEARTBEAT (peers are recorded), COMMAND_LONG / COMMAND_INT, SET_ATTITUDE_TARGET,
+PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET, TIMESYNC. Bytes are parsed with pymavlink's
+robust parsing: bad CRC, bad prefix, truncated or unknown messages are counted in ``stats``, logged
+and dropped; nothing raises. Everything else that decodes is counted as ``ignored``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+from pymavlink.dialects.v20 import development as mavlink
+
+from companion.geometry import euler_from_quat, quat_to_rot
+from sitl.config import LinkConfig, OriginConfig
+from sitl.px4.commander import (
+    ACCEPTED,
+    DENIED,
+    FAILED,
+    NavState,
+    VehicleCommand,
+)
+from sitl.px4.params import ParamProtocol, ParamStore
+
+log = logging.getLogger(__name__)
+
+LINKS = ("api", "gcs")
+EARTH_RADIUS_M = 6371000.0  # flat-earth conversion about the origin (PX4's map_projection radius)
+
+# PX4's protocol capabilities, without those the emulator does not implement (FTP, missions,
+# position / actuator targets)
+CAPABILITIES = (
+    mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+    | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+    | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    | mavlink.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION
+)
+PX4_VERSION = (1, 15, 4)  # the release whose behaviour is copied
+FIRMWARE_VERSION_TYPE_OFFICIAL = 255
+FLIGHT_SW_VERSION = (
+    (PX4_VERSION[0] << 24) | (PX4_VERSION[1] << 16) | (PX4_VERSION[2] << 8) | FIRMWARE_VERSION_TYPE_OFFICIAL
+)
+
+M = mavlink
+# message id -> default rate (Hz) per link; 0 = not streamed by default
+DEFAULT_RATES_HZ: dict[str, dict[int, float]] = {
+    "api": {
+        M.MAVLINK_MSG_ID_HIGHRES_IMU: 50.0,
+        M.MAVLINK_MSG_ID_ATTITUDE: 100.0,
+        M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 50.0,
+        M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 30.0,
+        M.MAVLINK_MSG_ID_ODOMETRY: 30.0,
+        M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 50.0,
+        M.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+        M.MAVLINK_MSG_ID_DISTANCE_SENSOR: 10.0,
+        M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0,
+        M.MAVLINK_MSG_ID_SYS_STATUS: 5.0,
+        M.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5,
+    },
+    "gcs": {
+        M.MAVLINK_MSG_ID_ATTITUDE: 15.0,
+        M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 10.0,
+        M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 1.0,
+        M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0,
+        M.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+        M.MAVLINK_MSG_ID_DISTANCE_SENSOR: 0.5,
+        M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
+        M.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+        M.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5,
+    },
+}
+STREAMABLE = frozenset(DEFAULT_RATES_HZ["api"]) | {M.MAVLINK_MSG_ID_HEARTBEAT}
+REQUESTABLE = STREAMABLE | {M.MAVLINK_MSG_ID_AUTOPILOT_VERSION}
+
+# SYS_STATUS sensor bits PX4 reports for this vehicle
+_SENSORS = (
+    M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL | M.MAV_SYS_STATUS_SENSOR_3D_MAG
+    | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | M.MAV_SYS_STATUS_SENSOR_LASER_POSITION
+    | M.MAV_SYS_STATUS_SENSOR_VISION_POSITION | M.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+    | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | M.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+    | M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+    | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | M.MAV_SYS_STATUS_AHRS | M.MAV_SYS_STATUS_SENSOR_BATTERY
+    | M.MAV_SYS_STATUS_PREARM_CHECK
+)
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class Telemetry:
+    """Everything the streams encode at ``t_s`` (world NED, body FRD, SI units)."""
+
+    t_s: float
+    armed: bool
+    nav_state: NavState
+    custom_mode: int
+    system_status: int
+    landed_state: int  # MAV_LANDED_STATE
+    p_m: np.ndarray  # PX4 estimate
+    v_m_s: np.ndarray
+    q_wxyz: np.ndarray
+    rates_rad_s: np.ndarray
+    accel_m_s2: np.ndarray  # IMU specific force, body FRD
+    gyro_rad_s: np.ndarray  # IMU, body FRD
+    range_m: float  # NaN = no valid reading
+    range_min_m: float
+    range_max_m: float
+    battery_v: float
+    battery_a: float
+    battery_remaining: float  # 0..1
+    battery_used_mah: float
+    battery_warning: int  # 0 none .. 3 emergency
+    home_m: np.ndarray
+    cells: int = 3
+    pos_std_m: float = 0.02
+    vel_std_m_s: float = 0.03
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class VioMeasurement:
+    """One visual-inertial pose to send from component 197 (measured at ``t_meas_s``)."""
+
+    t_meas_s: float
+    p_m: np.ndarray  # VIO odometry frame (gravity aligned, NED-like: MAV_FRAME_LOCAL_FRD)
+    q_wxyz: np.ndarray
+    v_body_m_s: np.ndarray  # body FRD
+    rates_rad_s: np.ndarray
+    pos_std_m: float
+    att_std_rad: float
+    reset_counter: int = 0
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class AttitudeTarget:
+    """A decoded SET_ATTITUDE_TARGET (rates FRD rad/s, thrust 0..1; q NaN when ignored)."""
+
+    t_s: float
+    link: str
+    type_mask: int
+    rates_rad_s: np.ndarray
+    thrust: float
+    q_wxyz: np.ndarray
+
+
+@dataclass
+class Received:
+    """What one ``receive`` produced for the emulator."""
+
+    commands: list[VehicleCommand] = field(default_factory=list)
+    setpoints: list[AttitudeTarget] = field(default_factory=list)
+
+
+class _Queue:
+    """The file pymavlink writes packed messages to: one bytes object per message, in order."""
+
+    def __init__(self) -> None:
+        self.items: list[bytes] = []
+
+    def write(self, data: bytes) -> None:
+        self.items.append(bytes(data))
+
+
+class _Link:
+    def __init__(self, name: str, system_id: int, component_id: int, vio_component_id: int) -> None:
+        self.name = name
+        self.queue = _Queue()
+        self.mav = mavlink.MAVLink(self.queue, system_id, component_id)
+        self.mav.robust_parsing = True
+        self.vio_mav = mavlink.MAVLink(self.queue, system_id, vio_component_id)
+        self.rates: dict[int, float] = dict(DEFAULT_RATES_HZ[name])  # Hz
+        self.next_due: dict[int, float] = {}
+        self.one_shot: list[int] = []
+        self.next_heartbeat_s = 0.0
+        self.peers: dict[tuple[int, int], tuple[float, int]] = {}  # (sys, comp) -> (t_s, MAV_TYPE)
+
+    def send(self, msg: mavlink.MAVLink_message, vio: bool = False) -> None:
+        (self.vio_mav if vio else self.mav).send(msg)
+
+
+class Px4Endpoint:
+    """PX4's MAVLink side for the emulator (see the module docstring)."""
+
+    def __init__(self, link: LinkConfig, origin: OriginConfig, params: ParamStore) -> None:
+        self.cfg = link
+        self.origin = origin
+        self.params = params
+        self.system_id = link.system_id
+        self.component_id = link.component_id
+        self.links = {name: _Link(name, link.system_id, link.component_id, link.vio_component_id) for name in LINKS}
+        self.param_protocol = ParamProtocol(params, link.system_id, link.component_id)
+        self.stats: dict[str, int] = {
+            "received": 0, "bad_data": 0, "bad_crc": 0, "unknown": 0, "ignored": 0, "not_for_us": 0,
+            "setpoints_rejected": 0, "bytes": 0,
+        }
+        self.last_telemetry: Telemetry | None = None
+        self._warned_setpoint = False
+
+    def mav(self, link: str) -> mavlink.MAVLink:
+        """The autopilot's pymavlink object on ``link`` (sequence numbers, signing)."""
+        return self.links[link].mav
+
+    def peers(self, link: str) -> dict[tuple[int, int], tuple[float, int]]:
+        """Heard (system, component) -> (last heartbeat time, MAV_TYPE) on ``link``."""
+        return dict(self.links[link].peers)
+
+    def drain(self, link: str) -> list[bytes]:
+        lk = self.links[link]
+        out, lk.queue.items = lk.queue.items, []
+        return out
+
+    # ---------------------------------------------------------------------------- receiving
+    def receive(self, data: bytes, t_s: float, link: str) -> Received:
+        """Parse ``data``; protocol answers are queued, commands and setpoints returned."""
+        lk = self.links[link]
+        got = Received()
+        self.stats["bytes"] += len(data)
+        try:
+            msgs = lk.mav.parse_buffer(data) or []
+        except Exception as exc:  # pymavlink raises for a few malformed headers even when robust
+            self.stats["bad_data"] += 1
+            log.warning("link %s: unparsable bytes dropped (%s)", link, exc)
+            lk.mav.buf = bytearray()
+            lk.mav.buf_index = 0
+            return got
+        for msg in msgs:
+            try:
+                self._dispatch(msg, t_s, lk, got)
+            except Exception as exc:  # a decoded message with absurd content must not stop the vehicle
+                self.stats["bad_data"] += 1
+                log.warning("link %s: %s dropped (%s)", link, msg.get_type(), exc)
+        return got
+
+    def _dispatch(self, msg: mavlink.MAVLink_message, t_s: float, lk: _Link, got: Received) -> None:
+        kind = msg.get_type()
+        if kind == "BAD_DATA":
+            reason = str(getattr(msg, "reason", ""))
+            if "CRC" in reason or "crc" in reason:
+                self.stats["bad_crc"] += 1
+            elif "Unknown" in reason or "unknown" in reason:
+                self.stats["unknown"] += 1
+            else:
+                self.stats["bad_data"] += 1
+            log.debug("link %s: bad data (%s)", lk.name, reason)
+            return
+        self.stats["received"] += 1
+        if kind == "HEARTBEAT":
+            lk.peers[(msg.get_srcSystem(), msg.get_srcComponent())] = (t_s, int(msg.type))
+        elif kind in ("COMMAND_LONG", "COMMAND_INT"):
+            if not self._for_us(msg):
+                self.stats["not_for_us"] += 1
+                return
+            cmd = self._command(msg, lk.name)
+            if not self._handle_stream_command(cmd, t_s, lk):
+                got.commands.append(cmd)
+        elif kind == "SET_ATTITUDE_TARGET":
+            if not self._for_us(msg):
+                self.stats["not_for_us"] += 1
+                return
+            sp = self._attitude_target(msg, t_s, lk.name)
+            if sp is not None:
+                got.setpoints.append(sp)
+        elif kind in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
+            for name, value, ptype, count, index in self.param_protocol.handle(msg):
+                lk.send(lk.mav.param_value_encode(name.encode("ascii"), value, ptype, count, index))
+        elif kind == "TIMESYNC":
+            if int(msg.tc1) == 0:  # a request: answer with our time (ns) and the request's ts1
+                lk.send(lk.mav.timesync_encode(int(t_s * 1e9), int(msg.ts1)))
+        else:
+            self.stats["ignored"] += 1
+
+    def _for_us(self, msg: mavlink.MAVLink_message) -> bool:
+        ts = int(getattr(msg, "target_system", 0))
+        tc = int(getattr(msg, "target_component", 0))
+        return ts in (0, self.system_id) and tc in (0, self.component_id)
+
+    @staticmethod
+    def _command(msg: mavlink.MAVLink_message, link: str) -> VehicleCommand:
+        if msg.get_type() == "COMMAND_LONG":
+            params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
+        else:  # COMMAND_INT: x, y are scaled integers (degE7), z a float
+            params = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
+        return VehicleCommand(int(msg.command), tuple(float(p) for p in params),  # type: ignore[arg-type]
+                              msg.get_srcSystem(), msg.get_srcComponent(), link)
+
+    def _attitude_target(self, msg: mavlink.MAVLink_message, t_s: float, link: str) -> AttitudeTarget | None:
+        mask = int(msg.type_mask)
+        rates = np.array([msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate], dtype=float)
+        q = np.array(msg.q, dtype=float)
+        rates_used = (mask & 0b11) == 0  # PX4 needs roll and pitch rates for the body-rate path
+        attitude_used = not mask & 128
+        problem = ""
+        if mask & 64:
+            problem = "thrust ignored"
+        elif not attitude_used and not rates_used:
+            problem = "neither attitude nor body rates"
+        elif attitude_used and not (np.all(np.isfinite(q)) and np.linalg.norm(q) > 0.5):
+            problem = "invalid attitude quaternion"
+        elif not np.all(np.isfinite(rates[~np.array([bool(mask & 1), bool(mask & 2), bool(mask & 4)])])):
+            problem = "non-finite body rates"
+        elif not math.isfinite(msg.thrust):
+            problem = "non-finite thrust"
+        if problem:
+            self.stats["setpoints_rejected"] += 1
+            if not self._warned_setpoint:
+                self._warned_setpoint = True
+                log.warning("SET_ATTITUDE_TARGET rejected: %s (type_mask %d)", problem, mask)
+            return None
+        rates = np.where(np.array([bool(mask & 1), bool(mask & 2), bool(mask & 4)]), 0.0, rates)
+        q_used = q / np.linalg.norm(q) if attitude_used else np.full(4, np.nan)
+        thrust = min(max(float(msg.thrust), 0.0), 1.0)
+        return AttitudeTarget(t_s, link, mask, rates, thrust, q_used)
+
+    def _handle_stream_command(self, cmd: VehicleCommand, t_s: float, lk: _Link) -> bool:
+        """Answer the stream commands (511, 512, 510, 520); False if it is the commander's."""
+        p = cmd.params
+        if cmd.command == M.MAV_CMD_SET_MESSAGE_INTERVAL:
+            msg_id = int(p[0]) if math.isfinite(p[0]) else -1
+            interval_us = p[1]
+            if msg_id not in STREAMABLE or not math.isfinite(interval_us):
+                self._ack(lk, cmd, FAILED)
+                return True
+            if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
+                self._ack(lk, cmd, ACCEPTED)  # heartbeat stays at 1 Hz, as PX4
+                return True
+            if interval_us < 0:
+                lk.rates[msg_id] = 0.0
+            elif interval_us == 0:
+                lk.rates[msg_id] = DEFAULT_RATES_HZ[lk.name].get(msg_id, 0.0)
+            else:
+                lk.rates[msg_id] = 1e6 / interval_us
+            lk.next_due.pop(msg_id, None)
+            self._ack(lk, cmd, ACCEPTED)
+            return True
+        if cmd.command == M.MAV_CMD_GET_MESSAGE_INTERVAL:
+            msg_id = int(p[0]) if math.isfinite(p[0]) else -1
+            rate = lk.rates.get(msg_id, 0.0)
+            interval = int(1e6 / rate) if rate > 0 else (-1 if msg_id in STREAMABLE else 0)
+            self._ack(lk, cmd, ACCEPTED)
+            lk.send(lk.mav.message_interval_encode(max(0, msg_id), interval))
+            return True
+        if cmd.command == M.MAV_CMD_REQUEST_MESSAGE:
+            msg_id = int(p[0]) if math.isfinite(p[0]) else -1
+            if msg_id not in REQUESTABLE:
+                self._ack(lk, cmd, DENIED)
+                return True
+            self._ack(lk, cmd, ACCEPTED)
+            lk.one_shot.append(msg_id)
+            return True
+        if cmd.command == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            self._ack(lk, cmd, ACCEPTED)
+            lk.one_shot.append(M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+            return True
+        return False
+
+    def _ack(self, lk: _Link, cmd: VehicleCommand, result: int) -> None:
+        lk.send(lk.mav.command_ack_encode(cmd.command, result, 0, 0, cmd.source_system, cmd.source_component))
+
+    # ------------------------------------------------------------------------------ sending
+    def ack(self, link: str, command: int, result: int, target_system: int, target_component: int) -> None:
+        lk = self.links[link]
+        lk.send(lk.mav.command_ack_encode(command, result, 0, 0, target_system, target_component))
+
+    def statustext(self, severity: int, text: str, links: Iterable[str] = LINKS) -> None:
+        """STATUSTEXT on every link (PX4's mavlink_log goes to all), cut at 50 characters."""
+        for name in links:
+            lk = self.links[name]
+            lk.send(lk.mav.statustext_encode(severity, text[:50].encode("ascii", errors="replace")))
+
+    def send_vio(self, vio: VioMeasurement, link: str = "api") -> None:
+        """The VIO component's ODOMETRY (time_usec = measurement time, estimator VIO)."""
+        lk = self.links[link]
+        pose_cov = [math.nan] * 21
+        vel_cov = [math.nan] * 21
+        for idx in (0, 6, 11):
+            pose_cov[idx] = vio.pos_std_m**2
+        for idx in (15, 18, 20):
+            pose_cov[idx] = vio.att_std_rad**2
+        msg = lk.mav.odometry_encode(
+            int(vio.t_meas_s * 1e6), M.MAV_FRAME_LOCAL_FRD, M.MAV_FRAME_BODY_FRD,
+            *(float(x) for x in vio.p_m), [float(x) for x in vio.q_wxyz],
+            *(float(x) for x in vio.v_body_m_s), *(float(x) for x in vio.rates_rad_s),
+            pose_cov, vel_cov, vio.reset_counter, M.MAV_ESTIMATOR_TYPE_VIO, 100,
+        )
+        lk.send(msg, vio=True)
+
+    def emit(self, telemetry: Telemetry) -> None:
+        """Queue the heartbeat, the streams that are due and the one-shot answers at ``telemetry.t_s``."""
+        self.last_telemetry = telemetry
+        t = telemetry.t_s
+        for lk in self.links.values():
+            if t >= lk.next_heartbeat_s:
+                lk.send(self._heartbeat(lk, telemetry))
+                lk.next_heartbeat_s = t + 1.0 if t - lk.next_heartbeat_s > 1.0 else lk.next_heartbeat_s + 1.0
+            for msg_id in lk.one_shot:
+                lk.send(self._encode(lk, msg_id, telemetry))
+            lk.one_shot = []
+            for msg_id, rate in lk.rates.items():
+                if rate <= 0.0:
+                    continue
+                due = lk.next_due.get(msg_id, t)
+                if t + 1e-9 >= due:
+                    lk.send(self._encode(lk, msg_id, telemetry))
+                    interval = 1.0 / rate
+                    lk.next_due[msg_id] = due + interval if t - due < interval else t + interval
+
+    # ----------------------------------------------------------------------------- encoding
+    def _heartbeat(self, lk: _Link, tm: Telemetry) -> mavlink.MAVLink_message:
+        base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        if tm.armed:
+            base |= M.MAV_MODE_FLAG_SAFETY_ARMED
+        nav = tm.nav_state
+        if nav in (NavState.MANUAL, NavState.STAB, NavState.ALTCTL):
+            base |= M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
+        elif nav == NavState.ACRO:
+            base |= M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+        elif nav == NavState.POSCTL:
+            base |= (M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
+                     | M.MAV_MODE_FLAG_GUIDED_ENABLED)
+        elif nav != NavState.TERMINATION:
+            base |= M.MAV_MODE_FLAG_AUTO_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED | M.MAV_MODE_FLAG_GUIDED_ENABLED
+        return lk.mav.heartbeat_encode(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, base, tm.custom_mode,
+                                       tm.system_status, 3)
+
+    def geodetic(self, p_m: np.ndarray) -> tuple[float, float, float]:
+        """Latitude, longitude (deg) and altitude AMSL (m) of a local NED point (flat earth)."""
+        lat0 = math.radians(self.origin.lat_deg)
+        lat = self.origin.lat_deg + math.degrees(float(p_m[0]) / EARTH_RADIUS_M)
+        lon = self.origin.lon_deg + math.degrees(float(p_m[1]) / (EARTH_RADIUS_M * math.cos(lat0)))
+        return lat, lon, self.origin.alt_m - float(p_m[2])
+
+    def _encode(self, lk: _Link, msg_id: int, tm: Telemetry) -> mavlink.MAVLink_message:
+        mav = lk.mav
+        t_us = int(tm.t_s * 1e6)
+        t_ms = int(tm.t_s * 1e3) & 0xFFFFFFFF
+        if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
+            return self._heartbeat(lk, tm)
+        if msg_id == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            return mav.autopilot_version_encode(
+                CAPABILITIES, FLIGHT_SW_VERSION, FLIGHT_SW_VERSION, 0, 0, [0x64, 0x65, 0x63, 0x6B, 0x6C, 0, 0, 0],
+                [0] * 8, [0] * 8, 0, 0, 0x4445434B4C414E44, [0] * 18,
+            )
+        if msg_id == M.MAVLINK_MSG_ID_HIGHRES_IMU:
+            mag = quat_to_rot(tm.q_wxyz).T @ np.array([0.21, 0.01, 0.43])  # Zurich field, gauss
+            alt = self.origin.alt_m - float(tm.p_m[2])
+            pressure_hpa = 1013.25 * (1.0 - 2.25577e-5 * alt) ** 5.25588
+            return mav.highres_imu_encode(t_us, *(float(x) for x in tm.accel_m_s2), *(float(x) for x in tm.gyro_rad_s),
+                                          *(float(x) for x in mag), pressure_hpa, 0.0, alt, 25.0, 0x1FFF, 0)
+        if msg_id == M.MAVLINK_MSG_ID_ATTITUDE:
+            roll, pitch, yaw = euler_from_quat(tm.q_wxyz)
+            return mav.attitude_encode(t_ms, roll, pitch, yaw, *(float(x) for x in tm.rates_rad_s))
+        if msg_id == M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
+            return mav.attitude_quaternion_encode(t_ms, *(float(x) for x in tm.q_wxyz),
+                                                  *(float(x) for x in tm.rates_rad_s), [0.0, 0.0, 0.0, 0.0])
+        if msg_id == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            return mav.local_position_ned_encode(t_ms, *(float(x) for x in tm.p_m), *(float(x) for x in tm.v_m_s))
+        if msg_id == M.MAVLINK_MSG_ID_ODOMETRY:
+            v_body = quat_to_rot(tm.q_wxyz).T @ tm.v_m_s  # PX4 sends the velocity in the body frame
+            pose_cov = [math.nan] * 21
+            vel_cov = [math.nan] * 21
+            for idx in (0, 6, 11):
+                pose_cov[idx] = tm.pos_std_m**2
+                vel_cov[idx] = tm.vel_std_m_s**2
+            return mav.odometry_encode(
+                t_us, M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_FRD, *(float(x) for x in tm.p_m),
+                [float(x) for x in tm.q_wxyz], *(float(x) for x in v_body), *(float(x) for x in tm.rates_rad_s),
+                pose_cov, vel_cov, 0, M.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100,
+            )
+        if msg_id == M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+            lat, lon, alt = self.geodetic(tm.p_m)
+            yaw = euler_from_quat(tm.q_wxyz)[2]
+            hdg = int(round(math.degrees(yaw) % 360.0 * 100.0)) % 36000
+            return mav.global_position_int_encode(
+                t_ms, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1e3)),
+                int(round((float(tm.home_m[2]) - float(tm.p_m[2])) * 1e3)),
+                *(int(round(float(v) * 100.0)) for v in tm.v_m_s), hdg,
+            )
+        if msg_id == M.MAVLINK_MSG_ID_HOME_POSITION:
+            lat, lon, alt = self.geodetic(tm.home_m)
+            return mav.home_position_encode(int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1e3)),
+                                            *(float(x) for x in tm.home_m), [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, t_us)
+        if msg_id == M.MAVLINK_MSG_ID_DISTANCE_SENSOR:
+            valid = math.isfinite(tm.range_m)
+            cm = int(round(tm.range_m * 100.0)) if valid else int(round(tm.range_max_m * 100.0)) + 1
+            return mav.distance_sensor_encode(
+                t_ms, int(round(tm.range_min_m * 100)), int(round(tm.range_max_m * 100)), max(0, min(cm, 65535)),
+                M.MAV_DISTANCE_SENSOR_LASER, 0, M.MAV_SENSOR_ROTATION_PITCH_270, 255, 0.052, 0.052,
+                [0.0, 0.0, 0.0, 0.0], 100 if valid else 1,
+            )
+        if msg_id == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            return mav.extended_sys_state_encode(M.MAV_VTOL_STATE_UNDEFINED, tm.landed_state)
+        if msg_id == M.MAVLINK_MSG_ID_SYS_STATUS:
+            health = _SENSORS if tm.battery_warning < 2 else _SENSORS & ~M.MAV_SYS_STATUS_SENSOR_BATTERY
+            return mav.sys_status_encode(
+                _SENSORS, _SENSORS, health, 200, int(tm.battery_v * 1000), int(tm.battery_a * 100),
+                int(round(tm.battery_remaining * 100)), 0, 0, 0, 0, 0, 0,
+            )
+        if msg_id == M.MAVLINK_MSG_ID_BATTERY_STATUS:
+            cell_mv = int(tm.battery_v * 1000 / max(tm.cells, 1))
+            voltages = [cell_mv] * min(tm.cells, 10) + [65535] * (10 - min(tm.cells, 10))
+            charge = (M.MAV_BATTERY_CHARGE_STATE_OK, M.MAV_BATTERY_CHARGE_STATE_LOW,
+                      M.MAV_BATTERY_CHARGE_STATE_CRITICAL, M.MAV_BATTERY_CHARGE_STATE_EMERGENCY)[tm.battery_warning]
+            return mav.battery_status_encode(
+                0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, 32767, voltages, int(tm.battery_a * 100),
+                int(tm.battery_used_mah), -1, int(round(tm.battery_remaining * 100)), 0, charge, [0, 0, 0, 0], 0, 0,
+            )
+        raise KeyError(msg_id)

@@ -1,0 +1,109 @@
+"""PX4's multicopter land detector (src/modules/land_detector/MulticopterLandDetector.cpp).
+
+Three stages, each needing the previous one and holding for LNDMC_TRIG_TIME / 3 before it becomes
+true (a failed condition drops the stage at once, like PX4's hysteresis ``set_hysteresis_time_from
+(false, ...)``):
+
+- ground contact: no vertical movement (|vz| <= LNDMC_Z_VEL_MAX, widened x2.5 once maybe-landed),
+  no horizontal movement (earth-frame |v_xy| <= LNDMC_XY_VEL_MAX) and low thrust
+  (<= MPC_THR_MIN + (MPC_THR_HOVER - MPC_THR_MIN) * 0.3); in climb-rate controlled modes it also
+  needs a commanded descent until maybe-landed;
+- maybe landed: ground contact, thrust <= MPC_THR_MIN + 0.1 (hover - min) (MPC_MANTHR_MIN + 0.01
+  when the climb rate is not controlled, e.g. OFFBOARD body rates), roll/pitch rate below
+  LNDMC_ROT_MAX (x2.5 once maybe-landed), not in free fall;
+- landed: maybe landed, held once more.
+
+Velocities are PX4's estimate in the earth frame, so a vehicle resting on a deck that moves faster
+than LNDMC_XY_VEL_MAX never reports landed. Disarmed, PX4 reports landed. Free fall: specific force
+norm below LNDMC_FFALL_THR for LNDMC_FFALL_TTRI. PX4's close-to-ground check by distance sensor
+(and the factor 3 on the hysteresis it brings) is not modelled.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from sitl.px4.commander import LandFlags
+from sitl.px4.params import ParamStore
+
+
+@dataclass(frozen=True, slots=True)
+class LandDetectorInputs:
+    """One land-detector sample: PX4 estimate and controller outputs at ``t_s``."""
+
+    armed: bool
+    v_ned_m_s: np.ndarray  # PX4's velocity estimate, world NED
+    rates_rad_s: np.ndarray  # body FRD angular velocity
+    specific_force_m_s2: np.ndarray  # body FRD, accelerometer
+    thrust: float  # collective thrust command 0..1
+    climb_rate_controlled: bool  # position/velocity controlled mode (Hold, Land, Takeoff, RTL)
+    descent_commanded: bool  # the vertical velocity setpoint asks for a descent
+
+
+class _Hysteresis:
+    """False -> true only after the condition held for ``delay_s``; true -> false at once."""
+
+    def __init__(self) -> None:
+        self.state = False
+        self._since: float | None = None
+
+    def update(self, t_s: float, condition: bool, delay_s: float) -> bool:
+        if not condition:
+            self.state = False
+            self._since = None
+            return False
+        if self._since is None:
+            self._since = t_s
+        if t_s - self._since >= delay_s:
+            self.state = True
+        return self.state
+
+
+class LandDetector:
+    """``update(t_s, inputs) -> LandFlags``; see the module docstring for PX4's rules."""
+
+    def __init__(self, params: ParamStore) -> None:
+        self.params = params
+        self._contact = _Hysteresis()
+        self._maybe = _Hysteresis()
+        self._landed = _Hysteresis()
+        self._freefall = _Hysteresis()
+        self.flags = LandFlags()
+
+    def update(self, t_s: float, inp: LandDetectorInputs) -> LandFlags:
+        prm = self.params
+        trig = float(prm["LNDMC_TRIG_TIME"]) / 3.0
+        freefall_now = float(np.linalg.norm(inp.specific_force_m_s2)) < float(prm["LNDMC_FFALL_THR"])
+        freefall = self._freefall.update(t_s, inp.armed and freefall_now, float(prm["LNDMC_FFALL_TTRI"]))
+        if not inp.armed:
+            self._contact.state = self._maybe.state = self._landed.state = True
+            self._contact._since = self._maybe._since = self._landed._since = t_s - 1e3
+            self.flags = LandFlags(landed=True, maybe_landed=True, ground_contact=True, freefall=False)
+            return self.flags
+        thr_min = float(prm["MPC_THR_MIN"])
+        hover = float(prm["MPC_THR_HOVER"])
+        z_limit = float(prm["LNDMC_Z_VEL_MAX"]) * (2.5 if self._maybe.state else 1.0)
+        vertical_movement = abs(float(inp.v_ned_m_s[2])) > z_limit
+        horizontal_movement = math.hypot(float(inp.v_ned_m_s[0]), float(inp.v_ned_m_s[1])) > float(
+            prm["LNDMC_XY_VEL_MAX"]
+        )
+        low_thrust = inp.thrust <= thr_min + (hover - thr_min) * 0.3
+        contact_now = low_thrust and not vertical_movement and not horizontal_movement
+        if inp.climb_rate_controlled and not self._maybe.state and not self._landed.state:
+            contact_now = contact_now and inp.descent_commanded
+        contact = self._contact.update(t_s, contact_now, trig)
+
+        if inp.climb_rate_controlled:
+            min_thrust = thr_min + (hover - thr_min) * 0.1
+        else:
+            min_thrust = float(prm["MPC_MANTHR_MIN"]) + 0.01
+        rot_limit = math.radians(float(prm["LNDMC_ROT_MAX"])) * (2.5 if self._maybe.state else 1.0)
+        rotating = math.hypot(float(inp.rates_rad_s[0]), float(inp.rates_rad_s[1])) > rot_limit
+        maybe_now = inp.thrust <= min_thrust and not freefall and not rotating and contact
+        maybe = self._maybe.update(t_s, maybe_now, trig)
+        landed = self._landed.update(t_s, maybe, trig)
+        self.flags = LandFlags(landed=landed, maybe_landed=maybe, ground_contact=contact, freefall=freefall)
+        return self.flags
