@@ -190,7 +190,8 @@ class UdpTransport(Transport):
                 transport.close()
                 self._transport = None
                 raise UsageError(f"cannot resolve MAVLink peer {ep.host!r}: {exc}") from exc
-            self._peer = infos[0][4][:2]
+            address = infos[0][4]
+            self._peer = (str(address[0]), int(address[1]))
 
     def _received(self, data: bytes, addr: tuple[str, int]) -> None:
         if self.endpoint.scheme == "udpin":
