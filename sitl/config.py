@@ -22,6 +22,7 @@ class VehicleModelConfig:
     motor_time_constant_s: float = bounded(0.05, 0.0, 1.0, "s")
     yaw_moment_coeff_m: float = bounded(0.016, 0.0, 1.0, "m")  # rotor drag torque / thrust
     linear_drag_n_s_m: float = bounded(0.2, 0.0, 10.0, "N s/m")
+    angular_drag_nm_s_rad: float = bounded(0.01, 0.0, 1.0, "N m s/rad")  # rotor damping (PX4 SIH: 0.025)
     physics_rate_hz: float = bounded(400.0, 100.0, 2000.0, "Hz")
     # landing feet at (+-gear_half_span_m, +-gear_half_span_m) in body FRD, gear_height_m below the
     # centre of mass; 0 puts the centre of mass on the ground (z = 0) when the vehicle rests there

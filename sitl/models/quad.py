@@ -9,7 +9,8 @@ the same inertia by default) but takes mass, inertia and arm length from the con
 four rotor forces, the rotor drag torque and the contact reactions as JSBSim ``external_reactions``
 whose magnitudes ``sitl.dynamics`` sets every step. JSBSim integrates the rigid body, computes the
 roll and pitch moments from the rotor positions, the gravity and the air-relative linear drag (its
-aerodynamics, fed with the wind through ``atmosphere/wind-*-fps``).
+aerodynamics, fed with the wind through ``atmosphere/wind-*-fps``) and the rotors' angular damping
+(moment ``-angular_drag_nm_s_rad * rate`` per body axis, as in PX4's SIH).
 
 The planet is a non-rotating sphere whose gravity is exactly 9.80665 m/s^2 at sea level, so that a
 vehicle at rest reads -g on its accelerometer and the local frame is inertial (no Coriolis terms).
@@ -76,6 +77,16 @@ def aircraft_xml(cfg: VehicleModelConfig) -> str:
 """
         for ax, vel in (("X", "u"), ("Y", "v"), ("Z", "w"))
     )
+    damping_lbsft_per_rad_s = cfg.angular_drag_nm_s_rad * NM_TO_LBFFT
+    damping_axes = "".join(
+        f"""    <axis name="{ax}" frame="BODY">
+      <function name="aero/angular-drag-{ax.lower()}-lbsft">
+        <product><property>velocities/{rate}-rad_sec</property><value>{-damping_lbsft_per_rad_s:.9g}</value></product>
+      </function>
+    </axis>
+"""
+        for ax, rate in (("ROLL", "p"), ("PITCH", "q"), ("YAW", "r"))
+    )
     # the contact force is set as a world-frame (LOCAL) vector each step, with magnitude 1
     contact = _force("contact", "LOCAL", (0.0, 0.0, 0.0), "<x>0</x><y>0</y><z>0</z>")
     reactions = rotors + _moment("rotor_drag") + contact + _moment("contact_moment")
@@ -116,9 +127,6 @@ def aircraft_xml(cfg: VehicleModelConfig) -> str:
   <external_reactions>
 {reactions}  </external_reactions>
   <aerodynamics>
-{drag_axes}    <axis name="ROLL" frame="BODY"/>
-    <axis name="PITCH" frame="BODY"/>
-    <axis name="YAW" frame="BODY"/>
-  </aerodynamics>
+{drag_axes}{damping_axes}  </aerodynamics>
 </fdm_config>
 """

@@ -71,7 +71,7 @@ def test_motor_lag_is_first_order_with_configured_time_constant() -> None:
 
 @pytest.mark.parametrize("inertia", [(0.019, 0.019, 0.0252), (0.04, 0.03, 0.08)])
 def test_angular_acceleration_for_known_rotor_torques(inertia: tuple[float, float, float]) -> None:
-    cfg = VehicleModelConfig(inertia_kg_m2=inertia)
+    cfg = VehicleModelConfig(inertia_kg_m2=inertia, angular_drag_nm_s_rad=0.0)
     mr = make(cfg)
     cmd = np.array([0.50, 0.60, 0.45, 0.55])
     mr.reset(np.array([0.0, 0.0, -10.0]), motors=cmd)  # motors already at the command: no lag
