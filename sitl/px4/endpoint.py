@@ -207,6 +207,7 @@ class Px4Endpoint:
             "received": 0, "bad_data": 0, "bad_crc": 0, "unknown": 0, "ignored": 0, "not_for_us": 0,
             "setpoints_rejected": 0, "bytes": 0,
         }
+        self.ignored_types: dict[str, int] = {}  # decoded messages the emulator does not act on, by type
         self.last_telemetry: Telemetry | None = None
         self._warned_setpoint = False
 
@@ -282,6 +283,7 @@ class Px4Endpoint:
                 lk.send(lk.mav.timesync_encode(int(t_s * 1e9), int(msg.ts1)))
         else:
             self.stats["ignored"] += 1
+            self.ignored_types[kind] = self.ignored_types.get(kind, 0) + 1
 
     def _for_us(self, msg: mavlink.MAVLink_message) -> bool:
         ts = int(getattr(msg, "target_system", 0))
