@@ -44,7 +44,7 @@ DARK_MARGIN = 12  # gray levels darker than the local mean to count as black
 MIN_INLIER_FRAC = 0.8
 MAX_RMS_PX = 2.5
 SIGMA_FLOOR_PX = 0.3
-CIRCLE_POINTS = 48  # per ring boundary
+CIRCLE_POINTS = 32  # per ring boundary
 ICP_ITERATIONS = 4
 MAX_CANDIDATES = 8
 # the range-scaled part of the covariance (1 sigma, fraction of the range): lateral, along the line
@@ -99,6 +99,38 @@ def _sample(contour: np.ndarray, n: int) -> np.ndarray:
     return pts[idx]
 
 
+def _ippe_oriented(
+    model: np.ndarray, pts: np.ndarray, k: np.ndarray
+) -> tuple[bool, np.ndarray, np.ndarray, np.ndarray]:
+    """IPPE on a closed outline whose traversal direction in the image is unknown.
+
+    Both orderings (as found, and mirrored about the first point) and both IPPE solutions of each
+    are tried; the tag must face the camera. A small planar target has two poses of nearly equal
+    residual (the normal reflected about the line of sight); when the residuals are within a factor
+    of 2, the pose facing the camera more squarely is taken, as a downward camera sees the deck from
+    above. Returns ok, rvec, tvec and the points in model order.
+    """
+    n = len(pts)
+    mirror = np.r_[1, 0, np.arange(n - 1, 1, -1)] if n == 12 else np.r_[0, np.arange(n - 1, 0, -1)]
+    sols = []
+    for cand in (pts, pts[mirror]):
+        ok, rvecs, tvecs, errs = cv2.solvePnPGeneric(model, cand, k, None, flags=cv2.SOLVEPNP_IPPE)
+        if not ok:
+            continue
+        for rvec, tvec, err in zip(rvecs, tvecs, np.ravel(errs), strict=True):
+            facing = cv2.Rodrigues(rvec)[0][2, 2]
+            if tvec[2, 0] > 0 and facing > 0.0:
+                sols.append((float(err), float(facing), rvec, tvec, cand))
+    if not sols:
+        return False, np.zeros((3, 1)), np.zeros((3, 1)), pts
+    sols.sort(key=lambda x: x[0])
+    best = sols[0]
+    for other in sols[1:]:
+        if other[0] < 2.0 * max(best[0], 0.3) and other[1] > best[1]:
+            best = other
+    return True, best[2], best[3], best[4]
+
+
 class TagDetector:
     """Algorithm 1 on gray frames; ``detect`` returns the tag centre in the camera frame or None."""
 
@@ -107,6 +139,7 @@ class TagDetector:
         self.calib = calib
         self.geometry = geometry or TagGeometry.from_config(vision_cfg)
         self._kernel3 = np.ones((7, 7), np.uint8)
+        self._lm_quick = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 8, 1e-6)
         self._calib_for: dict[tuple[int, int], CameraCalibration] = {}
         self.last_stage_ms: dict[str, float] = {}
         g = self.geometry
@@ -193,16 +226,15 @@ class TagDetector:
         if hierarchy is None:
             return []
         hier = hierarchy[0]
-        depth = [self._depth(hier, i) for i in range(len(contours))]
         h, w = small.shape
         min_area = 0.5 * (self.cfg.min_tag_px / DOWNSAMPLE) ** 2
         out: list[tuple[float, float, np.ndarray]] = []
         for i, c in enumerate(contours):
-            if depth[i] % 2 == 1 or hier[i][2] == -1:
-                continue  # a hole, or a white component without any hole: no pattern inside
+            if hier[i][2] == -1 or len(c) < 4:
+                continue  # a white component without any hole: no pattern inside
             area = cv2.contourArea(c)
-            if area < min_area or area > 0.97 * w * h:
-                continue
+            if area < min_area or area > 0.97 * w * h or self._depth(hier, i) % 2 == 1:
+                continue  # too small, the whole frame, or a hole
             pts = c.reshape(-1, 2)
             cut = _touches_border(pts, w, h)
             if not cut:
@@ -371,7 +403,8 @@ class TagDetector:
                 continue
             if ring is not None:
                 centre = ring[1].mean(axis=0)
-                if np.linalg.norm(pts.mean(axis=0) - centre) > 0.2 * math.sqrt(cv2.contourArea(ring[1].astype(np.float32))):
+                ring_size = math.sqrt(cv2.contourArea(ring[1].astype(np.float32)))
+                if np.linalg.norm(pts.mean(axis=0) - centre) > 0.2 * ring_size:
                     continue
             # alternating convexity: every third corner is concave (the inner corners)
             d1 = np.roll(pts, -1, axis=0) - pts
@@ -384,11 +417,6 @@ class TagDetector:
             start = int(concave[0]) - 2  # model order starts two corners before an inner corner
             order = np.roll(np.arange(12), -start)
             pts = pts[order]
-            # the model runs counter-clockwise in {P} (x, y); match the image's orientation to it
-            signed = 0.5 * np.sum(pts[:, 0] * np.roll(pts[:, 1], -1) - np.roll(pts[:, 0], -1) * pts[:, 1])
-            if signed < 0:
-                # reversed traversal: mirror the sequence about the starting inner-corner pattern
-                pts = pts[[1, 0, 11, 10, 9, 8, 7, 6, 5, 4, 3, 2]]
             best = (area, pts)
         if best is None:
             return None
@@ -440,9 +468,7 @@ class TagDetector:
             (-1, -1),
             (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.01),
         )
-        pts = refined.reshape(-1, 2).astype(np.float64)
-        signed = 0.5 * np.sum(pts[:, 0] * np.roll(pts[:, 1], -1) - np.roll(pts[:, 0], -1) * pts[:, 1])
-        return pts if signed > 0 else pts[::-1].copy()
+        return refined.reshape(-1, 2).astype(np.float64)
 
     def _pattern_matches(self, poly: np.ndarray, binary: np.ndarray) -> bool:
         """Whether the binary image inside the quadrangle ``poly`` (ROI pixels) shows the tag's
@@ -474,9 +500,8 @@ class TagDetector:
         t0: float,
     ) -> tuple[DetectionMethod, np.ndarray, np.ndarray, np.ndarray] | None:
         """PnP on point correspondences with RANSAC verification (more than 4 points)."""
-        pts = self._undistort(img, calib)
         k = calib.k
-        ok, rvec, tvec = cv2.solvePnP(model, pts, k, None, flags=cv2.SOLVEPNP_IPPE)
+        ok, rvec, tvec, pts = _ippe_oriented(model, self._undistort(img, calib), k)
         if not ok:
             ms["pnp"] += _ms(t0)
             return None
@@ -508,37 +533,45 @@ class TagDetector:
         outer = self._undistort(_sample(ring[0], CIRCLE_POINTS), calib)
         inner = self._undistort(_sample(ring[1], CIRCLE_POINTS), calib)
         cross = None if cross_img is None else self._undistort(cross_img, calib)
-        if cross is not None:
-            ok, rvec, tvec = cv2.solvePnP(self._cross_model, cross, k, None, flags=cv2.SOLVEPNP_IPPE)
-        else:
-            ok, rvec, tvec = self._ellipse_init(outer, k, g.ring_outer_radius_m)
-        if not ok or tvec[2, 0] <= 0:
+        radii = np.concatenate(
+            [np.full(len(outer), g.ring_outer_radius_m), np.full(len(inner), g.ring_inner_radius_m)]
+        )
+        ring_pts = np.vstack([outer, inner])
+        # one ICP step from each first pose picks the plane; the rest refine the best one only
+        best = None
+        for rvec, tvec in self._ellipse_init(outer, k, g.ring_outer_radius_m):
+            model = self._circle_model(ring_pts, radii, rvec, tvec, k)
+            if model is None:
+                continue
+            rvec, tvec = cv2.solvePnPRefineLM(model, ring_pts, k, None, rvec, tvec, self._lm_quick)
+            proj, _ = cv2.projectPoints(model, rvec, tvec, k, None)
+            err = float(np.mean(np.sum((proj.reshape(-1, 2) - ring_pts) ** 2, axis=1)))
+            if cv2.Rodrigues(rvec)[0][2, 2] > 0 and (best is None or err < best[0]):
+                best = (err, rvec, tvec, model)
+        if best is not None:
+            _, rvec, tvec, model = best
+            for _ in range(ICP_ITERATIONS - 1):
+                new_model = self._circle_model(ring_pts, radii, rvec, tvec, k)
+                if new_model is None:
+                    break
+                model = new_model
+                rvec, tvec = cv2.solvePnPRefineLM(model, ring_pts, k, None, rvec, tvec, self._lm_quick)
+            best = (0.0, rvec, tvec, model)
+        if best is None:
             ms["pnp"] += _ms(t0)
             return None
-        radii = np.concatenate([np.full(len(outer), g.ring_outer_radius_m), np.full(len(inner), g.ring_inner_radius_m)])
-        ring_pts = np.vstack([outer, inner])
-        model = None
-        for _ in range(ICP_ITERATIONS):
-            r = cv2.Rodrigues(rvec)[0]
-            hmg = k @ np.column_stack([r[:, 0], r[:, 1], tvec.reshape(3)])
-            try:
-                h_inv = np.linalg.inv(hmg)
-            except np.linalg.LinAlgError:
-                ms["pnp"] += _ms(t0)
-                return None
-            plane = np.column_stack([ring_pts, np.ones(len(ring_pts))]) @ h_inv.T
-            theta = np.arctan2(plane[:, 1], plane[:, 0])
-            model = np.column_stack([radii * np.cos(theta), radii * np.sin(theta), np.zeros(len(theta))])
-            all_model, all_img = model, ring_pts
-            if cross is not None:
-                all_model = np.vstack([model, self._cross_model])
-                all_img = np.vstack([ring_pts, cross])
-            rvec, tvec = cv2.solvePnPRefineLM(all_model, all_img, k, None, rvec, tvec)
-        assert model is not None
+        _, rvec, tvec, model = best
         all_model, all_img = model, ring_pts
         if cross is not None:
-            all_model = np.vstack([model, self._cross_model])
-            all_img = np.vstack([ring_pts, cross])
+            # the circle fixes the plane; each cross corner takes the nearest model corner in it
+            plane = self._to_plane(cross, rvec, tvec, k)
+            if plane is not None:
+                d2 = np.sum((plane[:, None, :] - self._cross_model[None, :, :2]) ** 2, axis=2)
+                nearest = np.argmin(d2, axis=1)
+                if len(np.unique(nearest)) == len(nearest):
+                    all_model = np.vstack([model, self._cross_model[nearest]])
+                    all_img = np.vstack([ring_pts, cross])
+                    rvec, tvec = cv2.solvePnPRefineLM(all_model, all_img, k, None, rvec, tvec)
         _, mask = cv2.findHomography(all_model[:, :2], all_img, cv2.RANSAC, self.cfg.ransac_reproj_px)
         if mask is None or mask.mean() < MIN_INLIER_FRAC:
             ms["pnp"] += _ms(t0)
@@ -550,29 +583,47 @@ class TagDetector:
         return out
 
     @staticmethod
-    def _ellipse_init(outer: np.ndarray, k: np.ndarray, r: float) -> tuple[bool, np.ndarray, np.ndarray]:
-        """A first pose from the ring's fitted ellipse: its axis ends as 4 points of the circle."""
+    def _to_plane(pts: np.ndarray, rvec: np.ndarray, tvec: np.ndarray, k: np.ndarray) -> np.ndarray | None:
+        """Image points mapped to the tag plane (x, y in {P}, m) through the pose's homography."""
+        r = cv2.Rodrigues(rvec)[0]
+        hmg = k @ np.column_stack([r[:, 0], r[:, 1], tvec.reshape(3)])
+        try:
+            h_inv = np.linalg.inv(hmg)
+        except np.linalg.LinAlgError:
+            return None
+        p = np.column_stack([pts, np.ones(len(pts))]) @ h_inv.T
+        return p[:, :2] / p[:, 2:3]
+
+    def _circle_model(
+        self, pts: np.ndarray, radii: np.ndarray, rvec: np.ndarray, tvec: np.ndarray, k: np.ndarray
+    ) -> np.ndarray | None:
+        """The circle points nearest to the image points mapped into the plane (ICP assignment)."""
+        plane = self._to_plane(pts, rvec, tvec, k)
+        if plane is None:
+            return None
+        theta = np.arctan2(plane[:, 1], plane[:, 0])
+        return np.column_stack([radii * np.cos(theta), radii * np.sin(theta), np.zeros(len(theta))])
+
+    @staticmethod
+    def _ellipse_init(outer: np.ndarray, k: np.ndarray, r: float) -> list[tuple[np.ndarray, np.ndarray]]:
+        """First poses from the ring's fitted ellipse, its axis ends taken as 4 points of the circle:
+        both IPPE solutions that face the camera (the circle fit then picks one)."""
         (cx, cy), (a, b), ang = cv2.fitEllipse(outer.astype(np.float32))
         t = math.radians(ang)
         u = np.array([math.cos(t), math.sin(t)])
         v = np.array([-math.sin(t), math.cos(t)])
         c = np.array([cx, cy])
         img = np.array([c + 0.5 * a * u, c + 0.5 * b * v, c - 0.5 * a * u, c - 0.5 * b * v])
-        best = (False, np.zeros((3, 1)), np.zeros((3, 1)), math.inf)
+        model = np.array([[r, 0, 0], [0, r, 0], [-r, 0, 0], [0, -r, 0]], np.float64)
+        out = []
         for pts in (img, img[[0, 3, 2, 1]]):
-            model = np.array([[r, 0, 0], [0, r, 0], [-r, 0, 0], [0, -r, 0]], np.float64)
-            ok, rvec, tvec = cv2.solvePnP(model, pts, k, None, flags=cv2.SOLVEPNP_IPPE)
+            ok, rvecs, tvecs, _ = cv2.solvePnPGeneric(model, pts, k, None, flags=cv2.SOLVEPNP_IPPE)
             if not ok:
                 continue
-            rot = cv2.Rodrigues(rvec)[0]
-            if rot[2, 2] <= 0:
-                continue
-            proj, _ = cv2.projectPoints(model, rvec, tvec, k, None)
-            err = float(np.sum((proj.reshape(-1, 2) - pts) ** 2))
-            if err < best[3]:
-                best = (True, rvec, tvec, err)
-        ok, rvec, tvec, _ = best
-        return ok, rvec, tvec
+            for rvec, tvec in zip(rvecs, tvecs, strict=True):
+                if tvec[2, 0] > 0 and cv2.Rodrigues(rvec)[0][2, 2] > 0:
+                    out.append((rvec, tvec))
+        return out
 
     def _finish(
         self,

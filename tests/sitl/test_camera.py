@@ -1,0 +1,57 @@
+import numpy as np
+
+from companion.vision.calibration import CameraCalibration
+from companion.vision.config import CameraConfig, VisionConfig
+from companion.vision.tag import TagGeometry
+from sitl.camera import CameraRenderer
+from sitl.config import RenderConfig
+from tests.companion.vision.conftest import make_platform, make_renderer, make_truth
+
+
+def test_frame_shape_and_capture_time():
+    r = make_renderer(seed=5, decoys=5)
+    f = r.render_frame(make_truth([0.0, 0.0, -4.0]), make_platform(), 2.5, 9)
+    assert f.image.shape == (480, 752) and f.image.dtype == np.uint8
+    assert f.t_s == 2.5 and f.seq == 9
+
+
+def test_same_seed_same_frames_and_textured_ground():
+    a, b = make_renderer(seed=5, decoys=5), make_renderer(seed=5, decoys=5)
+    truth = make_truth([1.0, -2.0, -6.0], (0.1, 0.0, 0.3))
+    ia, ib = a.render(truth, None, 0.0), b.render(truth, None, 0.0)
+    np.testing.assert_array_equal(ia, ib)
+    assert a.decoys == b.decoys and len(a.decoys) == 5
+    assert ia.std() > 8.0  # a textured surface, not a flat colour
+
+
+def test_tag_appears_where_it_is_projected():
+    r = make_renderer(seed=5, decoys=0, noise_std=0.0, vignetting=0.0, exposure_jitter=0.0)
+    plat = make_platform((0.0, 0.0), heading=0.0)
+    img = r.render(make_truth([0.0, 0.0, -3.0]), plat, 0.0)
+    # straight above: the tag centre (the cross, black) at the principal point, the white square
+    # 0.45 m off centre along x (between the ring and the square's edge)
+    assert img[239, 375] < 40
+    assert img[239 - int(0.55 / 2.45 * 420), 375] > 200
+    assert img[239 - int(0.45 / 2.45 * 420), 375] < 40  # the ring
+
+
+def test_motion_blur_and_gain():
+    r = make_renderer(seed=5, decoys=0, noise_std=0.0, exposure_jitter=0.0, exposure_s=0.02)
+    plat = make_platform((0.0, 0.0), heading=0.0, speed=0.0)
+    still = r.render(make_truth([0.0, 0.0, -3.0]), plat, 0.0).astype(float)
+    moving = r.render(make_truth([0.0, 0.0, -3.0], v=(5.0, 0.0, 0.0)), plat, 0.0).astype(float)
+    grad = lambda im: np.abs(np.diff(im, axis=0)).mean()  # noqa: E731
+    assert grad(moving) < 0.8 * grad(still)  # blurred along the image's vertical (body forward)
+    bright = r.render(make_truth([0.0, 0.0, -3.0]), plat, 0.0, gain=1.5).astype(float)
+    assert 1.3 < bright.mean() / still.mean() < 1.55
+
+
+def test_distorted_camera_renders_through_the_remap():
+    calib = CameraCalibration(dist=np.array([-0.25, 0.07, 0.0, 0.0, 0.0]))
+    cam = CameraConfig()
+    r = CameraRenderer(RenderConfig(decoys=0), calib, np.asarray(cam.r_body_cam).reshape(3, 3),
+                       np.asarray(cam.t_body_cam_m), TagGeometry.from_config(VisionConfig()),
+                       np.random.default_rng(1), area_m=((-5, 5), (-5, 5)))  # fmt: skip
+    assert r.canvas_w > 752 and r.canvas_h > 480
+    img = r.render(make_truth([0.0, 0.0, -3.0]), make_platform(), 0.0)
+    assert img.shape == (480, 752) and img.min() < 40 and img.max() > 180
