@@ -127,7 +127,7 @@ class Bridge:
         """
         if isinstance(req, CommandKind):
             req = CommandRequest(t_s=self.clock.now(), kind=req, altitude_m=altitude_m)
-        ticket = self.link.submit(req)
+        ticket = self.link.submit(req, self.clock.now())  # retries count from now, not req.t_s
         fut: asyncio.Future[CommandResult] = asyncio.get_running_loop().create_future()
         self._waiting.append((ticket, fut))
         self._after()

@@ -12,7 +12,8 @@ In stream mode (TCP, serial) an incomplete frame waits for the next call; in dat
 lockstep) every call is a whole datagram and what is left at its end is counted as truncated.
 
 Times. Autopilot stamps are converted to the companion clock with ``AutopilotClockOffset``
-(running minimum of receive minus stamp, see timesync.py); ``t_s`` of a stamped message is its
+(running minimum of receive minus stamp, tightened by TIMESYNC round trips when the link sends
+requests; see timesync.py); ``t_s`` of a stamped message is its
 measurement time on the companion clock, of an unstamped one its arrival. The visual-inertial
 ODOMETRY (component ``vio_component_id``) is stamped with the exposure time on the same system
 clock; it is converted with the autopilot's offset (not with its own, which would absorb the VIO
@@ -27,7 +28,7 @@ from __future__ import annotations
 import logging
 import math
 import re
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Sequence
 from typing import Any
 
@@ -171,7 +172,10 @@ class MavlinkCodec:
             mavlink.MAVLINK_MSG_ID_COMMAND_ACK: self._command_ack,
             mavlink.MAVLINK_MSG_ID_HOME_POSITION: self._home_position,
             mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self._global_position_int,
+            mavlink.MAVLINK_MSG_ID_TIMESYNC: self._timesync,
         }
+        self._timesync_sent: deque[int] = deque(maxlen=16)  # ts1 (ns) of our recent requests
+        self.timesync_to_answer: list[int] = []  # ts1 (ns) of the autopilot's requests to answer
 
     @property
     def mav(self) -> mavlink.MAVLink:
@@ -285,9 +289,27 @@ class MavlinkCodec:
     def _stamp(self, t_autopilot_s: float, t_rx: float) -> float:
         """Measurement time on the companion clock; feeds the offset estimate."""
         if self.clock.observe(t_autopilot_s, t_rx):
-            self.stats["reboots"] += 1
-            log.info("autopilot boot time went backwards: reboot (%d)", self.clock.reboots)
+            self._rebooted()
         return self.clock.to_companion(t_autopilot_s, t_rx)
+
+    def _rebooted(self) -> None:
+        self.stats["reboots"] += 1
+        log.info("autopilot boot time went backwards: reboot (%d)", self.clock.reboots)
+
+    def _timesync(self, m: Any, comp: int, t: float) -> None:
+        if not self._from_autopilot(comp, "timesync"):
+            return None
+        if m.tc1 == 0:  # the autopilot asks for our time
+            if len(self.timesync_to_answer) < 16:
+                self.timesync_to_answer.append(int(m.ts1))
+            return None
+        if m.ts1 not in self._timesync_sent:  # an answer to someone else's request, or a late one
+            self.stats["timesync_unmatched"] += 1
+            return None
+        self._timesync_sent.remove(m.ts1)
+        if self.clock.observe_round_trip(m.ts1 * 1e-9, m.tc1 * 1e-9, t):
+            self._rebooted()
+        return None
 
     def _from_autopilot(self, comp: int, name: str) -> bool:
         if comp == self.autopilot_component_id:
@@ -466,6 +488,8 @@ class MavlinkCodec:
         return StatusText(t_s=t, severity=int(m.severity), text="".join(parts), component_id=comp)
 
     def _command_ack(self, m: Any, comp: int, t: float) -> CommandAck | None:
+        if not self._from_autopilot(comp, "command_ack"):  # our commands go to the autopilot only
+            return None
         target_sys = getattr(m, "target_system", 0)
         target_comp = getattr(m, "target_component", 0)
         if (target_sys not in (0, self.system_id)) or (target_comp not in (0, self.component_id)):
@@ -558,6 +582,16 @@ class MavlinkCodec:
             target_component,
             confirmation,
         )
+
+    def encode_timesync_request(self, t_s: float) -> bytes:
+        """TIMESYNC request (tc1 0, ts1 = companion time in ns); the answer feeds the offset."""
+        ts1 = int(round(t_s * 1e9))
+        self._timesync_sent.append(ts1)
+        return self._pack(self._mav.timesync_encode(0, ts1))
+
+    def encode_timesync_reply(self, ts1: int, t_s: float) -> bytes:
+        """TIMESYNC answer to the autopilot's request: our time (ns) and its ts1."""
+        return self._pack(self._mav.timesync_encode(int(round(t_s * 1e9)), ts1))
 
     def encode_statustext(self, severity: int, text: str, chunk_id: int = 1) -> list[bytes]:
         """STATUSTEXT, split into 50-character chunks (MAVLink 2) when longer.

@@ -12,6 +12,10 @@ Heartbeat: sent at ``heartbeat_rate_hz`` only while the caller says the control 
 Status ACTIVE while healthy; when health is lost one HEARTBEAT with MAV_STATE_CRITICAL is sent at
 once, then none until health returns (PX4 then sees the onboard computer go silent); on recovery
 an ACTIVE heartbeat goes out immediately.
+
+Also done here: SET_MESSAGE_INTERVAL requests (streams.py) after the first heartbeat, a reboot or a
+heartbeat loss; TIMESYNC requests at ``timesync_rate_hz`` while the autopilot is heard, and answers
+to the autopilot's own TIMESYNC requests.
 """
 
 from __future__ import annotations
@@ -67,6 +71,7 @@ class AutopilotLink:
         self._sp_run_start_s = math.nan
         self._sp_last_s = -math.inf
         self._statustext_id = 0
+        self._t_next_timesync_s = -math.inf
 
     # --- in -------------------------------------------------------------------------------
 
@@ -88,6 +93,9 @@ class AutopilotLink:
                 self._t_last_heartbeat_s = t_s
             elif isinstance(m, CommandAck):
                 self.commands.on_ack(m)
+        for ts1 in self.codec.timesync_to_answer:
+            self._queue(self.codec.encode_timesync_reply(ts1, t_s))
+        self.codec.timesync_to_answer.clear()
         if self.codec.clock.reboots != self._reboots_seen:
             self._reboots_seen = self.codec.clock.reboots
             self._stats["autopilot_reboots"] += 1
@@ -124,14 +132,22 @@ class AutopilotLink:
         if self.autopilot_connected(t_s):
             for spec in self.streams.due(t_s):
                 self.streams.track(spec, self.commands.submit_spec(spec, t_s))
+            rate = self.cfg.timesync_rate_hz
+            if rate > 0.0 and t_s >= self._t_next_timesync_s:
+                self._queue(self.codec.encode_timesync_request(t_s))
+                self._t_next_timesync_s = t_s + 1.0 / rate
         self._flush_commands()
 
     # --- out ------------------------------------------------------------------------------
 
-    def submit(self, req: CommandRequest) -> CommandTicket:
-        """Send ``req`` (at ``req.t_s``) with ack, timeout and retry; ``ticket.result`` when done."""
+    def submit(self, req: CommandRequest, t_s: float | None = None) -> CommandTicket:
+        """Send ``req`` now (``t_s``, default ``req.t_s``) with ack, timeout and retry.
+
+        ``ticket.result`` is None while pending, then the CommandResult.
+        """
         armed = self._last_heartbeat.armed if self._last_heartbeat is not None else False
-        ticket = self.commands.submit(req, req.t_s, armed=armed, home_amsl_m=self.codec.home_amsl_m)
+        t = req.t_s if t_s is None else t_s
+        ticket = self.commands.submit(req, t, armed=armed, home_amsl_m=self.codec.home_amsl_m)
         self._flush_commands()
         return ticket
 

@@ -32,6 +32,7 @@ class FakeAutopilot:
         self.refuse: dict[int, int] = {}  # command id -> MAV_RESULT to answer
         self.in_progress: set[int] = set()  # command ids answered IN_PROGRESS first, then ACCEPTED
         self.later: list[bytes] = []  # acks held back (IN_PROGRESS commands' final answers)
+        self.boot_t0 = 0.0  # companion time of the autopilot's boot (TIMESYNC answers)
 
     def pack(self, msg: mavlink.MAVLink_message) -> bytes:
         return msg.pack(self.mav)
@@ -71,6 +72,8 @@ class FakeAutopilot:
             self.received.append(msg)
             if msg.get_type() == "SET_ATTITUDE_TARGET":
                 self.setpoint_times.append(t_s)
+            elif msg.get_type() == "TIMESYNC" and msg.tc1 == 0:
+                out.append(self.pack(self.mav.timesync_encode(int((t_s - self.boot_t0) * 1e9), msg.ts1)))
             elif msg.get_type() == "COMMAND_LONG":
                 result = self._result(msg, t_s)
                 if result is not None:

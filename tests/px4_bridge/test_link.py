@@ -39,6 +39,7 @@ class Lockstep:
         self.sent += [(t, m) for m in parse_all(out)]
         if not self.ap_alive:
             return
+        self.ap.boot_t0 = self.boot_t0
         replies = self.ap.handle(b"".join(out), t)
         if round(t * 100) % 50 == 0:  # 2 Hz heartbeat, IMU at the same time
             replies += [self.ap.heartbeat(), self.ap.imu(t - self.boot_t0)]
@@ -185,3 +186,23 @@ def test_in_progress_ack_through_the_link():
     for buf in ls.ap.later:
         ls.link.receive(buf, ls.t)
     assert takeoff.result.status is CommandStatus.ACCEPTED and takeoff.result.attempts == 1
+
+
+def test_timesync_requests_and_answers():
+    ls = Lockstep()
+    ls.boot_t0 = -100.0  # the autopilot booted 100 s before the companion's clock origin
+    ls.run(3.0)
+    reqs = ls.sent_of("TIMESYNC")
+    # 1 Hz once the autopilot is heard (the first, queued on the heartbeat at 0.5 s, leaves at 0.51 s)
+    assert [round(t, 2) for t, _ in reqs] == [0.51, 1.5, 2.5]
+    assert [(m.tc1, m.ts1) for _, m in reqs] == [(0, 500_000_000), (0, 1_500_000_000), (0, 2_500_000_000)]
+    clock = ls.link.codec.clock
+    assert clock.round_trips == 3 and clock.offset_s == -100.0
+    # the autopilot asks for our time: answered with our clock and its ts1
+    mav = ls.ap.mav
+    ls.link.receive(mav.timesync_encode(0, 123_456_789).pack(mav), 3.25)
+    (reply,) = parse_all(ls.link.drain())
+    assert (reply.get_type(), reply.tc1, reply.ts1) == ("TIMESYNC", 3_250_000_000, 123_456_789)
+    # an answer to a request we never made is ignored
+    ls.link.receive(mav.timesync_encode(5, 42).pack(mav), 3.3)
+    assert ls.link.stats["timesync_unmatched"] == 1

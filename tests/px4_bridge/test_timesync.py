@@ -47,3 +47,28 @@ def test_reboot_resets_the_estimate():
     assert clock.to_companion(1.0, 231.0) == pytest.approx(230.8)
     # never later than the arrival
     assert clock.to_companion(5.0, 231.0) == 231.0
+
+
+def test_round_trips_remove_the_one_way_latency_bias():
+    rng = np.random.default_rng(5)
+    one_way = AutopilotClockOffset(window_s=10.0)
+    two_way = AutopilotClockOffset(window_s=10.0)
+    offset = 50.0
+    for k in range(2000):  # 10 s of 200 Hz telemetry with 2 ms minimum latency, 1 Hz TIMESYNC
+        t_ap = 10.0 + k * 0.005
+        t_rx = t_ap + offset + 0.002 + rng.exponential(0.001)
+        one_way.observe(t_ap, t_rx)
+        two_way.observe(t_ap, t_rx)
+        if k % 200 == 0:
+            t1 = t_rx
+            tc = t1 - offset + 0.002 + rng.exponential(0.001)  # uplink: same latency law
+            t2 = tc + offset + 0.002 + rng.exponential(0.001)
+            two_way.observe_round_trip(t1, tc, t2)
+    assert one_way.offset_s - offset == pytest.approx(0.002, abs=0.0003)
+    assert abs(two_way.offset_s - offset) < 0.0005
+    assert two_way.round_trips == 10
+    # inconsistent bounds (a clock step) fall back to the upper bound
+    c = AutopilotClockOffset()
+    c.observe(1.0, 11.0)
+    c.observe_round_trip(20.0, 1.5, 20.1)  # lower bound 18.5 > upper bound 10
+    assert c.offset_s == 10.0
