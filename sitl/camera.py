@@ -301,7 +301,7 @@ class CameraRenderer:
         if self.cfg.motion_blur and self.cfg.exposure_s > 0.0:
             work = self._blur(work, truth, platform, r_wc, c_w)
         if self._maps is not None:
-            work = cv2.remap(work, self._maps[0], self._maps[1], cv2.INTER_LINEAR)
+            work = np.asarray(cv2.remap(work, self._maps[0], self._maps[1], cv2.INTER_LINEAR), np.float32)
         g = float(np.exp(self.rng.normal(0.0, self.cfg.exposure_jitter))) if gain is None else gain
         cv2.multiply(work, self._vignette, dst=work, scale=g)
         n = self.width * self.height

@@ -77,7 +77,7 @@ def _sample_vehicle(rng: np.random.Generator, xy: np.ndarray, height_m: float) -
     q = quat_from_euler(tilt * math.cos(phi), tilt * math.sin(phi), rng.uniform(-math.pi, math.pi))
     v = np.array([*rng.uniform(-1, 1, 2) * rng.uniform(0.0, 6.0) / math.sqrt(2), rng.uniform(-1, 1)])
     w = rng.standard_normal(3)
-    w *= rng.uniform(0.0, 2.0) / max(np.linalg.norm(w), 1e-9)
+    w *= rng.uniform(0.0, 2.0) / max(float(np.linalg.norm(w)), 1e-9)
     return _truth(np.array([xy[0], xy[1], -height_m]), q, v, w), math.degrees(tilt)
 
 
@@ -155,7 +155,7 @@ def generate(
             if got != kind:
                 continue
             img = renderer.render(truth, plat, 0.0, gain=gain)
-            yield img, EvalTruth(f"{idx:05d}", kind, height, tilt, span, gain, tuple(float(x) for x in t_cam))
+            yield img, EvalTruth(f"{idx:05d}", kind, height, tilt, span, gain, (float(t_cam[0]), float(t_cam[1]), float(t_cam[2])))
             idx += 1
             made += 1
 

@@ -82,7 +82,7 @@ class AprilTagDetector:
         sigma2 = max(float(np.sum(res**2)) / 2.0, SIGMA_FLOOR_PX**2)
         j = jac[:, :6]
         info = j.T @ j + 1e-9 * np.eye(6)
-        cov = sigma2 * np.linalg.inv(info)[3:, 3:]
+        cov: np.ndarray = sigma2 * np.linalg.inv(info)[3:, 3:]
         t = tvec.reshape(3).copy()
         rng_m = float(np.linalg.norm(t))
         u = t / rng_m

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 import time
+from typing import Any
 
 import cv2
 import numpy as np
@@ -289,7 +290,7 @@ class TagDetector:
         x0, y0 = max(0, x - m), max(0, y - m)
         x1, y1 = min(w, x + bw + m + DOWNSAMPLE), min(h, y + bh + m + DOWNSAMPLE)
         roi = gray[y0:y1, x0:x1]
-        mask = np.zeros(roi.shape, np.uint8)
+        mask: np.ndarray = np.zeros(roi.shape, np.uint8)
         cv2.drawContours(mask, [np.round(contour - (x0, y0)).astype(np.int32)], 0, 255, -1)
         mask = cv2.dilate(mask, np.ones((5, 5), np.uint8))
         values = roi[mask > 0]
@@ -324,7 +325,7 @@ class TagDetector:
 
     # ------------------------------------------------------------------ pattern
     def _find_ring(
-        self, contours: tuple, hier: np.ndarray, w: int, h: int, offset: np.ndarray
+        self, contours: Any, hier: np.ndarray, w: int, h: int, offset: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray] | None:
         """The ring's outer and inner boundaries (full-image pixels), when both are whole."""
         g = self.geometry
@@ -374,7 +375,7 @@ class TagDetector:
     def _find_cross(
         self,
         gray: np.ndarray,
-        contours: tuple,
+        contours: Any,
         hier: np.ndarray,
         w: int,
         h: int,
@@ -435,7 +436,7 @@ class TagDetector:
     def _find_quad(
         self,
         gray: np.ndarray,
-        contours: tuple,
+        contours: Any,
         hier: np.ndarray,
         binary: np.ndarray,
         w: int,
