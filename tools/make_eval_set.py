@@ -155,7 +155,8 @@ def generate(
             if got != kind:
                 continue
             img = renderer.render(truth, plat, 0.0, gain=gain)
-            yield img, EvalTruth(f"{idx:05d}", kind, height, tilt, span, gain, (float(t_cam[0]), float(t_cam[1]), float(t_cam[2])))
+            t_xyz = (float(t_cam[0]), float(t_cam[1]), float(t_cam[2]))
+            yield img, EvalTruth(f"{idx:05d}", kind, height, tilt, span, gain, t_xyz)
             idx += 1
             made += 1
 
