@@ -124,107 +124,170 @@ def _quadratic_roots(qa: np.ndarray, qb: np.ndarray, qc: np.ndarray) -> tuple[np
     return r1, r2
 
 
-# Column blocks of the per-candidate table gathered once per depth (each block is 3 wide).
-_A, _B, _G, _AG, _R1, _R2, _AR1, _AR2, _TV, _JV2 = (slice(3 * k, 3 * k + 3) for k in range(10))
+# Rows of the per-candidate table (each row is (3, N): one value per axis and candidate).
+_A6, _B2, _C, _D, _A2, _B, _R1, _R2, _AR1, _AR2, _TV, _JV2 = range(12)
+# Levels of halving evaluated together in one pass after the first: fewer numpy passes (each has a
+# fixed cost) for a little speculative work on sections that an earlier level may already decide.
+_LOOKAHEAD = 2
+_UNSURE = -1
+_FEASIBLE, _INDETERMINABLE, _THRUST_HIGH, _THRUST_LOW, _RATES = (int(c) for c in InputFeasibility)
 
 
-def input_feasibility(
-    batch: PrimitiveBatch, limits: InputLimits, gravity_m_s2: np.ndarray
+def _grid_sections(levels: int) -> tuple[np.ndarray, np.ndarray]:
+    """Left and right point indices of the sections of halving levels 1..levels on a grid of
+    2^levels + 1 points, level by level (level j: 2^j sections)."""
+    q = 2**levels
+    left, right = [], []
+    for j in range(1, levels + 1):
+        stride = q >> j
+        lo = np.arange(0, q, stride)
+        left.append(lo)
+        right.append(lo + stride)
+    return np.concatenate(left), np.concatenate(right)
+
+
+_PASS_LEFT, _PASS_RIGHT = _grid_sections(_LOOKAHEAD)
+_WHOLE = (slice(0, 1), slice(1, 2))  # level 0: the whole duration, as views
+
+
+def _section_labels(
+    rows: np.ndarray, pts: np.ndarray, left: np.ndarray, right: np.ndarray, limits: InputLimits
 ) -> np.ndarray:
-    """InputFeasibility codes (N,) int8 for every primitive of ``batch``."""
-    g = _gravity(gravity_m_s2)
-    n = len(batch)
-    fmin2 = limits.f_min_m_s2**2
-    fmax2 = limits.f_max_m_s2**2
-    wmax2 = limits.w_max_rad_s**2
-    min_sec = limits.min_section_s
-    result = np.zeros(n, dtype=np.int8)
-    if n == 0:
-        return result
+    """Labels (P, S) of the sections [pts[:, left], pts[:, right]] of P candidates whose table rows
+    (12, 3, P) are given; pts (P, Q) are times in seconds. A label is an InputFeasibility code, or
+    _UNSURE where the section must be halved.
 
-    al, be, ga = batch.alpha, batch.beta, batch.gamma
-    ag = batch.a0_m_s2 - g
-    # The extremes of a(t) - g on any section are at its ends or at the roots of j(t): the roots
-    # and the accelerations there depend on the candidate only, so they are computed once.
+    The exact thrust and rates are computed once per point, the box once per section. Sums and
+    extremes over the axes are written out: numpy's reductions over short axes cost several times
+    an elementwise operation."""
+    fmin2, fmax2 = limits.f_min_m_s2**2, limits.f_max_m_s2**2
+    wmax2 = limits.w_max_rad_s**2
+    r = rows[:, :, :, None]  # (12, 3, P, 1): broadcasts over points and sections
+    tt = pts[None, :, :]  # (1, P, Q)
+    am = ((r[_A6] * tt + r[_B2]) * tt + r[_C]) * tt + r[_D]  # a - g at the points, (3, P, Q)
+    jm = (r[_A2] * tt + r[_B]) * tt + r[_C]  # jerk at the points
+    asq = am * am
+    jsq = jm * jm
+    jam = jm * am
+    f2 = asq[0] + asq[1] + asq[2]  # (P, Q)
+    j2 = jsq[0] + jsq[1] + jsq[2]
+    ja = jam[0] + jam[1] + jam[2]
+    # exact values at the points: thrust outside the limits, or |j x (a-g)|^2 / f^4 > w_max^2
+    # (Lagrange's identity for the cross product)
+    pt_high = f2 > fmax2
+    pt_low = f2 < fmin2
+    pt_rates = j2 * f2 - ja * ja > wmax2 * f2 * f2
+    end_high = pt_high[:, left] | pt_high[:, right]  # (P, S)
+    end_low = pt_low[:, left] | pt_low[:, right]
+    end_rates = pt_rates[:, left] | pt_rates[:, right]
+
+    # the box: per axis the extremes of a - g are at the ends or at the jerk's roots inside
+    t1, t2 = pts[:, left], pts[:, right]  # (P, S)
+    r1, r2, ar1, ar2 = r[_R1], r[_R2], r[_AR1], r[_AR2]
+    in1 = (r1 > t1) & (r1 < t2)  # (3, P, S)
+    in2 = (r2 > t1) & (r2 < t2)
+    a_left, a_right = am[:, :, left], am[:, :, right]
+    amin = np.minimum(np.minimum(a_left, a_right), np.minimum(np.where(in1, ar1, np.inf), np.where(in2, ar2, np.inf)))
+    amax = np.maximum(np.maximum(a_left, a_right), np.maximum(np.where(in1, ar1, -np.inf), np.where(in2, ar2, -np.inf)))
+    box = np.maximum(amin * amin, amax * amax)
+    axis_high = np.maximum(np.maximum(box[0], box[1]), box[2]) > fmax2
+    fmax_sq = box[0] + box[1] + box[2]
+    # the value of [amin, amax] nearest zero bounds |a - g| on that axis from below
+    near = np.maximum(amin, 0.0) + np.minimum(amax, 0.0)
+    near *= near
+    fmin_sq = near[0] + near[1] + near[2]
+    tv = r[_TV]
+    jbox = np.maximum(np.maximum(jsq[:, :, left], jsq[:, :, right]), np.where((tv > t1) & (tv < t2), r[_JV2], 0.0))
+    jmax_sq = jbox[0] + jbox[1] + jbox[2]
+    # a thrust bound near zero gives no rate bound (the reference code's divide-by-zero guard)
+    low_bound = fmin_sq < fmin2 if fmin2 > 1e-12 else fmin_sq <= 1e-12
+    unsure = low_bound | (fmax_sq > fmax2) | (jmax_sq > wmax2 * fmin_sq)
+    too_short = (t2 - t1) < 2.0 * limits.min_section_s
+
+    # priority as in the reference recursion: ends first, then the box, then "halve"
+    label = np.where(unsure, np.where(too_short, _INDETERMINABLE, _UNSURE), _FEASIBLE)
+    label = np.where(fmax_sq < fmin2, _THRUST_LOW, label)
+    label = np.where(axis_high, _THRUST_HIGH, label)
+    label = np.where(end_rates, _RATES, label)
+    label = np.where(end_low, _THRUST_LOW, label)
+    return np.where(end_high, _THRUST_HIGH, label).astype(np.int8)
+
+
+def _candidate_table(batch: PrimitiveBatch, g: np.ndarray) -> np.ndarray:
+    """(12, 3, N): the coefficients and what depends on the candidate only. The extremes of a(t) - g
+    on any section are at its ends or at the roots of j(t), so the roots and the accelerations
+    there are computed once; so is the vertex of the jerk parabola (the extreme of j)."""
+    al, be, ga = batch.alpha.T, batch.beta.T, batch.gamma.T
+    ag = (batch.a0_m_s2 - g).T
     r1, r2 = _quadratic_roots(0.5 * al, be, ga)
 
     def acc(t: np.ndarray) -> np.ndarray:
         return ((al / 6.0 * t + be / 2.0) * t + ga) * t + ag
 
-    ar1 = acc(np.nan_to_num(r1))
-    ar2 = acc(np.nan_to_num(r2))
+    ar1 = acc(np.where(np.isnan(r1), 0.0, r1))
+    ar2 = acc(np.where(np.isnan(r2), 0.0, r2))
     with np.errstate(invalid="ignore", divide="ignore"):
-        tv = np.where(al != 0.0, -be / al, np.nan)  # vertex of the jerk parabola
-    tv0 = np.nan_to_num(tv)
+        tv = np.where(al != 0.0, -be / al, np.nan)
+    tv0 = np.where(np.isnan(tv), 0.0, tv)
     jv = (al / 2.0 * tv0 + be) * tv0 + ga
-    table = np.concatenate([al, be, ga, ag, r1, r2, ar1, ar2, tv, jv * jv], axis=1)
+    return np.stack([al / 6.0, be / 2.0, ga, ag, al / 2.0, be, r1, r2, ar1, ar2, tv, jv * jv])
 
+
+def input_feasibility(batch: PrimitiveBatch, limits: InputLimits, gravity_m_s2: np.ndarray) -> np.ndarray:
+    """InputFeasibility codes (N,) int8 for every primitive of ``batch``."""
+    g = _gravity(gravity_m_s2)
+    n = len(batch)
+    result = np.zeros(n, dtype=np.int8)
+    if n == 0:
+        return result
+    table = _candidate_table(batch, g)
     duration = batch.duration_s
-    first_bad = np.full(n, np.inf)  # start time of the earliest non-feasible section found
-    result[duration < min_sec] = InputFeasibility.INDETERMINABLE
-    cand = np.flatnonzero(duration >= min_sec)
-    t1 = np.zeros(cand.shape[0])
-    t2 = duration[cand]
+    first_bad = np.full(n, np.inf)  # start of each candidate's earliest non-feasible section so far
+
+    def record(cb: np.ndarray, tb: np.ndarray, lb: np.ndarray) -> None:
+        # every failure found now starts before any found earlier (later sections are dropped),
+        # so the earliest of this pass is the candidate's answer so far
+        if cb.size:
+            np.minimum.at(first_bad, cb, tb)
+            at_first = tb == first_bad[cb]
+            result[cb[at_first]] = lb[at_first]
+
+    result[duration < limits.min_section_s] = _INDETERMINABLE
+    cand = np.flatnonzero(duration >= limits.min_section_s)
+    pts = np.stack([np.zeros(cand.size), duration[cand]], axis=1)
+    label = _section_labels(table if cand.size == n else table[:, :, cand], pts, *_WHOLE, limits)[:, 0]
+    bad = label > 0
+    record(cand[bad], pts[bad, 0], label[bad])
+    keep = label == _UNSURE
+    cand, t1, t2 = cand[keep], pts[keep, 0], pts[keep, 1]
     while cand.size:
-        row = table[cand]
-        a, b, c, d = row[:, _A], row[:, _B], row[:, _G], row[:, _AG]
-        tt = np.stack([t1, t2])[:, :, None]  # (2, M, 1): both ends at once
-        am = ((a / 6.0 * tt + b / 2.0) * tt + c) * tt + d  # a - g at the ends, (2, M, 3)
-        jm = (a / 2.0 * tt + b) * tt + c
-        f2 = np.einsum("kmi,kmi->km", am, am)
-        j2 = np.einsum("kmi,kmi->km", jm, jm)
-        ja = np.einsum("kmi,kmi->km", jm, am)
-        end_high = (f2 > fmax2).any(axis=0)
-        end_low = (f2 < fmin2).any(axis=0)
-        # |j x (a-g)|^2 / f^4 > w_max^2 (Lagrange's identity for the cross product)
-        end_rates = (j2 * f2 - ja * ja > wmax2 * f2 * f2).any(axis=0)
-
-        lo_t, hi_t = t1[:, None], t2[:, None]
-        in1 = (row[:, _R1] > lo_t) & (row[:, _R1] < hi_t)
-        in2 = (row[:, _R2] > lo_t) & (row[:, _R2] < hi_t)
-        amin = np.minimum(am[0], am[1])
-        amax = np.maximum(am[0], am[1])
-        amin = np.minimum(amin, np.where(in1, row[:, _AR1], np.inf))
-        amin = np.minimum(amin, np.where(in2, row[:, _AR2], np.inf))
-        amax = np.maximum(amax, np.where(in1, row[:, _AR1], -np.inf))
-        amax = np.maximum(amax, np.where(in2, row[:, _AR2], -np.inf))
-        sq_lo, sq_hi = amin * amin, amax * amax
-        box_max = np.maximum(sq_lo, sq_hi)
-        axis_high = (box_max > fmax2).any(axis=1)
-        fmin_sq = np.where(amin * amax < 0.0, 0.0, np.minimum(sq_lo, sq_hi)).sum(axis=1)
-        fmax_sq = box_max.sum(axis=1)
-        inv = (row[:, _TV] > lo_t) & (row[:, _TV] < hi_t)
-        jmax_sq = np.maximum(np.maximum(jm[0] ** 2, jm[1] ** 2), np.where(inv, row[:, _JV2], 0.0)).sum(axis=1)
-        box_low = fmax_sq < fmin2
-        unsure = (fmin_sq < fmin2) | (fmax_sq > fmax2) | (jmax_sq > wmax2 * fmin_sq) | (fmin_sq <= 1e-12)
-        too_short = 0.5 * (t2 - t1) < min_sec
-
-        label = np.select(
-            [end_high, end_low, end_rates, axis_high, box_low, unsure & too_short, unsure],
-            [
-                InputFeasibility.THRUST_HIGH, InputFeasibility.THRUST_LOW, InputFeasibility.RATES,
-                InputFeasibility.THRUST_HIGH, InputFeasibility.THRUST_LOW, InputFeasibility.INDETERMINABLE,
-                -1,
-            ],
-            InputFeasibility.FEASIBLE,
-        )
-        bad = label > 0
-        if bad.any():
-            # sections are ordered by (candidate, start), so the first bad one of each candidate
-            # is its earliest; every bad one found now is earlier than any found before
-            cb, tb, lb = cand[bad], t1[bad], label[bad]
-            first = np.ones(cb.shape[0], dtype=bool)
-            first[1:] = cb[1:] != cb[:-1]
-            first_bad[cb[first]] = tb[first]
-            result[cb[first]] = lb[first]
-        split = (label < 0) & (t1 < first_bad[cand])
-        if not split.any():
-            break
-        cs, s1, s2 = cand[split], t1[split], t2[split]
-        mid = 0.5 * (s1 + s2)
-        cand = np.repeat(cs, 2)
-        t1 = np.stack([s1, mid], axis=1).ravel()
-        t2 = np.stack([mid, s2], axis=1).ravel()
+        # the sections of the next _LOOKAHEAD levels under each unsure section, in one pass; the
+        # points are successive midpoints, exactly as the depth-first recursion makes them
+        grid = np.stack([t1, t2], axis=1)
+        for _ in range(_LOOKAHEAD):
+            finer = np.empty((grid.shape[0], 2 * grid.shape[1] - 1))
+            finer[:, ::2] = grid
+            finer[:, 1::2] = 0.5 * (grid[:, :-1] + grid[:, 1:])
+            grid = finer
+        labels = _section_labels(table[:, :, cand], grid, _PASS_LEFT, _PASS_RIGHT, limits)
+        starts = grid[:, _PASS_LEFT]
+        # a section counts when all its ancestors in this pass were unsure; level j is in the
+        # columns [2^j - 2, 2^(j+1) - 2)
+        live = np.ones((cand.size, 2), dtype=bool)
+        fail = np.zeros(labels.shape, dtype=bool)
+        for j in range(1, _LOOKAHEAD + 1):
+            cols = slice(2**j - 2, 2 ** (j + 1) - 2)
+            fail[:, cols] = live & (labels[:, cols] > 0)
+            unsure = live & (labels[:, cols] == _UNSURE)
+            live = np.repeat(unsure, 2, axis=1)
+        rows_fail, cols_fail = np.nonzero(fail)
+        record(cand[rows_fail], starts[rows_fail, cols_fail], labels[rows_fail, cols_fail])
+        # the deepest level's unsure sections go on, unless a failure comes before them
+        rows_go, cols_go = np.nonzero(unsure)
+        deep_c = cand[rows_go]
+        deep_t1 = grid[rows_go, cols_go]
+        go = deep_t1 < first_bad[deep_c]
+        cand, t1, t2 = deep_c[go], deep_t1[go], grid[rows_go, cols_go + 1][go]
     return result
 
 
