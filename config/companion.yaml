@@ -1,7 +1,7 @@
 # deckland companion defaults. A user file given with --config is merged over this one; every key
 # is checked on load (unknown keys, wrong types and out-of-range values stop start-up, exit 2).
 bridge:
-  url: udp://14541@127.0.0.1:14540   # fixed local port: PX4 latches onto the first peer it hears
+  url: udp://14540@127.0.0.1:14580   # bind 14540 (PX4 SITL sends there), send to PX4's 14580; fixed: PX4 latches onto the first peer
   setpoint_rate_hz: 100
 camera:
   calibration_file: ""               # ROS camera_info YAML; empty = CONTRACTS.md defaults

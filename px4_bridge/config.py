@@ -10,8 +10,10 @@ from companion.config.schema import bounded
 @dataclass(frozen=True)
 class BridgeConfig:
     # udpin://HOST:PORT (listen), udpout://HOST:PORT (send), udp://LOCAL_PORT@HOST:PORT (bind a fixed
-    # local port and send to HOST:PORT), serial:///dev/ttyS1:921600, tcp://HOST:PORT
-    url: str = "udp://14541@127.0.0.1:14540"
+    # local port and send to HOST:PORT), serial:///dev/ttyS1:921600, tcp://HOST:PORT.
+    # PX4 SITL's API link is `mavlink start -u 14580 -o 14540`: PX4 listens on 14580 and sends to
+    # 14540, so the companion binds 14540 (where PX4 sends before it has heard anyone) and talks to 14580.
+    url: str = "udp://14540@127.0.0.1:14580"
     system_id: int = bounded(1, 1, 255)
     component_id: int = bounded(191, 1, 255)  # MAV_COMP_ID_ONBOARD_COMPUTER
     target_system: int = bounded(1, 1, 255)
