@@ -19,6 +19,7 @@ A malformed URL raises ``companion.cli.UsageError`` naming the URL and the expec
 
 from __future__ import annotations
 
+import abc
 import asyncio
 import errno
 import logging
@@ -107,23 +108,26 @@ def parse_url(url: str) -> Endpoint:
     raise UsageError(f"bad MAVLink URL {url!r}: unknown scheme {scheme!r} (forms: {URL_FORMS})")
 
 
-class Transport:
+class Transport(abc.ABC):
     """Base: ``await open(on_data)``, ``send(bytes)``, ``await close()``, ``stats``."""
 
-    datagrams = True
+    datagrams = True  # each on_data call is one whole datagram (False: a byte stream)
 
     def __init__(self) -> None:
         self.stats: Counter[str] = Counter()
         self._on_data: DataCallback | None = None
 
+    @abc.abstractmethod
     async def open(self, on_data: DataCallback) -> None:
-        raise NotImplementedError
+        """Open the link; ``on_data(bytes)`` is called from the event loop for what arrives."""
 
+    @abc.abstractmethod
     def send(self, data: bytes) -> None:
-        raise NotImplementedError
+        """Hand bytes to the link without blocking (dropped and counted when it cannot take them)."""
 
+    @abc.abstractmethod
     async def close(self) -> None:
-        raise NotImplementedError
+        """Release the socket / port."""
 
     def _deliver(self, data: bytes) -> None:
         self.stats["bytes_in"] += len(data)
