@@ -122,6 +122,11 @@ _MANUAL_MODES = frozenset({NavState.MANUAL, NavState.ALTCTL, NavState.POSCTL, Na
 _UNAVAILABLE = frozenset({NavState.AUTO_MISSION, NavState.AUTO_FOLLOW_TARGET, NavState.AUTO_PRECLAND})
 
 
+def _lround(x: float) -> int:
+    """C's lroundf: halves away from zero (Python's round goes to even)."""
+    return int(math.copysign(math.floor(abs(x) + 0.5), x))
+
+
 def custom_mode_of(nav: NavState) -> int:
     """HEARTBEAT.custom_mode for a nav state: main << 16 | sub << 24."""
     main, sub = CUSTOM_MODE[nav]
@@ -352,8 +357,8 @@ class Commander:
     def _handle(self, t_s: float, cmd: VehicleCommand, inputs: CommanderInputs) -> int:
         p = cmd.params
         if cmd.command == CMD_COMPONENT_ARM_DISARM:
-            action = round(p[0]) if math.isfinite(p[0]) else -1
-            forced = math.isfinite(p[1]) and round(p[1]) == FORCE_MAGIC
+            action = _lround(p[0]) if math.isfinite(p[0]) else -1
+            forced = math.isfinite(p[1]) and _lround(p[1]) == FORCE_MAGIC
             if action == 1:
                 return ACCEPTED if self._arm(t_s, forced) else TEMPORARILY_REJECTED
             if action == 0:

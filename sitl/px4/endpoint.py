@@ -258,6 +258,10 @@ class Px4Endpoint:
                 self.stats["bad_data"] += 1
             log.debug("link %s: bad data (%s)", lk.name, reason)
             return
+        if kind.startswith("UNKNOWN_"):  # a message id the dialect does not define (CRC unchecked)
+            self.stats["unknown"] += 1
+            log.debug("link %s: %s dropped", lk.name, kind)
+            return
         self.stats["received"] += 1
         if kind == "HEARTBEAT":
             lk.peers[(msg.get_srcSystem(), msg.get_srcComponent())] = (t_s, int(msg.type))
