@@ -93,7 +93,17 @@ def _best_us(fn: Callable[[], object]) -> float:
     return best * 1e6
 
 
-def measure(w: Workload) -> dict[str, object]:
+@dataclasses.dataclass
+class Timing:
+    solve: float
+    input: float
+    plane: float
+    total: float
+    hist: dict[str, int]
+    plane_ok: int
+
+
+def measure(w: Workload) -> Timing:
     def solve_only():
         return solve(w.p0, w.v0, w.a0, w.durations, w.pf, w.vf, w.af)
 
@@ -105,14 +115,14 @@ def measure(w: Workload) -> dict[str, object]:
     codes = input_feasibility(b, w.limits, GRAVITY_NED)
     pos = position_feasibility(b, w.floor)
     hist = {c.label: int(np.count_nonzero(codes == c)) for c in InputFeasibility}
-    return {
-        "solve": _best_us(solve_only),
-        "input": _best_us(lambda: input_feasibility(b, w.limits, GRAVITY_NED)),
-        "plane": _best_us(lambda: position_feasibility(b, w.floor)),
-        "total": _best_us(all_three),
-        "hist": hist,
-        "plane_ok": int(pos.sum()),
-    }
+    return Timing(
+        solve=_best_us(solve_only),
+        input=_best_us(lambda: input_feasibility(b, w.limits, GRAVITY_NED)),
+        plane=_best_us(lambda: position_feasibility(b, w.floor)),
+        total=_best_us(all_three),
+        hist=hist,
+        plane_ok=int(pos.sum()),
+    )
 
 
 def measure_search(n: int) -> float:
@@ -133,13 +143,13 @@ def main() -> int:
         for n in BATCHES:
             w = maker(n, np.random.default_rng(n))
             r = measure(w)
-            total = float(r["total"])  # type: ignore[arg-type]
+            total = r.total
             if n == 1000 and total > GOAL_US_1000:
                 goal_met = False
-            hist = ", ".join(f"{k} {v}" for k, v in r["hist"].items() if v)  # type: ignore[union-attr]
+            hist = ", ".join(f"{k} {v}" for k, v in r.hist.items() if v)
             row = (
-                f"| {w.name} | {n} | {r['solve']:.1f} | {r['input']:.1f} | {r['plane']:.1f} | {total:.1f} "
-                f"| {total / n:.3f} | {hist}; plane ok {r['plane_ok']} |"
+                f"| {w.name} | {n} | {r.solve:.1f} | {r.input:.1f} | {r.plane:.1f} | {total:.1f} "
+                f"| {total / n:.3f} | {hist}; plane ok {r.plane_ok} |"
             )
             rows.append(row)
             lines_out.append(f"{w.name:9s} n={n:5d}  total {total:8.1f} us  {total / n:7.3f} us/candidate")

@@ -99,6 +99,15 @@ class Plane:
         object.__setattr__(self, "point_m", p)
         object.__setattr__(self, "normal", n / norm)
 
+    @classmethod
+    def above_ned(cls, point_m: np.ndarray, clearance_m: float = 0.0) -> Plane:
+        """The horizontal plane ``clearance_m`` above ``point_m`` in NED, the allowed side above it
+        (a floor over the deck: the deck's position and the configured clearance)."""
+        if not np.isfinite(clearance_m):
+            raise PlanningInputError(f"clearance_m: must be finite, got {clearance_m!r}")
+        p = np.asarray(point_m, dtype=float) + np.array([0.0, 0.0, -float(clearance_m)])
+        return cls(p, np.array([0.0, 0.0, -1.0]))
+
     def distance_m(self, p_m: np.ndarray) -> np.ndarray:
         """Signed distance of points (..., 3), positive on the allowed side."""
         return (np.asarray(p_m) - self.point_m) @ self.normal
@@ -151,7 +160,7 @@ _WHOLE = (slice(0, 1), slice(1, 2))  # level 0: the whole duration, as views
 
 
 def _section_labels(
-    rows: np.ndarray, pts: np.ndarray, left: np.ndarray, right: np.ndarray, limits: InputLimits
+    rows: np.ndarray, pts: np.ndarray, left: np.ndarray | slice, right: np.ndarray | slice, limits: InputLimits
 ) -> np.ndarray:
     """Labels (P, S) of the sections [pts[:, left], pts[:, right]] of P candidates whose table rows
     (12, 3, P) are given; pts (P, Q) are times in seconds. A label is an InputFeasibility code, or

@@ -150,6 +150,10 @@ class CandidateSearch:
         """Forget the running trajectory (a new phase, or after a failsafe)."""
         self._running = None
 
+    def deck_floor(self, deck_p_m: np.ndarray) -> Plane:
+        """The floor for tracking: ``floor_clearance_m`` above the deck's position (NED)."""
+        return Plane.above_ned(deck_p_m, self.cfg.floor_clearance_m)
+
     def durations_s(self, n: int | None = None, horizon_s: tuple[float, float] | None = None) -> np.ndarray:
         """n durations (s) over the horizon, sorted, by ``cfg.duration_sampling``."""
         n = self.cfg.n_candidates if n is None else int(n)

@@ -110,6 +110,14 @@ def test_waypoint_rest_to_rest_prefers_the_longest_feasible_duration() -> None:
     assert not s.plan_to_waypoint(1.5, *traj.state(1.5)[:3], wp, FLOOR).switched
 
 
+def test_deck_floor_is_the_clearance_above_the_deck() -> None:
+    s = search(floor_clearance_m=0.5)
+    floor = s.deck_floor(np.array([3.0, 4.0, -0.5]))
+    np.testing.assert_allclose(floor.normal, [0.0, 0.0, -1.0])
+    assert floor.distance_m(np.array([9.0, 9.0, -1.0])) == pytest.approx(0.0)
+    assert floor.distance_m(np.array([0.0, 0.0, -3.0])) == pytest.approx(2.0)  # 3 m up is 2 m above it
+
+
 def test_durations_cover_the_horizon_and_are_deterministic_by_seed() -> None:
     for mode in ("stratified", "grid", "random"):
         a = search(n_candidates=300, duration_sampling=mode).durations_s()
@@ -149,3 +157,42 @@ def test_codes_are_the_input_feasibility_enum() -> None:
     res = s.plan(0.0, P0, V0, A0, TARGET, None)
     assert res.candidates is not None and res.candidates.position_ok.all()
     assert set(np.unique(res.candidates.input_code)) <= {int(c) for c in InputFeasibility}
+
+
+def circle_platform(times_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A deck on a circle of 8 m radius at 4.2 m/s around (10, 0), 0.5 m above the ground."""
+    w = 4.2 / 8.0
+    ang = w * times_s
+    p = np.stack([10.0 + 8.0 * np.cos(ang), 8.0 * np.sin(ang), np.full(times_s.shape, -0.5)], axis=1)
+    v = np.stack([-4.2 * np.sin(ang), 4.2 * np.cos(ang), np.zeros(times_s.shape)], axis=1)
+    a = np.stack([-4.2 * w * np.cos(ang), -4.2 * w * np.sin(ang), np.zeros(times_s.shape)], axis=1)
+    return p, v, a
+
+
+@pytest.mark.parametrize("predictor", [platform, circle_platform])
+def test_replanning_at_50_hz_catches_the_moving_deck(predictor) -> None:
+    """Fly the references exactly (perfect tracking) with one plan per 20 ms: the vehicle ends above
+    the deck at its velocity, and every reference point keeps the thrust and rate limits."""
+    cfg = PlanningConfig()
+    s = CandidateSearch(cfg, np.random.default_rng(9))
+    target = offset_target(predictor, DECK_OFFSET, match_acceleration=True)
+    p, v, a = np.array([0.0, 0.0, -6.0]), np.zeros(3), np.zeros(3)
+    switches = 0
+    thrust, rates = [], []
+    for k in range(400):  # 8 s
+        t = 0.02 * k
+        deck_p = predictor(np.array([t]))[0][0]
+        res = s.plan(t, p, v, a, target, s.deck_floor(deck_p), GRAVITY_NED)
+        assert res.chosen is not None, f"nothing to fly at t = {t}"
+        switches += res.switched
+        traj = res.chosen
+        for tau in (0.0, 0.01):
+            thrust.append(traj.thrust_m_s2(t + tau, GRAVITY_NED))
+            rates.append(traj.body_rate_norm_rad_s(t + tau, GRAVITY_NED))
+        p, v, a, _ = traj.state(t + 0.02)
+    p_deck, v_deck, _ = predictor(np.array([8.0]))
+    assert np.linalg.norm(p - (p_deck[0] + DECK_OFFSET)) < 0.2
+    assert np.linalg.norm(v - v_deck[0]) < 0.2
+    assert switches > 10
+    assert max(thrust) <= cfg.f_max_m_s2 + 1e-6 and min(thrust) >= cfg.f_min_m_s2 - 1e-6
+    assert max(rates) <= cfg.w_max_rad_s + 1e-6
