@@ -117,6 +117,10 @@ class Lockstep:
         self.t_first_detection_s: float | None = None
         self.on_frame: Callable[[Frame], None] | None = None
 
+    @property
+    def step_count(self) -> int:
+        return self._step
+
     def _schedule(self, due_s: float, kind: str, payload: Any) -> None:
         self._order += 1
         heapq.heappush(self._pending, (due_s, self._order, kind, payload))

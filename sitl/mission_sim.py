@@ -1,0 +1,188 @@
+"""One whole mission in lockstep SITL: the companion core against the PX4 emulator.
+
+``run_mission`` builds the emulator (from config/sitl.yaml and the scenario), the rendered camera,
+the detector and the companion core (from config/companion.yaml), runs them on the simulated clock
+and classifies the end (CONTRACTS.md): landed on the platform when the first touchdown is on the pad
+with a relative vertical speed under 1 m/s and a tilt under 20 degrees.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from companion.app.config import LogConfig
+from companion.app.core import CompanionCore, MissionPolicy
+from companion.config.companion import CompanionConfig, load_companion_config
+from companion.geometry import tilt_rad
+from companion.mission.commands import MissionState
+from companion.ops.flightlog import FlightLog
+from companion.vision.calibration import calibration_from_config
+from companion.vision.tag import TagGeometry
+from sitl.config import SitlConfig, load_sitl_config
+from sitl.emulator import Px4Emulator
+from sitl.lockstep import Lockstep, LockstepRates, SimResult, classify_touchdown
+from sitl.scenario import Scenario
+
+HANDOVER_STATES = (MissionState.PX4_LAND, MissionState.PX4_HOLD, MissionState.PILOT)
+
+
+@dataclass
+class SimRun:
+    """Everything a finished run leaves behind (for plots, tests and the campaign)."""
+
+    result: SimResult
+    emulator: Px4Emulator
+    core: CompanionCore
+    lockstep: Lockstep
+    references: list[tuple[float, np.ndarray]] = field(default_factory=list)
+
+
+def build_detector(cfg: CompanionConfig) -> Any:
+    calib = calibration_from_config(cfg.camera.calibration_file)
+    if cfg.vision.detector == "apriltag":
+        from companion.vision.apriltag import AprilTagDetector
+
+        return AprilTagDetector(cfg.vision, calib)
+    from companion.vision.detector import TagDetector
+
+    return TagDetector(cfg.vision, calib)
+
+
+def build_renderer(sitl_cfg: SitlConfig, cfg: CompanionConfig, scenario: Scenario, rng: np.random.Generator) -> Any:
+    from sitl.camera import CameraRenderer
+
+    calib = calibration_from_config(cfg.camera.calibration_file)
+    geometry = TagGeometry.from_config(cfg.vision, pad_m=scenario.platform.pad_size_m)
+    area = (tuple(scenario.area_m.x), tuple(scenario.area_m.y))
+    return CameraRenderer(
+        sitl_cfg.render,
+        calib,
+        np.asarray(cfg.camera.r_body_cam, float).reshape(3, 3),
+        np.asarray(cfg.camera.t_body_cam_m, float),
+        geometry,
+        rng,
+        area_m=area,  # type: ignore[arg-type]
+        deck_height_m=scenario.platform.deck_height_m,
+    )
+
+
+def run_mission(
+    scenario: Scenario,
+    sitl_cfg: SitlConfig | None = None,
+    cfg: CompanionConfig | None = None,
+    log_dir: Path | None = None,
+    policy: MissionPolicy | None = None,
+    camera: bool = True,
+    record_references: bool = False,
+) -> SimResult:
+    return simulate(scenario, sitl_cfg, cfg, log_dir, policy, camera, record_references).result
+
+
+def simulate(
+    scenario: Scenario,
+    sitl_cfg: SitlConfig | None = None,
+    cfg: CompanionConfig | None = None,
+    log_dir: Path | None = None,
+    policy: MissionPolicy | None = None,
+    camera: bool = True,
+    record_references: bool = False,
+) -> SimRun:
+    sitl_cfg = sitl_cfg or load_sitl_config()
+    cfg = cfg or load_companion_config()
+    root = np.random.default_rng(scenario.seed)
+    r_emu, r_cam, r_lock, r_core = root.spawn(4)
+    emulator = Px4Emulator(sitl_cfg, scenario, r_emu)
+    area = (scenario.area_m.x[0], scenario.area_m.x[1], scenario.area_m.y[0], scenario.area_m.y[1])
+    log = None
+    if log_dir is not None:
+        name = Path(scenario.source).stem if scenario.source else "run"
+        log = FlightLog(
+            LogConfig(directory=str(log_dir)),
+            Path(log_dir) / f"{name}-seed{scenario.seed}",
+            meta={"scenario": scenario.source, "seed": scenario.seed},
+        )
+    calib = calibration_from_config(cfg.camera.calibration_file)
+    core = CompanionCore(cfg, area, r_core, policy=policy, log=log, image_width_px=calib.width, fx_px=calib.fx)
+    render = detect = None
+    if camera:
+        renderer = build_renderer(sitl_cfg, cfg, scenario, r_cam)
+        detector = build_detector(cfg)
+        render = renderer.render
+        detect = detector.detect
+    rates = LockstepRates(control_hz=cfg.control.rate_hz, plan_hz=cfg.planning.rate_hz, camera_hz=cfg.camera.rate_hz)
+    lock = Lockstep(
+        emulator, core, scenario, rates, r_lock, render=render, detect=detect,
+        physics_rate_hz=sitl_cfg.vehicle.physics_rate_hz,
+    )
+    run = SimRun(SimResult("timeout", None, None, None, None, None, 0.0, 0.0), emulator, core, lock)
+    state: dict[str, Any] = {"touchdown": None, "settle_until": None, "reason": ""}
+    margin = cfg.mission.area_margin_m + 10.0
+
+    def until(t: float) -> str | None:
+        if record_references and core.reference is not None and lock.step_count % 8 == 0:
+            run.references.append((t, core.reference.p_m.copy()))
+        truth = emulator.truth
+        tds = emulator.touchdowns
+        if state["touchdown"] is None and tds:
+            state["touchdown"] = tds[0]
+        td = state["touchdown"]
+        if td is not None:
+            handed = core.command is not None and core.command.state in HANDOVER_STATES
+            if td.kind == "deck":
+                return classify_touchdown(td.offset_m, td.rel_speed_m_s, td.tilt_deg, td.on_pad)
+            if td.rel_speed_m_s >= 2.5 or td.tilt_deg >= 45.0:
+                state["reason"] = f"hit the ground at {td.rel_speed_m_s:.1f} m/s, tilt {td.tilt_deg:.0f} deg"
+                return "crashed"
+            if handed:
+                state["reason"] = f"handed to PX4 ({core.command.state.value}) and landed on the ground"
+                return "aborted"
+            if policy is not None:
+                # the check flight lands on the ground by design: run on until it has disarmed
+                if getattr(policy, "finished", False):
+                    return "landed_off_platform"
+                return None
+            state["reason"] = "touched down on the ground"
+            return "landed_off_platform"
+        if math.degrees(tilt_rad(truth.q_wxyz)) > 90.0 and -truth.p_m[2] < 0.3:
+            state["reason"] = "upside down near the ground"
+            return "crashed"
+        x, y = truth.p_m[0], truth.p_m[1]
+        if not (area[0] - margin <= x <= area[1] + margin and area[2] - margin <= y <= area[3] + margin):
+            state["reason"] = "left the mission area (fly-away)"
+            return "crashed"
+        if policy is not None and getattr(policy, "finished", False):
+            return "landed_off_platform"
+        return None
+
+    outcome, sim_t, wall = lock.run(until, scenario.time_limit_s)
+    td = state["touchdown"]
+    if outcome == "timeout":
+        final = core.command.state.value if core.command is not None else "none"
+        state["reason"] = f"time limit in state {final}"
+    if log is not None:
+        log.event(sim_t, "end", outcome=outcome, reason=state["reason"])
+        log.close()
+    run.result = SimResult(
+        outcome=outcome,
+        touchdown_offset_m=None if td is None or not math.isfinite(td.offset_m) else float(td.offset_m),
+        touchdown_rel_speed_m_s=None if td is None else float(td.rel_speed_m_s),
+        t_first_detection_s=core.t_first_detection_s,
+        t_landing_start_s=core.t_landing_start_s,
+        t_touchdown_s=None if td is None else float(td.t_s),
+        sim_time_s=round(sim_t, 6),
+        wall_time_s=round(wall, 3),
+        reason=state["reason"],
+        extra={
+            "frames": lock.frames_rendered,
+            "frames_lost": lock.frames_lost,
+            "detections": lock.detections,
+            "detections_fused": core.counters["detections_fused"],
+            "final_state": core.command.state.value if core.command is not None else None,
+        },
+    )
+    return run
