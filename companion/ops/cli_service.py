@@ -1,0 +1,152 @@
+"""deckland install-service: install the systemd unit, the companion config and the log folders.
+
+Writes ``<root>/etc/systemd/system/deckland.service`` (the packaged unit with the real ``deckland``
+path in ExecStart and the chosen user), ``<root>/etc/deckland/companion.yaml`` (the embedded default
+with the log folder set to /var/log/deckland, or the given file, validated first: a bad file stops
+here with exit 2 naming the key) and creates ``<root>/var/log/deckland`` and ``<root>/var/lib/deckland``.
+With ``--root /`` (the default) and systemctl present it also creates the system user
+(``useradd --system``) and runs ``systemctl daemon-reload`` and ``systemctl enable`` (unless
+``--no-enable``). ``--root DIR`` installs into a scratch tree and touches nothing else (tests).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import shlex
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+UNIT_NAME = "deckland.service"
+CONFIG_PATH = "/etc/deckland/companion.yaml"
+LOG_DIR = "/var/log/deckland"
+STATE_DIR = "/var/lib/deckland"
+_USER_RE = re.compile(r"[a-z_][a-z0-9_-]{0,31}")
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--root", default="/", metavar="DIR",
+                        help="install under DIR instead of / (no user, no systemctl); default /")
+    parser.add_argument("--user", default="deckland", metavar="NAME", help="service user and group (default deckland)")
+    parser.add_argument("--no-enable", action="store_true", help="do not run systemctl enable")
+    parser.add_argument("--config", default=None, metavar="FILE",
+                        help="companion config to install (default: the embedded one)")
+    parser.add_argument("--exec", dest="executable", default=None, metavar="PATH",
+                        help="the deckland executable for ExecStart (default: the one on PATH, else this Python)")
+
+
+def exec_start(executable: str | None) -> str:
+    """The ExecStart command line: ``deckland run --config /etc/deckland/companion.yaml``."""
+    if executable is None:
+        found = shutil.which("deckland")
+        if found is None:
+            sibling = Path(sys.executable).with_name("deckland")  # the venv's console script
+            found = str(sibling) if sibling.exists() else None
+        argv = [os.path.abspath(found)] if found else [sys.executable, "-m", "companion.cli"]
+    else:
+        argv = [os.path.abspath(executable)]
+    return shlex.join([*argv, "run", "--config", CONFIG_PATH])
+
+
+def render_unit(template: str, executable_line: str, user: str) -> str:
+    """The packaged unit with ExecStart, User and Group replaced."""
+    out = re.sub(r"^ExecStart=.*$", f"ExecStart={executable_line}", template, count=1, flags=re.M)
+    out = re.sub(r"^User=.*$", f"User={user}", out, count=1, flags=re.M)
+    return re.sub(r"^Group=.*$", f"Group={user}", out, count=1, flags=re.M)
+
+
+def config_text(config_file: str | None) -> str:
+    """The config to install, validated (ConfigError -> exit 2 naming the key)."""
+    from companion.config import default_config_path, load_companion_config
+
+    if config_file is not None:
+        load_companion_config(config_file)
+        return Path(config_file).read_text()
+    text = default_config_path("companion.yaml").read_text()
+    # the service's log folder (ProtectSystem=strict: only ReadWritePaths are writable)
+    text, n = re.subn(r"^(\s+directory:\s*)\S+", rf"\g<1>{LOG_DIR}", text, count=1, flags=re.M)
+    if n != 1:
+        text += f"\nlog:\n  directory: {LOG_DIR}\n"
+    return text
+
+
+def _under(root: Path, absolute: str) -> Path:
+    return root / absolute.lstrip("/")
+
+
+def _run(argv: list[str], done: list[str]) -> None:
+    res = subprocess.run(argv, capture_output=True, text=True, timeout=60, check=False)
+    if res.returncode != 0:
+        raise RuntimeError(f"{shlex.join(argv)} failed ({res.returncode}): {res.stderr.strip()}")
+    done.append(f"ran {shlex.join(argv)}")
+
+
+def install(root: Path, user: str, config_file: str | None, enable: bool, executable: str | None) -> list[str]:
+    """Install everything under ``root``; returns what was done, one line each."""
+    from companion.cli import UsageError
+    from companion.config import default_config_path
+
+    if not _USER_RE.fullmatch(user):
+        raise UsageError(f"--user {user!r} is not a valid user name (lower case, digits, _ and -)")
+    text = config_text(config_file)  # before anything is written: a bad config changes nothing
+    done: list[str] = []
+    unit_path = _under(root, "/etc/systemd/system") / UNIT_NAME
+    template = default_config_path(f"systemd/{UNIT_NAME}").read_text()
+    unit_path.parent.mkdir(parents=True, exist_ok=True)
+    unit_path.write_text(render_unit(template, exec_start(executable), user))
+    unit_path.chmod(0o644)
+    done.append(f"wrote {unit_path}")
+    cfg_path = _under(root, CONFIG_PATH)
+    cfg_path.parent.mkdir(parents=True, exist_ok=True)
+    cfg_path.write_text(text)
+    cfg_path.chmod(0o644)
+    done.append(f"wrote {cfg_path} ({'from ' + config_file if config_file else 'embedded default'})")
+    system = root.resolve() == Path("/")
+    if system and shutil.which("useradd") and not _user_exists(user):
+        _run(["useradd", "--system", "--user-group", "--no-create-home", "--home-dir", STATE_DIR,
+              "--shell", "/usr/sbin/nologin", "--groups", "dialout,video", user], done)
+    for d in (LOG_DIR, STATE_DIR):
+        path = _under(root, d)
+        path.mkdir(parents=True, exist_ok=True)
+        path.chmod(0o750)
+        if system and _user_exists(user):
+            shutil.chown(path, user, user)
+        done.append(f"created {path}")
+    if system and shutil.which("systemctl"):
+        _run(["systemctl", "daemon-reload"], done)
+        if enable:
+            _run(["systemctl", "enable", UNIT_NAME], done)
+    elif not system:
+        done.append(f"scratch root {root}: no user created, systemctl not run")
+    else:
+        done.append("systemctl not found: enable the unit by hand")
+    return done
+
+
+def _user_exists(user: str) -> bool:
+    import pwd
+
+    try:
+        pwd.getpwnam(user)
+    except KeyError:
+        return False
+    return True
+
+
+def main(args: argparse.Namespace) -> int:
+    from companion.cli import UsageError
+
+    root = Path(args.root)
+    if not root.is_dir():
+        raise UsageError(f"--root {args.root!r} is not a directory")
+    try:
+        done = install(root, args.user, args.config, not args.no_enable, args.executable)
+    except (OSError, RuntimeError, subprocess.TimeoutExpired) as exc:
+        print(f"deckland install-service: {exc}", file=sys.stderr)
+        return 1
+    for line in done:
+        print(line)
+    return 0
