@@ -34,7 +34,7 @@ from pathlib import Path
 import jsbsim
 import numpy as np
 
-from companion.geometry import GRAVITY_M_S2, quat_from_euler
+from companion.geometry import GRAVITY_M_S2
 from sitl.config import VehicleModelConfig
 from sitl.models.quad import (
     AIRCRAFT_NAME,
@@ -215,6 +215,7 @@ class Multirotor:
         self._in_contact = False
         self._airborne_s = 0.0
         self._t_s = float(t_s)
+        self._truth: VehicleTruth | None = None
 
     # ------------------------------------------------------------------ stepping
 
@@ -278,6 +279,7 @@ class Multirotor:
         fdm.resume_integration()
         fdm.run()
         self._t_s = t_s + dt_s
+        self._truth = None
 
     def _rotation(self) -> tuple[float, ...]:
         g = self._get
@@ -384,22 +386,43 @@ class Multirotor:
 
     @property
     def truth(self) -> VehicleTruth:
+        """The state after the last step, built once per step and shared: do not modify its arrays."""
+        if self._truth is None:
+            self._truth = self._make_truth()
+        return self._truth
+
+    def _make_truth(self) -> VehicleTruth:
+        # plain floats until the end: truth is read every physics step
         g = self._get
-        p = np.array(self._position())
-        v = np.array([g[3](), g[4](), g[5]()]) / M_TO_FT
-        q = quat_from_euler(g[6](), g[7](), g[8]())
-        rates = np.array([g[9](), g[10](), g[11]()])
-        f_body = np.array([g[12](), g[13](), g[14]()]) * (LBF_TO_N / self._mass_kg)
-        r = np.array(self._rotation()).reshape(3, 3)
-        accel = r @ f_body + np.array([0.0, 0.0, g[18]() / M_TO_FT])
+        px, py, pz = self._position()
+        phi, theta, psi = g[6](), g[7](), g[8]()
+        cr, sr = math.cos(0.5 * phi), math.sin(0.5 * phi)
+        cp, sp = math.cos(0.5 * theta), math.sin(0.5 * theta)
+        cy, sy = math.cos(0.5 * psi), math.sin(0.5 * psi)
+        q = (
+            cr * cp * cy + sr * sp * sy,
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+        )
+        k = LBF_TO_N / self._mass_kg
+        fx, fy, fz = g[12]() * k, g[13]() * k, g[14]() * k
+        r11, r12, r13, r21, r22, r23, r31, r32, r33 = self._rotation()
+        grav = g[18]() / M_TO_FT
         return VehicleTruth(
             t_s=self._t_s,
-            p_m=p,
-            v_m_s=v,
-            q_wxyz=q,
-            rates_rad_s=rates,
-            accel_m_s2=accel,
-            specific_force_m_s2=f_body,
+            p_m=np.array((px, py, pz)),
+            v_m_s=np.array((g[3]() / M_TO_FT, g[4]() / M_TO_FT, g[5]() / M_TO_FT)),
+            q_wxyz=np.array(q),
+            rates_rad_s=np.array((g[9](), g[10](), g[11]())),
+            accel_m_s2=np.array(
+                (
+                    r11 * fx + r12 * fy + r13 * fz,
+                    r21 * fx + r22 * fy + r23 * fz,
+                    r31 * fx + r32 * fy + r33 * fz + grav,
+                )
+            ),
+            specific_force_m_s2=np.array((fx, fy, fz)),
             motors=np.array(self._motors),
             on_ground=self._in_contact,
         )

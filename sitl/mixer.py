@@ -64,52 +64,66 @@ class MixerOutput:
     saturation_negative: tuple[bool, bool, bool]
 
 
-def _gain(vec: np.ndarray, sp: np.ndarray, lo: float, hi: float) -> float:
+# The allocation runs once per physics step, so it works on plain floats (numpy's per-element
+# overhead on 4-vectors would dominate the step).
+_ROLL, _PITCH, _YAW, _THRUST = (tuple(float(v) for v in MIX[:, j]) for j in range(4))
+_EFFECTIVENESS_NORMALISED = np.linalg.pinv(MIX)  # normalised torque (rows roll, pitch, yaw, -thrust)
+_E_ROWS = tuple(tuple(float(v) for v in _EFFECTIVENESS_NORMALISED[j]) for j in range(3))
+
+
+def _gain(vec: tuple[float, ...], sp: list[float], hi: float) -> float:
     """PX4 computeDesaturationGain: the step along ``vec`` that removes as much saturation as it can."""
     k_min = 0.0
     k_max = 0.0
-    for i in range(4):
-        if abs(vec[i]) < 0.2:  # weakly effective actuators are not used to desaturate
+    for v, x in zip(vec, sp, strict=True):
+        if -0.2 < v < 0.2:  # weakly effective actuators are not used to desaturate
             continue
-        if sp[i] < lo:
-            k = (lo - sp[i]) / vec[i]
+        if x < 0.0:
+            k = -x / v
             k_min, k_max = min(k_min, k), max(k_max, k)
-        if sp[i] > hi:
-            k = (hi - sp[i]) / vec[i]
+        if x > hi:
+            k = (hi - x) / v
             k_min, k_max = min(k_min, k), max(k_max, k)
     return k_min + k_max
 
 
-def _desaturate(sp: np.ndarray, vec: np.ndarray, increase_only: bool = False, hi: float = 1.0) -> None:
-    gain = _gain(vec, sp, 0.0, hi)
-    if increase_only and gain < 0.0:
-        return
-    sp += gain * vec
-    sp += 0.5 * _gain(vec, sp, 0.0, hi) * vec
+def _desaturate(sp: list[float], vec: tuple[float, ...], increase_only: bool = False, hi: float = 1.0) -> None:
+    gain = _gain(vec, sp, hi)
+    if gain == 0.0 or (increase_only and gain < 0.0):
+        return  # nothing saturated along vec (then the second pass would not move either)
+    for i in range(4):
+        sp[i] += gain * vec[i]
+    gain = 0.5 * _gain(vec, sp, hi)
+    if gain != 0.0:
+        for i in range(4):
+            sp[i] += gain * vec[i]
 
 
 def mix(thrust: float, torque: np.ndarray) -> MixerOutput:
     """Motor commands for collective ``thrust`` (0..1) and normalised body ``torque`` (3, -1..1)."""
-    roll, pitch, yaw = (float(v) for v in torque)
-    control = np.array([roll, pitch, 0.0, -float(thrust)])
-    sp = MIX @ control
-    _desaturate(sp, MIX[:, 3], increase_only=True)  # only lowers thrust (the column is negative)
-    _desaturate(sp, MIX[:, 0])
-    _desaturate(sp, MIX[:, 1])
-    sp += MIX[:, 2] * yaw
-    _desaturate(sp, MIX[:, 2], hi=1.0 + YAW_HEADROOM)
-    _desaturate(sp, MIX[:, 3], increase_only=True)
-    motors = np.clip(sp, 0.0, 1.0)
-    allocated = quad_x_effectiveness_normalised() @ motors
-    unallocated = np.array([roll, pitch, yaw]) - allocated[:3]
-    pos = tuple(bool(u > 1e-6) for u in unallocated)
-    neg = tuple(bool(u < -1e-6) for u in unallocated)
-    return MixerOutput(motors, unallocated, pos, neg)  # type: ignore[arg-type]
+    roll, pitch, yaw = float(torque[0]), float(torque[1]), float(torque[2])
+    thrust_z = -float(thrust)
+    sp = [_ROLL[i] * roll + _PITCH[i] * pitch + _THRUST[i] * thrust_z for i in range(4)]
+    _desaturate(sp, _THRUST, increase_only=True)  # only lowers thrust (the column is negative)
+    _desaturate(sp, _ROLL)
+    _desaturate(sp, _PITCH)
+    for i in range(4):
+        sp[i] += _YAW[i] * yaw
+    _desaturate(sp, _YAW, hi=1.0 + YAW_HEADROOM)
+    _desaturate(sp, _THRUST, increase_only=True)
+    m0, m1, m2, m3 = (0.0 if x < 0.0 else (1.0 if x > 1.0 else x) for x in sp)
+    er, ep, ey = _E_ROWS
+    unallocated = [
+        roll - (er[0] * m0 + er[1] * m1 + er[2] * m2 + er[3] * m3),
+        pitch - (ep[0] * m0 + ep[1] * m1 + ep[2] * m2 + ep[3] * m3),
+        yaw - (ey[0] * m0 + ey[1] * m1 + ey[2] * m2 + ey[3] * m3),
+    ]
+    motors = (m0, m1, m2, m3)
+    pos = (unallocated[0] > 1e-6, unallocated[1] > 1e-6, unallocated[2] > 1e-6)
+    neg = (unallocated[0] < -1e-6, unallocated[1] < -1e-6, unallocated[2] < -1e-6)
+    return MixerOutput(np.array(motors), np.array(unallocated), pos, neg)
 
 
 def quad_x_effectiveness_normalised() -> np.ndarray:
     """The effectiveness in the normalised units of ``MIX`` (its inverse): torque -1..1, thrust 0..1."""
-    return _EFFECTIVENESS_NORMALISED
-
-
-_EFFECTIVENESS_NORMALISED = np.linalg.pinv(MIX)
+    return _EFFECTIVENESS_NORMALISED.copy()

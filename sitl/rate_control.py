@@ -11,7 +11,7 @@ mc_rate_control does while disarmed. Gains are PX4's parameters: P, I, D each mu
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,6 +40,10 @@ PX4_RATE_DEFAULTS: dict[str, float] = {
 
 _AXES = (("ROLLRATE", "RR"), ("PITCHRATE", "PR"), ("YAWRATE", "YR"))
 I_FACTOR_RATE_RAD_S = math.radians(400.0)
+
+
+def _floats(v: np.ndarray | Sequence[float]) -> list[float]:
+    return v.tolist() if isinstance(v, np.ndarray) else [float(x) for x in v]
 
 
 @dataclass(frozen=True, slots=True)
@@ -78,13 +82,13 @@ class RateControl:
 
     def __init__(self, gains: RateGains | None = None) -> None:
         self.gains = gains if gains is not None else RateGains.from_params()
-        self._int = np.zeros(3)
+        self._int = [0.0, 0.0, 0.0]
         self._sat_pos = (False, False, False)
         self._sat_neg = (False, False, False)
 
     @property
     def integrator(self) -> np.ndarray:
-        return self._int.copy()
+        return np.array(self._int)
 
     def set_gains(self, gains: RateGains) -> None:
         self.gains = gains
@@ -96,13 +100,13 @@ class RateControl:
 
     def reset(self) -> None:
         """Clear the integrator (PX4 does this while disarmed)."""
-        self._int[:] = 0.0
+        self._int = [0.0, 0.0, 0.0]
 
     def update(
         self,
-        rate_sp: np.ndarray,
-        rate: np.ndarray,
-        angular_accel: np.ndarray,
+        rate_sp: np.ndarray | Sequence[float],
+        rate: np.ndarray | Sequence[float],
+        angular_accel: np.ndarray | Sequence[float],
         dt_s: float,
         landed: bool,
     ) -> np.ndarray:
@@ -112,10 +116,12 @@ class RateControl:
         error, so setpoint steps do not kick. The output is not clipped; the mixer saturates it.
         """
         g = self.gains
-        torque = np.empty(3)
-        for i in range(3):
-            sp, e = float(rate_sp[i]), float(rate_sp[i]) - float(rate[i])
-            torque[i] = g.p[i] * e + self._int[i] - g.d[i] * float(angular_accel[i]) + g.ff[i] * sp
+        integ = self._int
+        torque = [0.0, 0.0, 0.0]
+        # plain floats: this runs every physics step and numpy's per-element cost would dominate
+        for i, (sp, w, dw) in enumerate(zip(_floats(rate_sp), _floats(rate), _floats(angular_accel), strict=True)):
+            e = sp - w
+            torque[i] = g.p[i] * e + integ[i] - g.d[i] * dw + g.ff[i] * sp
             if landed:
                 continue
             if self._sat_pos[i]:
@@ -124,7 +130,7 @@ class RateControl:
                 e = max(e, 0.0)
             i_factor = e / I_FACTOR_RATE_RAD_S
             i_factor = max(0.0, 1.0 - i_factor * i_factor)
-            value = self._int[i] + i_factor * g.i[i] * e * dt_s
+            value = integ[i] + i_factor * g.i[i] * e * dt_s
             if math.isfinite(value):
-                self._int[i] = min(g.int_lim[i], max(-g.int_lim[i], value))
-        return torque
+                integ[i] = min(g.int_lim[i], max(-g.int_lim[i], value))
+        return np.array(torque)

@@ -76,28 +76,36 @@ def test_px4_estimate_errors_are_slow_and_sized_by_config() -> None:
     assert step.std() < 0.2 * errs.std()
 
 
-def test_vio_latency_and_drift_statistics() -> None:
+def test_vio_latency_rate_and_measurement_time() -> None:
     cfg = SensorConfig()
-    n_runs, duration_s, dt = 40, 20.0, 0.0025
-    final_drift = []
+    vio = VisualInertialOdometry(cfg, np.random.default_rng(0))
+    t, dt, got = 0.0, 0.0025, []
+    while t < 10.0:
+        for r in vio.poll(truth_at(t, p=(t, 0.0, -2.0)), t):
+            assert r.t_available_s == pytest.approx(r.t_s + cfg.vio_latency_s)
+            assert t >= r.t_available_s - 1e-9 and t - r.t_available_s < dt + 1e-9  # delivered on time
+            got.append(r)
+        t += dt
+    assert len(got) == pytest.approx(10.0 * cfg.vio_rate_hz, abs=3)
+    assert np.allclose(np.diff([r.t_s for r in got]), 1.0 / cfg.vio_rate_hz, atol=dt)
+    # each pose is the truth at its own measurement time (x = t), not at its delivery
+    err = np.array([r.p_m[0] - r.t_s for r in got[:40]])
+    assert np.all(np.abs(err) < 5 * cfg.vio_pos_noise_m + 0.01)
+
+
+def test_vio_origin_drift_grows_as_random_walk() -> None:
+    cfg = SensorConfig()
+    duration_s, n_runs = 20.0, 60
+    finals = []
     for seed in range(n_runs):
         vio = VisualInertialOdometry(cfg, np.random.default_rng(seed))
-        t, got = 0.0, []
-        while t < duration_s:
-            for r in vio.poll(truth_at(t, p=(t, 0.0, -2.0)), t):
-                assert r.t_available_s == pytest.approx(r.t_s + cfg.vio_latency_s)
-                assert t >= r.t_available_s - 1e-9 and t - r.t_available_s < dt + 1e-9
-                got.append(r)
-            t += dt
-        if seed == 0:
-            assert len(got) == pytest.approx(duration_s * cfg.vio_rate_hz, abs=3)
-            # each pose is the truth at its own measurement time (x = t), not at delivery
-            err = np.array([r.p_m[0] - r.t_s for r in got[:20]])
-            assert np.all(np.abs(err) < 5 * cfg.vio_pos_noise_m + 0.01)
-        final_drift.append(vio.origin_drift_m)
-    drift = np.array(final_drift)
-    expected_sigma = cfg.vio_drift_m_s * math.sqrt(duration_s)
-    assert drift.std() == pytest.approx(expected_sigma, rel=0.25)
+        tr = truth_at(0.0)
+        for k in range(int(duration_s * cfg.vio_rate_hz) + 1):
+            vio.sample(tr, k / cfg.vio_rate_hz)
+        finals.append(vio.origin_drift_m)
+    drift = np.array(finals)
+    assert drift.std() == pytest.approx(cfg.vio_drift_m_s * math.sqrt(duration_s), rel=0.2)
+    assert abs(drift.mean()) < 3 * drift.std() / math.sqrt(drift.size)
 
 
 def test_vio_white_noise_size() -> None:
