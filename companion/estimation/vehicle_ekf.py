@@ -1,0 +1,383 @@
+"""The vehicle's state from the IMU (prediction, 200 Hz) and the visual-inertial pose (correction).
+
+An error-state EKF (Sola, "Quaternion kinematics for the error-state Kalman filter", 2017), as in the
+paper's multi-sensor fusion (Sec. II-A, Lynen et al.'s MSF). Written by hand rather than with filterpy:
+filterpy's EKF has no multiplicative quaternion error state and no measurement-delay buffer.
+
+Frames and units: world NED (z down, metres), body FRD. Nominal state ``x`` (16): position p_m,
+velocity v_m_s (world), attitude q (w, x, y, z, body->world), accelerometer bias ba_m_s2 and gyro bias
+bg_rad_s (body). Error state (15): dp, dv, dtheta (body-frame rotation, q_true = q * Exp(dtheta)),
+dba, dbg. The IMU reports specific force (about (0, 0, -9.81) at rest) and angular rate, body FRD.
+
+Late measurements are applied at their own time: every IMU step leaves an entry (time, the IMU sample
+that led to it, state, covariance, the measurements fused there) in a buffer of ``buffer_s``; a
+measurement older than the newest entry rewinds to its time, is fused there, and the IMU samples after
+it are replayed, re-fusing the measurements they carry. The rangefinder gives the height while the
+visual pose is not trusted (takeoff); the first visual pose, or the first after a loss, re-anchors
+position and attitude on it instead of being gated.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from companion.estimation.config import VehicleEstimationConfig
+from companion.estimation.health import EstimatorHealth
+from companion.geometry import (
+    GRAVITY_NED,
+    quat_conj,
+    quat_from_euler,
+    quat_from_rotvec,
+    quat_mul,
+    quat_to_rot,
+    quat_to_rotvec,
+    skew,
+)
+from companion.messages import ImuSample, RangeSample, VehicleState, VisualPose
+
+_P, _V, _TH, _BA, _BG = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
+_IDX_POSE = np.array([0, 1, 2, 6, 7, 8])
+_IDX_Z = np.array([2])
+_EYE3 = np.eye(3)
+
+
+@dataclass(slots=True)
+class _Measurement:
+    """A measurement fused at a buffer entry; kept so a replay can fuse it again."""
+
+    kind: str  # "vio" | "reset" | "range"
+    z: np.ndarray  # vio/reset: (7,) p then q; range: (1,) z of the vehicle (NED, m)
+    r: np.ndarray  # measurement covariance (6x6 or 1x1)
+
+
+@dataclass(slots=True)
+class _Entry:
+    t_s: float
+    accel_m_s2: np.ndarray  # the IMU sample that drove the state to t_s (held over the step)
+    gyro_rad_s: np.ndarray
+    x: np.ndarray  # (16,) nominal state at t_s, after the measurements below
+    p: np.ndarray  # (15, 15) error covariance at t_s
+    measurements: list[_Measurement] = field(default_factory=list)
+
+
+@dataclass(slots=True)
+class VehicleEkfCounters:
+    imu: int = 0
+    imu_out_of_order: int = 0
+    vio_fused: int = 0
+    vio_rejected: int = 0
+    vio_resets: int = 0
+    vio_too_old: int = 0
+    range_fused: int = 0
+    range_rejected: int = 0
+
+
+class VehicleEkf:
+    """IMU-driven error-state EKF corrected by the visual-inertial pose and the rangefinder."""
+
+    def __init__(self, cfg: VehicleEstimationConfig) -> None:
+        self.cfg = cfg
+        self.counters = VehicleEkfCounters()
+        self._buf: deque[_Entry] = deque()
+        self._pending: list[tuple[float, _Measurement]] = []  # ahead of the newest IMU sample
+        self._f = np.eye(15)
+        self._t_last_vio_s = -math.inf  # measurement time of the last fused visual pose
+        self._vio_trusted = False
+        self._reject_streak = 0
+        q_dens = np.array(
+            [cfg.accel_noise_m_s2**2] * 3
+            + [cfg.gyro_noise_rad_s**2] * 3
+            + [cfg.accel_bias_walk**2] * 3
+            + [cfg.gyro_bias_walk**2] * 3
+        )
+        self._q_dens = q_dens  # v, theta, ba, bg noise densities squared
+
+    # ---------------------------------------------------------------------------------- inputs
+
+    def on_imu(self, imu: ImuSample) -> None:
+        """Propagate with one IMU sample (specific force and rate, body FRD, at ``imu.t_s``)."""
+        acc = np.asarray(imu.accel_m_s2, dtype=float)
+        gyr = np.asarray(imu.gyro_rad_s, dtype=float)
+        if not (np.all(np.isfinite(acc)) and np.all(np.isfinite(gyr))):
+            self.counters.imu_out_of_order += 1
+            return
+        if not self._buf:
+            self._buf.append(_Entry(imu.t_s, acc, gyr, self._initial_state(acc), self._initial_cov()))
+            self.counters.imu += 1
+            return
+        last = self._buf[-1]
+        dt = imu.t_s - last.t_s
+        if dt <= 0.0:
+            self.counters.imu_out_of_order += 1
+            return
+        x, p = self._propagate(last.x, last.p, acc, gyr, dt)
+        self._buf.append(_Entry(imu.t_s, acc, gyr, x, p))
+        self.counters.imu += 1
+        horizon = imu.t_s - self.cfg.buffer_s
+        while len(self._buf) > 2 and self._buf[1].t_s <= horizon:
+            self._buf.popleft()
+        if self._pending:
+            due = sorted((m for m in self._pending if m[0] <= imu.t_s), key=lambda m: m[0])
+            self._pending = [m for m in self._pending if m[0] > imu.t_s]
+            for t_m, meas in due:
+                self._fuse_at(t_m, meas)
+
+    def on_visual_pose(self, pose: VisualPose) -> None:
+        """Fuse a visual-inertial pose (world NED, body->world) at its exposure time ``pose.t_s``."""
+        z = np.concatenate([np.asarray(pose.p_m, float), np.asarray(pose.q_wxyz, float)])
+        if not np.all(np.isfinite(z)):
+            self.counters.vio_rejected += 1
+            return
+        z[3:] /= np.linalg.norm(z[3:])
+        pos_var = np.asarray(pose.pos_var_m2, float)
+        att_var = np.asarray(pose.att_var_rad2, float)
+        pos_var = np.where(np.isfinite(pos_var), pos_var, 0.0)
+        att_var = np.where(np.isfinite(att_var), att_var, 0.0)
+        r = np.diag(
+            np.concatenate(
+                [
+                    np.maximum(pos_var, self.cfg.vio_pos_std_min_m**2),
+                    np.maximum(att_var, self.cfg.vio_att_std_min_rad**2),
+                ]
+            )
+        )
+        lost = pose.t_s - self._t_last_vio_s > self.cfg.vio_timeout_s
+        kind = "reset" if (not self._vio_trusted or lost) else "vio"
+        self._submit(pose.t_s, _Measurement(kind, z, r))
+
+    def on_range(self, rng: RangeSample) -> None:
+        """Fuse the downward rangefinder as height above a flat ground at z = 0, while the visual
+        pose is not trusted (takeoff) or lost; NaN or out-of-range distances are ignored."""
+        d = rng.distance_m
+        if not math.isfinite(d) or not (rng.min_m <= d <= rng.max_m) or rng.signal_quality == 1:
+            return
+        if self._vio_trusted and rng.t_s - self._t_last_vio_s <= self.cfg.vio_timeout_s:
+            return
+        self._submit(rng.t_s, _Measurement("range", np.array([d]), np.array([[self.cfg.range_noise_m**2]])))
+
+    # --------------------------------------------------------------------------------- outputs
+
+    def state(self, t_s: float) -> VehicleState:
+        """The estimate predicted to ``t_s`` from the newest IMU sample (the filter is unchanged)."""
+        health = self.health(t_s)
+        if not self._buf:
+            nan3 = np.full(3, np.nan)
+            return VehicleState(t_s, nan3, nan3.copy(), np.array([1.0, 0, 0, 0]), nan3.copy(),
+                                np.full(3, np.nan), math.nan, True)
+        last = self._buf[-1]
+        x = last.x
+        # past the IMU timeout the estimate is flagged invalid; do not extrapolate it into nonsense
+        dt = min(max(t_s - last.t_s, -self.cfg.buffer_s), self.cfg.input_timeout_s)
+        rot = quat_to_rot(x[6:10])
+        acc_world = rot @ (last.accel_m_s2 - x[10:13]) + GRAVITY_NED
+        rates = last.gyro_rad_s - x[13:16]
+        p = x[0:3] + x[3:6] * dt + 0.5 * acc_world * dt * dt
+        v = x[3:6] + acc_world * dt
+        q = quat_mul(x[6:10], quat_from_rotvec(rates * dt))
+        pos_std = math.sqrt(max(float(np.max(np.diag(last.p)[0:3])), 0.0))
+        return VehicleState(
+            t_s=t_s,
+            p_m=p,
+            v_m_s=v,
+            q_wxyz=q / np.linalg.norm(q),
+            rates_rad_s=rates,
+            accel_m_s2=acc_world,
+            pos_std_m=pos_std,
+            estimate_invalid=health.estimate_invalid,
+        )
+
+    def health(self, t_s: float) -> EstimatorHealth:
+        """The named health flags at ``t_s``."""
+        if not self._buf:
+            return EstimatorHealth(t_s, not_initialised=True)
+        last = self._buf[-1]
+        finite = bool(np.all(np.isfinite(last.x)) and np.all(np.isfinite(last.p)))
+        # on the rangefinder alone only the height is claimed; the horizontal is dead reckoning
+        axes = slice(2, 3) if not self._vio_trusted else slice(0, 3)
+        pos_var_max = float(np.max(np.diag(last.p)[axes])) if finite else math.inf
+        return EstimatorHealth(
+            t_s=t_s,
+            input_stale=t_s - last.t_s > self.cfg.input_timeout_s,
+            vio_lost=self._vio_trusted and t_s - self._t_last_vio_s > self.cfg.vio_timeout_s,
+            innovation_diverged=self._reject_streak >= max(1, self.cfg.vio_reset_after // 2),
+            covariance_diverged=(not finite) or pos_var_max > self.cfg.max_pos_std_m**2,
+            height_only=not self._vio_trusted,
+        )
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """The error-state covariance (15x15: dp, dv, dtheta, dba, dbg) at the newest IMU sample."""
+        return self._buf[-1].p.copy() if self._buf else np.full((15, 15), np.nan)
+
+    @property
+    def biases(self) -> tuple[np.ndarray, np.ndarray]:
+        """(accelerometer bias m/s^2, gyro bias rad/s), body FRD."""
+        if not self._buf:
+            return np.full(3, np.nan), np.full(3, np.nan)
+        x = self._buf[-1].x
+        return x[10:13].copy(), x[13:16].copy()
+
+    # ------------------------------------------------------------------------------- internals
+
+    def _initial_state(self, acc: np.ndarray) -> np.ndarray:
+        # roll and pitch from the specific force as if at rest; yaw and position wait for the VIO
+        roll = math.atan2(-acc[1], -acc[2])
+        pitch = math.atan2(acc[0], math.hypot(acc[1], acc[2]))
+        x = np.zeros(16)
+        x[6:10] = quat_from_euler(roll, pitch, 0.0)
+        return x
+
+    def _initial_cov(self) -> np.ndarray:
+        c = self.cfg
+        d = np.array(
+            [c.init_pos_std_m**2] * 3
+            + [c.init_vel_std_m_s**2] * 3
+            + [0.1**2, 0.1**2, math.pi**2]
+            + [c.init_accel_bias_std_m_s2**2] * 3
+            + [c.init_gyro_bias_std_rad_s**2] * 3
+        )
+        return np.diag(d)
+
+    def _propagate(
+        self, x: np.ndarray, p: np.ndarray, acc_m: np.ndarray, gyr_m: np.ndarray, dt: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """One IMU step of the nominal state and the error covariance (new arrays)."""
+        acc = acc_m - x[10:13]
+        w = gyr_m - x[13:16]
+        rot = quat_to_rot(x[6:10])
+        acc_world = rot @ acc + GRAVITY_NED
+        xn = x.copy()
+        xn[0:3] += x[3:6] * dt + 0.5 * acc_world * (dt * dt)
+        xn[3:6] += acc_world * dt
+        dq = quat_from_rotvec(w * dt)
+        qn = quat_mul(x[6:10], dq)
+        xn[6:10] = qn / math.sqrt(qn @ qn)
+
+        f = self._f
+        r_ax = rot @ skew(acc)
+        f[0, 3] = f[1, 4] = f[2, 5] = dt
+        f[_P, _TH] = -0.5 * dt * dt * r_ax
+        f[_P, _BA] = -0.5 * dt * dt * rot
+        f[_V, _TH] = -dt * r_ax
+        f[_V, _BA] = -dt * rot
+        f[_TH, _TH] = quat_to_rot(dq).T
+        f[12, 6] = f[13, 7] = f[14, 8] = 0.0
+        f[6, 12] = f[7, 13] = f[8, 14] = -dt
+        pn = f @ p @ f.T
+        qd = self._q_dens * dt
+        idx = np.arange(3, 15)
+        pn[idx, idx] += qd
+        pn[_P, _P] += _EYE3 * (self._q_dens[0] * dt**3 / 3.0)
+        return xn, 0.5 * (pn + pn.T)
+
+    def _submit(self, t_m: float, meas: _Measurement) -> None:
+        if not self._buf:
+            return
+        if t_m > self._buf[-1].t_s:
+            self._pending.append((t_m, meas))  # the IMU has not reached it yet
+            return
+        self._fuse_at(t_m, meas)
+
+    def _fuse_at(self, t_m: float, meas: _Measurement) -> None:
+        buf = self._buf
+        if t_m < buf[0].t_s:
+            if meas.kind != "range":
+                self.counters.vio_too_old += 1
+            return
+        # the newest entry at or before t_m (measurements are at most tens of ms late: scan back)
+        k = len(buf) - 1
+        while buf[k].t_s > t_m:
+            k -= 1
+        base = buf[k]
+        if t_m > base.t_s:
+            nxt = buf[k + 1]
+            x, p = self._propagate(base.x, base.p, nxt.accel_m_s2, nxt.gyro_rad_s, t_m - base.t_s)
+            entry = _Entry(t_m, nxt.accel_m_s2, nxt.gyro_rad_s, x, p)
+            buf.insert(k + 1, entry)
+            k += 1
+        else:
+            entry = base
+        entry.measurements.append(meas)
+        self._apply(entry, meas, first=True)
+        self._replay_from(k)
+
+    def _replay_from(self, k: int) -> None:
+        buf = self._buf
+        for j in range(k + 1, len(buf)):
+            prev, cur = buf[j - 1], buf[j]
+            cur.x, cur.p = self._propagate(prev.x, prev.p, cur.accel_m_s2, cur.gyro_rad_s, cur.t_s - prev.t_s)
+            for meas in cur.measurements:
+                self._apply(cur, meas, first=False)
+
+    def _apply(self, entry: _Entry, meas: _Measurement, first: bool) -> None:
+        """Fuse ``meas`` into ``entry`` in place; counters and trust change on the first pass only."""
+        x, p = entry.x, entry.p
+        if meas.kind == "reset":
+            x[0:3] = meas.z[0:3]
+            x[6:10] = meas.z[3:7]
+            vel_var = np.maximum(np.diag(p)[_V], self.cfg.anchor_vel_std_m_s**2)
+            for sl, blk in ((_P, meas.r[0:3, 0:3]), (_TH, meas.r[3:6, 3:6]), (_V, np.diag(vel_var))):
+                p[sl, :] = 0.0
+                p[:, sl] = 0.0
+                p[sl, sl] = blk
+            if first:
+                self.counters.vio_resets += 1
+                self._vio_trusted = True
+                self._t_last_vio_s = max(self._t_last_vio_s, entry.t_s)
+                self._reject_streak = 0
+            return
+        if meas.kind == "vio":
+            resid = np.empty(6)
+            resid[0:3] = meas.z[0:3] - x[0:3]
+            resid[3:6] = quat_to_rotvec(quat_mul(quat_conj(x[6:10]), meas.z[3:7]))
+            ok = self._update(x, p, _IDX_POSE, resid, meas.r, self.cfg.vio_gate_sigma)
+            if first:
+                if ok:
+                    self.counters.vio_fused += 1
+                    self._t_last_vio_s = max(self._t_last_vio_s, entry.t_s)
+                    self._reject_streak = 0
+                else:
+                    self.counters.vio_rejected += 1
+                    self._reject_streak += 1
+                    if self._reject_streak >= self.cfg.vio_reset_after:
+                        # the filter and the VIO disagree for long: the VIO is the reference, re-anchor
+                        meas.kind = "reset"
+                        self._apply(entry, meas, first=True)
+            return
+        # range: vehicle height over flat ground along the body z axis
+        rot22 = 1.0 - 2.0 * (x[7] * x[7] + x[8] * x[8])
+        if rot22 < 0.5:  # tilted more than 60 degrees: the beam hits the ground too obliquely
+            return
+        resid = np.array([-meas.z[0] * rot22 - x[2]])
+        ok = self._update(x, p, _IDX_Z, resid, meas.r * rot22 * rot22, self.cfg.range_gate_sigma)
+        if first:
+            if ok:
+                self.counters.range_fused += 1
+            else:
+                self.counters.range_rejected += 1
+
+    @staticmethod
+    def _update(
+        x: np.ndarray, p: np.ndarray, idx: np.ndarray, resid: np.ndarray, r: np.ndarray, gate_sigma: float
+    ) -> bool:
+        """Gated update with a selection Jacobian H = I[idx]; x and p are changed in place."""
+        s = p[np.ix_(idx, idx)] + r
+        s_inv = np.linalg.inv(s)
+        d2 = float(resid @ s_inv @ resid)
+        if not d2 <= gate_sigma * gate_sigma:
+            return False
+        k = p[:, idx] @ s_inv
+        dx = k @ resid
+        # Joseph form keeps P symmetric positive definite with the gated, sub-optimal updates
+        ikh = np.eye(15)
+        ikh[:, idx] -= k
+        p[:, :] = ikh @ p @ ikh.T + k @ r @ k.T
+        x[0:6] += dx[0:6]
+        qn = quat_mul(x[6:10], quat_from_rotvec(dx[6:9]))
+        x[6:10] = qn / math.sqrt(qn @ qn)
+        x[10:16] += dx[9:15]
+        return True
