@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.geometry import quat_from_rotvec, quat_mul, quat_to_rot
+from companion.geometry import quat_to_rot
 from sitl.config import SensorConfig
 from sitl.surface import Surface
 from sitl.truth import VehicleTruth
@@ -132,31 +132,46 @@ class Px4Estimate:
         self._gyro_sigma = cfg.gyro_noise_rad_s * s
         self._err = [rng.normal(0.0, sig, 3) for sig in self._sigma]
         self._t_s: float | None = None
+        sp, sv, sa = self._sigma
+        self._pos_var, self._vel_var, self._att_var = np.full(3, sp * sp), np.full(3, sv * sv), np.full(3, sa * sa)
 
     def _advance(self, t_s: float) -> None:
         if self._t_s is not None and t_s > self._t_s:
             a = math.exp(-(t_s - self._t_s) / ESTIMATE_CORRELATION_S)
             b = math.sqrt(max(0.0, 1.0 - a * a))
+            draw = self._rng.standard_normal(9)  # one draw per call: this runs every physics step
             for i, sig in enumerate(self._sigma):
-                self._err[i] = a * self._err[i] + b * self._rng.normal(0.0, sig, 3)
+                self._err[i] = a * self._err[i] + (b * sig) * draw[3 * i : 3 * i + 3]
         self._t_s = t_s if self._t_s is None else max(self._t_s, t_s)
 
     def sample(self, truth: VehicleTruth, t_s: float) -> EstimateReading:
         self._advance(t_s)
         e_p, e_v, e_att = self._err
-        q = quat_mul(truth.q_wxyz, quat_from_rotvec(e_att))
-        rates = truth.rates_rad_s + self._rng.normal(0.0, self._gyro_sigma, 3)
-        sp, sv, sa = self._sigma
+        q = _rotate_by_small_angle(truth.q_wxyz, e_att)
+        rates = truth.rates_rad_s + self._gyro_sigma * self._rng.standard_normal(3)
         return EstimateReading(
-            t_s,
-            truth.p_m + e_p,
-            truth.v_m_s + e_v,
-            q / np.linalg.norm(q),
-            rates,
-            np.full(3, sp * sp),
-            np.full(3, sv * sv),
-            np.full(3, sa * sa),
+            t_s, truth.p_m + e_p, truth.v_m_s + e_v, q, rates, self._pos_var, self._vel_var, self._att_var
         )
+
+
+def _rotate_by_small_angle(q_wxyz: np.ndarray, rotvec: np.ndarray) -> np.ndarray:
+    """``q * exp(rotvec / 2)`` (body-frame error), normalised; plain floats for speed."""
+    w, x, y, z = q_wxyz.tolist()
+    rx, ry, rz = rotvec.tolist()
+    angle = math.sqrt(rx * rx + ry * ry + rz * rz)
+    if angle < 1e-12:
+        return q_wxyz.copy()
+    k = math.sin(0.5 * angle) / angle
+    bw, bx, by, bz = math.cos(0.5 * angle), rx * k, ry * k, rz * k
+    out = np.array(
+        (
+            w * bw - x * bx - y * by - z * bz,
+            w * bx + x * bw + y * bz - z * by,
+            w * by - x * bz + y * bw + z * bx,
+            w * bz + x * by - y * bx + z * bw,
+        )
+    )
+    return out / math.sqrt(float(out @ out))
 
 
 # ------------------------------------------------------------------------- visual-inertial odometry
@@ -207,12 +222,12 @@ class VisualInertialOdometry:
         """Measure now (``t_s`` is the truth's time); the reading is available after the latency."""
         self._drift_to(t_s)
         p = truth.p_m + self.origin_drift_m + self._rng.normal(0.0, self._pos_sigma, 3)
-        q = quat_mul(truth.q_wxyz, quat_from_rotvec(self._rng.normal(0.0, self._att_sigma, 3)))
+        q = _rotate_by_small_angle(truth.q_wxyz, self._rng.normal(0.0, self._att_sigma, 3))
         return VioReading(
             t_s,
             t_s + self.latency_s,
             p,
-            q / np.linalg.norm(q),
+            q,
             np.full(3, self._pos_sigma**2),
             np.full(3, self._att_sigma**2),
         )
