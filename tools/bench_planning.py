@@ -83,14 +83,18 @@ def random_states(n: int, rng: np.random.Generator) -> Workload:
     )
 
 
-def _best_us(fn: Callable[[], object]) -> float:
-    fn()
-    best = float("inf")
-    for _ in range(REPEATS):
+def _times_us(fn: Callable[[], object]) -> np.ndarray:
+    fn()  # warm-up
+    out = np.empty(REPEATS)
+    for i in range(REPEATS):
         t0 = time.perf_counter()
         fn()
-        best = min(best, time.perf_counter() - t0)
-    return best * 1e6
+        out[i] = time.perf_counter() - t0
+    return out * 1e6
+
+
+def _best_us(fn: Callable[[], object]) -> float:
+    return float(_times_us(fn).min())
 
 
 @dataclasses.dataclass
@@ -99,6 +103,7 @@ class Timing:
     input: float
     plane: float
     total: float
+    total_median: float
     hist: dict[str, int]
     plane_ok: int
 
@@ -115,11 +120,13 @@ def measure(w: Workload) -> Timing:
     codes = input_feasibility(b, w.limits, GRAVITY_NED)
     pos = position_feasibility(b, w.floor)
     hist = {c.label: int(np.count_nonzero(codes == c)) for c in InputFeasibility}
+    totals = _times_us(all_three)
     return Timing(
         solve=_best_us(solve_only),
         input=_best_us(lambda: input_feasibility(b, w.limits, GRAVITY_NED)),
         plane=_best_us(lambda: position_feasibility(b, w.floor)),
-        total=_best_us(all_three),
+        total=float(totals.min()),
+        total_median=float(np.median(totals)),
         hist=hist,
         plane_ok=int(pos.sum()),
     )
@@ -149,7 +156,7 @@ def main() -> int:
             hist = ", ".join(f"{k} {v}" for k, v in r.hist.items() if v)
             row = (
                 f"| {w.name} | {n} | {r.solve:.1f} | {r.input:.1f} | {r.plane:.1f} | {total:.1f} "
-                f"| {total / n:.3f} | {hist}; plane ok {r.plane_ok} |"
+                f"| {r.total_median:.1f} | {total / n:.3f} | {hist}; plane ok {r.plane_ok} |"
             )
             rows.append(row)
             lines_out.append(f"{w.name:9s} n={n:5d}  total {total:8.1f} us  {total / n:7.3f} us/candidate")
@@ -172,13 +179,16 @@ def main() -> int:
             f"- machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
             f"{platform.system()} {platform.release()}",
             f"- Python {platform.python_version()}, numpy {np.__version__}",
+            f"- load average while measuring (1 min): {os.getloadavg()[0]:.2f}",
             "",
             "## Generation + input test + plane test (all candidates through both tests)",
             "",
-            "Times in microseconds for the whole batch, and per candidate.",
+            "Times in microseconds for the whole batch (best of the runs; the total also as the median,",
+            "since the machine is shared with other jobs), and per candidate.",
             "",
-            "| workload | n | solve | input test | plane test | total | us / candidate | outcomes |",
-            "|---|---|---|---|---|---|---|---|",
+            "| workload | n | solve | input test | plane test | total (best) | total (median) "
+            "| us / candidate (best) | outcomes |",
+            "|---|---|---|---|---|---|---|---|---|",
             *rows,
             "",
             f"Goal: 1000 candidates in at most {GOAL_US_1000:.0f} us: **{'met' if goal_met else 'NOT met'}**.",

@@ -151,7 +151,12 @@ def _objects(text: str, name: str) -> list[tuple[Any, str]]:
 def main(args: argparse.Namespace) -> int:
     text, name = _read(args.source)
     # validate everything before printing anything, so bad input never leaves partial output
-    results = [evaluate(obj, where) for obj, where in _objects(text, name)]
+    results = []
+    for obj, where in _objects(text, name):
+        try:
+            results.append(evaluate(obj, where))
+        except PlanningInputError as exc:  # anything the checks above did not phrase themselves
+            raise UsageError(f"{where}: {exc}") from exc
     for res in results:
         if args.json:
             print(json.dumps(res))

@@ -13,8 +13,11 @@ outside the limits at a point is a certain violation, so it decides the section 
 recursion of the reference code only checks the thrust there; the rate check is the same logic).
 
 The batch recursion is breadth first with a fixed structure: at depth d every section of a candidate
-is T / 2^d long, the undecided ones split in two, and sections later than a candidate's earliest
-known failure are dropped. That gives the depth-first answer while every step is one numpy pass.
+is T / 2^d long; the first pass decides the whole durations, each later pass evaluates the next two
+levels of halving under every undecided section at once (a section counts only if its parent was
+undecided), and sections later than a candidate's earliest known failure are dropped. That gives
+exactly the depth-first answer (the tests compare the two) while every pass is one numpy pass over
+all candidates; the thrust and rates at the section ends are computed once per point.
 
 Position feasibility (Sec. IV-B): the trajectory stays strictly on the side of a plane that the
 plane's normal points to (touching counts as infeasible, as in the reference code). The critical

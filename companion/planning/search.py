@@ -172,34 +172,39 @@ class CandidateSearch:
     def plan(
         self,
         t_s: float,
-        p0_m: np.ndarray,
-        v0_m_s: np.ndarray,
-        a0_m_s2: np.ndarray,
+        p0: np.ndarray,
+        v0: np.ndarray,
+        a0: np.ndarray,
         target: Target,
         floor: Plane | None = None,
-        gravity_m_s2: np.ndarray = GRAVITY_NED,
+        gravity: np.ndarray = GRAVITY_NED,
         yaw_rad: float = 0.0,
         durations_s: np.ndarray | None = None,
     ) -> SearchResult:
-        """One planning cycle from the state (p0, v0, a0) at ``t_s`` towards ``target``."""
+        """One planning cycle from the state at ``t_s`` towards ``target``.
+
+        ``p0`` (m), ``v0`` (m/s), ``a0`` (m/s^2): the start state, world NED (usually the running
+        reference at ``t_s``); ``target(times_s)`` gives the end states at the absolute times
+        ``t_s + T``; ``floor``: the plane not to cross (None: no plane test); ``gravity``: the
+        gravity vector (m/s^2) in the same frame; ``durations_s`` overrides the sampled ones."""
         if not np.isfinite(t_s):
             raise PlanningInputError(f"t_s: must be finite, got {t_s!r}")
         durations = self.durations_s() if durations_s is None else np.asarray(durations_s, dtype=float)
         end_p, end_v, end_a = target(t_s + durations)
         batch = evaluate_candidates(
-            t_s, p0_m, v0_m_s, a0_m_s2, durations, end_p, end_v, end_a, self.limits, floor, gravity_m_s2
+            t_s, p0, v0, a0, durations, end_p, end_v, end_a, self.limits, floor, gravity
         )
         return self._select(batch, yaw_rad)
 
     def plan_to_waypoint(
         self,
         t_s: float,
-        p0_m: np.ndarray,
-        v0_m_s: np.ndarray,
-        a0_m_s2: np.ndarray,
+        p0: np.ndarray,
+        v0: np.ndarray,
+        a0: np.ndarray,
         waypoint_m: np.ndarray,
         floor: Plane | None = None,
-        gravity_m_s2: np.ndarray = GRAVITY_NED,
+        gravity: np.ndarray = GRAVITY_NED,
         yaw_rad: float = 0.0,
         waypoint_v_m_s: np.ndarray | None = None,
         durations_s: np.ndarray | None = None,
@@ -215,7 +220,7 @@ class CandidateSearch:
             n = times_s.shape[0]
             return np.broadcast_to(wp, (n, 3)), np.broadcast_to(wv, (n, 3)), np.zeros((n, 3))
 
-        return self.plan(t_s, p0_m, v0_m_s, a0_m_s2, fixed, floor, gravity_m_s2, yaw_rad, durations_s)
+        return self.plan(t_s, p0, v0, a0, fixed, floor, gravity, yaw_rad, durations_s)
 
     def _select(self, batch: CandidateBatch, yaw_rad: float) -> SearchResult:
         reasons = batch.reasons()
