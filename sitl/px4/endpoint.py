@@ -14,7 +14,9 @@ TIMESYNC replies, and the VIO component's ODOMETRY whenever a measurement is del
 Received: HEARTBEAT (peers are recorded), COMMAND_LONG / COMMAND_INT, SET_ATTITUDE_TARGET,
 PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET, TIMESYNC. Bytes are parsed with pymavlink's
 robust parsing: bad CRC, bad prefix, truncated or unknown messages are counted in ``stats``, logged
-and dropped; nothing raises. Everything else that decodes is counted as ``ignored``.
+and dropped; nothing raises. Each ``receive`` is one datagram: a frame cut off at its end is dropped
+(``truncated``) rather than joined to the next datagram. Everything else that decodes is counted as
+``ignored``.
 """
 
 from __future__ import annotations
@@ -205,7 +207,7 @@ class Px4Endpoint:
         self.param_protocol = ParamProtocol(params, link.system_id, link.component_id)
         self.stats: dict[str, int] = {
             "received": 0, "bad_data": 0, "bad_crc": 0, "unknown": 0, "ignored": 0, "not_for_us": 0,
-            "setpoints_rejected": 0, "bytes": 0,
+            "setpoints_rejected": 0, "truncated": 0, "bytes": 0,
         }
         self.ignored_types: dict[str, int] = {}  # decoded messages the emulator does not act on, by type
         self.last_telemetry: Telemetry | None = None
@@ -230,6 +232,14 @@ class Px4Endpoint:
         lk = self.links[link]
         got = Received()
         self.stats["bytes"] += len(data)
+        # a MAVLink frame never spans UDP datagrams: a partial frame left from the previous one is
+        # dropped here, so that it cannot swallow the start of this datagram's first frame
+        if lk.mav.buf_len() > 0:
+            self.stats["truncated"] += 1
+            log.debug("link %s: truncated frame of %d bytes dropped", link, lk.mav.buf_len())
+            lk.mav.buf = bytearray()
+            lk.mav.buf_index = 0
+            lk.mav.expected_length = mavlink.HEADER_LEN_V1 + 2
         try:
             msgs = lk.mav.parse_buffer(data) or []
         except Exception as exc:  # pymavlink raises for a few malformed headers even when robust

@@ -187,6 +187,9 @@ def test_truncated_bad_crc_and_unknown_messages_are_counted_and_dropped() -> Non
     assert (s["bad_crc"], s["unknown"], s["bad_data"], s["received"]) == (1, 1, 1, 1)
     half = good[: len(good) // 2]
     assert peer.ep.receive(half, 0.0, "api").commands == []
+    # the cut-off frame is dropped at the next datagram instead of swallowing its first frame
+    assert peer.ep.receive(good, 0.0, "api").commands[0].command == 400
+    assert peer.ep.stats["truncated"] == 1
 
 
 @settings(max_examples=200, deadline=None)
