@@ -126,7 +126,8 @@ def main() -> int:
         "",
         f"Command: `.venv/bin/python -m tools.bench_bridge`; {N} messages x {REPEATS} runs each.",
         f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
-        f"Python {platform.python_version()}; "
+        f"Python {platform.python_version()}; load average {os.getloadavg()[0]:.1f} "
+        f"(the machine is shared: other work inflates the times); "
         f"date {datetime.datetime.now(datetime.timezone.utc).strftime('%Y-%m-%d %H:%M UTC')}.",
         "Decode = `MavlinkCodec.decode` on one datagram (framing, CRC, typed message, clock offset).",
         "",

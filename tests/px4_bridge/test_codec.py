@@ -436,3 +436,26 @@ def test_signed_packets_frame_and_verify():
     assert c2.stats["bad_signature"] == 2
     # without signing configured, signed packets are still framed and read
     assert [type(m) for m in codec().decode(hb + ack, 1.0)] == [Heartbeat, CommandAck]
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    garbage=st.lists(st.binary(max_size=40), min_size=3, max_size=3),
+    cuts=st.lists(st.integers(1, 400), max_size=12),
+)
+def test_stream_mode_is_independent_of_read_boundaries(garbage, cuts):
+    """Serial/TCP deliver arbitrary pieces: the decoded sequence must not depend on the cuts."""
+    data = b"".join(g + p for g, p in zip(garbage, good_packets(), strict=True)) + bytes(300)
+    whole = codec(datagrams=False)
+    expected = [(type(m), getattr(m, "t_s", None)) for m in whole.decode(data, 1.0)]
+    pieces = codec(datagrams=False)
+    got = []
+    start = 0
+    for cut in sorted(set(cuts)) + [len(data)]:
+        got += [(type(m), getattr(m, "t_s", None)) for m in pieces.decode(data[start:cut], 1.0)]
+        start = max(start, cut)
+    assert got == expected
+    assert [k for k, _ in expected if k in (Heartbeat, ImuSample, CommandAck)][-3:] == [
+        Heartbeat, ImuSample, CommandAck
+    ]
+    assert pieces.stats["packets_ok"] == whole.stats["packets_ok"]
