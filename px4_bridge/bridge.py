@@ -14,6 +14,7 @@ import asyncio
 import contextlib
 import logging
 import math
+from collections import Counter
 from collections.abc import Callable
 from typing import Any
 
@@ -64,6 +65,18 @@ class Bridge:
     @property
     def transport(self) -> Transport:
         return self._transport
+
+    @property
+    def connected(self) -> bool:
+        """The autopilot's HEARTBEAT was heard within ``heartbeat_timeout_s``."""
+        return self.link.autopilot_connected(self.clock.now())
+
+    @property
+    def stats(self) -> Counter[str]:
+        """The link's counters plus the transport's (prefixed ``transport_``)."""
+        total = self.link.stats
+        total.update({f"transport_{k}": v for k, v in self._transport.stats.items()})
+        return total
 
     # --- lifecycle ------------------------------------------------------------------------
 

@@ -66,6 +66,10 @@ def test_udp_arm_and_offboard_against_fake_autopilot():
             kinds = {m.get_type() for m in fake.ap.received}
             assert {"HEARTBEAT", "SET_ATTITUDE_TARGET", "COMMAND_LONG"} <= kinds
             assert len(fake.ap.intervals_us) == 7  # stream rates requested after the first heartbeat
+            assert bridge.connected
+            st = bridge.stats
+            assert st["transport_bytes_in"] > 0 and st["transport_bytes_out"] > 0
+            assert st["setpoints_sent"] > 150 and st["bad_crc"] == 0 and st["garbage_bytes"] == 0
         finally:
             await bridge.stop()
             await fake.stop()
