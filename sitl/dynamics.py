@@ -49,6 +49,7 @@ from sitl.surface import DECK, GROUND, Surface
 from sitl.truth import VehicleTruth
 
 AIRBORNE_MIN_S = 0.3  # time without contact before the next contact counts as a new landing
+START_GAP_M = 0.02  # placed this close above a surface, the vehicle starts resting on it (no landing)
 MAX_PENETRATION_M = 0.1  # deeper than this a foot is inside the deck's side, not on a surface
 LBF_TO_N = 1.0 / N_TO_LBF
 
@@ -214,6 +215,7 @@ class Multirotor:
         self._contact_set = False
         self._in_contact = False
         self._airborne_s = 0.0
+        self._fresh = True
         self._t_s = float(t_s)
         self._truth: VehicleTruth | None = None
 
@@ -264,7 +266,12 @@ class Multirotor:
                 self._contact_set = False
                 self._anchors = [None] * 4
             n_contact, kind = 0, ""
-        if n_contact and not self._in_contact and self._airborne_s >= AIRBORNE_MIN_S:
+        if self._fresh:  # first step after a reset: resting there is no landing, any later contact is
+            self._fresh = False
+            x_m, y_m, _ = self._position()
+            gap_m = surface.below_fast(x_m, y_m, t_s)[0] - z_m - self.cfg.gear_height_m
+            self._airborne_s = 0.0 if n_contact or gap_m < START_GAP_M else math.inf
+        elif n_contact and not self._in_contact and self._airborne_s >= AIRBORNE_MIN_S:
             self._record_touchdown(surface, t_s, kind)
         self._in_contact = n_contact > 0
         self._airborne_s = 0.0 if self._in_contact else self._airborne_s + dt_s

@@ -90,8 +90,9 @@ def test_angular_acceleration_for_known_rotor_torques(inertia: tuple[float, floa
     assert np.allclose(mr.truth.rates_rad_s, expected * DT, rtol=1e-3, atol=1e-6)
 
 
-def test_rests_on_ground_disarmed_and_takes_off() -> None:
-    mr = make(p=(3.0, -2.0, -0.05))
+@pytest.mark.parametrize("start_z_m", [0.0, -0.01])
+def test_rests_on_ground_disarmed_and_takes_off(start_z_m: float) -> None:
+    mr = make(p=(3.0, -2.0, start_z_m))
     run(mr, np.zeros(4), 5.0)
     tr = mr.truth
     assert tr.on_ground
@@ -195,3 +196,41 @@ def test_bad_dt_raises() -> None:
     mr = make()
     with pytest.raises(ValueError, match="dt_s"):
         mr.step(0.0, np.zeros(4), CALM, GROUND, 0.0)
+
+
+def test_short_hop_is_not_a_new_landing_long_hop_is() -> None:
+    mr = make(p=(0.0, 0.0, -0.3))
+    t = run(mr, np.zeros(4), 1.0)  # falls 0.3 m: the first landing
+    assert len(mr.touchdowns) == 1
+    assert mr.touchdowns[0].kind == "ground" and math.isnan(mr.touchdowns[0].offset_m)
+    assert mr.touchdowns[0].rel_speed_m_s == pytest.approx(math.sqrt(2 * GRAVITY_M_S2 * 0.3), rel=0.02)
+    hop_s = []
+    for pulse_s in (0.06, 0.25):
+        t = run(mr, np.ones(4), pulse_s, t0=t)
+        t0 = t
+        while True:
+            t = run(mr, np.zeros(4), DT, t0=t)
+            if mr.truth.on_ground:
+                break
+        hop_s.append(t - t0 + pulse_s)
+        t = run(mr, np.zeros(4), 1.0, t0=t)
+    assert hop_s[0] < 0.3 < hop_s[1]
+    assert len(mr.touchdowns) == 2  # only the long hop made a second landing
+
+
+def test_touchdown_reports_tilt() -> None:
+    deck = straight_deck(0.0)
+    mr = make()
+    mr.reset(np.array([0.0, 0.0, -0.7]), roll_rad=math.radians(10.0))
+    run(mr, np.zeros(4), 0.6, deck)
+    td = mr.touchdowns[0]
+    assert td.tilt_deg == pytest.approx(10.0, abs=0.05)
+    assert td.on_pad and td.offset_m == pytest.approx(0.0, abs=1e-6)
+
+
+def test_jsbsim_prints_nothing(capfd: pytest.CaptureFixture[str]) -> None:
+    mr = make()
+    run(mr, np.full(4, 0.5), 0.1)
+    mr.reset(np.array([0.0, 0.0, -1.0]))
+    out, err = capfd.readouterr()
+    assert out == "" and err == ""
