@@ -41,4 +41,8 @@ def main(args: argparse.Namespace) -> int:
         cfg.vehicle.physics_rate_hz, print_ready=lambda line: print(line, flush=True),
     )
     asyncio.run(server.run())
+    log = logging.getLogger("sitl.cli_sitl")
+    log.info("stopped at t = %.1f s after %d steps (%d dropped to keep real time); link stats %s; "
+             "ignored messages %s; unsupported commands %s", emulator.t_s, server.steps, server.late_steps_dropped,
+             emulator.endpoint.stats, emulator.endpoint.ignored_types, emulator.unsupported_commands)
     return 0

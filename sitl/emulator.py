@@ -30,6 +30,7 @@ from sitl.dynamics import Multirotor, Touchdown
 from sitl.mixer import mix
 from sitl.platform import PlatformTruth
 from sitl.px4.commander import (
+    UNSUPPORTED,
     Commander,
     CommanderInputs,
     CommanderOutput,
@@ -134,6 +135,7 @@ class Px4Emulator:
         self._descent = False
         self._climb_controlled = False
         self._next_record_s = 0.0
+        self.unsupported_commands: dict[int, int] = {}  # MAV_CMD id -> times answered UNSUPPORTED
         self.recorder: list[TruthSample] = []
         self.output: CommanderOutput = self.commander.update(0.0, CommanderInputs())
         self._est = self._estimate.sample(self._dyn.truth, 0.0)
@@ -255,6 +257,8 @@ class Px4Emulator:
         self._setpoint_times = []
         for reply in out.replies:
             self.endpoint.ack(reply.link, reply.command, reply.result, reply.source_system, reply.source_component)
+            if reply.result == UNSUPPORTED:
+                self.unsupported_commands[reply.command] = self.unsupported_commands.get(reply.command, 0) + 1
         for severity, text in out.texts:
             self.endpoint.statustext(severity, text)
         if out.armed and not was_armed:

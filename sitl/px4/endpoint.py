@@ -12,7 +12,7 @@ AUTOPILOT_VERSION for MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, COMMAND_ACK, PARAM
 TIMESYNC replies, and the VIO component's ODOMETRY whenever a measurement is delivered.
 
 Received: HEARTBEAT (peers are recorded), COMMAND_LONG / COMMAND_INT, SET_ATTITUDE_TARGET,
-PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET, TIMESYNC. Bytes are parsed with pymavlink's
+PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET, TIMESYNC, PING. Bytes are parsed with pymavlink's
 robust parsing: bad CRC, bad prefix, truncated or unknown messages are counted in ``stats``, logged
 and dropped; nothing raises. Each ``receive`` is one datagram: a frame cut off at its end is dropped
 (``truncated``) rather than joined to the next datagram. Everything else that decodes is counted as
@@ -292,6 +292,11 @@ class Px4Endpoint:
         elif kind in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
             for name, value, ptype, count, index in self.param_protocol.handle(msg):
                 lk.send(lk.mav.param_value_encode(name.encode("ascii"), value, ptype, count, index))
+        elif kind == "PING":
+            # PX4 answers a ping addressed to everyone, to the sender (MAVSDK measures latency so)
+            if int(msg.target_system) == 0 and int(msg.target_component) == 0:
+                lk.send(lk.mav.ping_encode(int(msg.time_usec), int(msg.seq), msg.get_srcSystem(),
+                                           msg.get_srcComponent()))
         elif kind == "TIMESYNC":
             if int(msg.tc1) == 0:  # a request: answer with our time (ns) and the request's ts1
                 lk.send(lk.mav.timesync_encode(int(t_s * 1e9), int(msg.ts1)))

@@ -168,6 +168,9 @@ def test_commands_for_the_commander_and_timesync_and_peers() -> None:
     peer.send(peer.mav.timesync_encode(0, 777), t_s=2.5)
     (ts,) = [m for m in peer.messages() if m.get_type() == "TIMESYNC"]
     assert ts.tc1 == 2_500_000_000 and ts.ts1 == 777
+    peer.send(peer.mav.ping_encode(123456, 9, 0, 0))
+    (ping,) = [m for m in peer.messages() if m.get_type() == "PING"]
+    assert (ping.time_usec, ping.seq, ping.target_system, ping.target_component) == (123456, 9, 255, 190)
     peer.send(peer.mav.heartbeat_encode(18, 8, 0, 0, 4, 3), t_s=3.0)
     assert peer.ep.peers("api") == {(255, 190): (3.0, 18)}
 
