@@ -35,11 +35,23 @@ class Wind:
         self._a = np.exp(-GRID_S / self.correlation_s)
         self._b = self._sigma * np.sqrt(1.0 - self._a**2)
         self._rng = rng
-        self._grid = [rng.normal(0.0, 1.0, 3) * self._sigma]  # stationary from t = 0
+        self._grid = np.empty((1024, 3))  # grows by doubling; rows are the process at k * GRID_S
+        self._grid[0] = rng.normal(0.0, 1.0, 3) * self._sigma  # stationary from t = 0
+        self._n = 1
 
     def _extend_to(self, index: int) -> None:
-        while len(self._grid) <= index:
-            self._grid.append(self._a * self._grid[-1] + self._b * self._rng.normal(0.0, 1.0, 3))
+        if index < self._n:
+            return
+        if index >= len(self._grid):
+            grown = np.empty((max(2 * len(self._grid), index + 1), 3))
+            grown[: self._n] = self._grid[: self._n]
+            self._grid = grown
+        noise = self._rng.normal(0.0, 1.0, (index + 1 - self._n, 3)) * self._b
+        a, row = self._a, self._grid[self._n - 1]
+        for k, n in enumerate(noise, start=self._n):
+            row = a * row + n
+            self._grid[k] = row
+        self._n = index + 1
 
     def gust_at(self, t_s: float) -> np.ndarray:
         """The gust component alone at ``t_s`` (s, >= 0)."""
