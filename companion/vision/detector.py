@@ -299,35 +299,79 @@ class TagDetector:
         level, _ = cv2.threshold(values.reshape(1, -1), 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
         _, binary = cv2.threshold(roi, level, 255, cv2.THRESH_BINARY)
         binary = cv2.bitwise_and(binary, mask)
-        contours, hierarchy = cv2.findContours(binary, cv2.RETR_TREE, cv2.CHAIN_APPROX_NONE)
-        if hierarchy is None:
-            ms["circle"] += _ms(t0)
-            return None
-        hier = hierarchy[0]
         offset = np.array([x0, y0], np.float64)
-        ring = self._find_ring(contours, hier, w, h, offset)
         ms["circle"] += _ms(t0)
-
+        found = self._pattern_pose(gray, binary, offset, calib, ms, cross_alone=True)
+        if found is None and (bw * bh) * DOWNSAMPLE**2 < 0.25 * w * h:
+            # motion blur and low exposure can join the thin ring to the white around it at one
+            # global level; a threshold against the local mean (a block of about a sixth of the tag)
+            # still separates it, and its edges stay symmetric about the ring's centre line
+            t0 = time.perf_counter()
+            block = int(np.clip(math.sqrt(max(bw * bh, 1)) * DOWNSAMPLE / 6.0, 5, 51)) | 1
+            local = cv2.adaptiveThreshold(roi, 255, cv2.ADAPTIVE_THRESH_MEAN_C, cv2.THRESH_BINARY, block, 2)
+            local = cv2.bitwise_and(local, mask)
+            ms["circle"] += _ms(t0)
+            found = self._pattern_pose(gray, local, offset, calib, ms, cross_alone=False)
+        if found is not None:
+            return found
         t0 = time.perf_counter()
-        cross_img = self._find_cross(gray, contours, hier, w, h, offset, ring)
-        ms["cross"] += _ms(t0)
-
-        t0 = time.perf_counter()
-        if ring is not None:
-            return self._solve_circle(ring, cross_img, calib, ms, t0)
-        if cross_img is not None:
-            return self._solve_points(DetectionMethod.CROSS, self._cross_model, cross_img, calib, ms, t0)
-        quad = self._find_quad(gray, contours, hier, binary, w, h, offset)
+        contours, hierarchy = cv2.findContours(binary, cv2.RETR_TREE, cv2.CHAIN_APPROX_NONE)
+        quad = None
+        if hierarchy is not None:
+            quad = self._find_quad(gray, contours, hierarchy[0], binary, w, h, offset)
         ms["quadrangle"] += _ms(t0)
         if quad is not None:
             return self._solve_points(DetectionMethod.QUAD, self._square_model, quad, calib, ms, time.perf_counter())
         return None
 
+    def _pattern_pose(
+        self, gray: np.ndarray, binary: np.ndarray, offset: np.ndarray, calib: CameraCalibration,
+        ms: dict[str, float], cross_alone: bool,
+    ) -> tuple[DetectionMethod, np.ndarray, np.ndarray, np.ndarray] | None:  # fmt: skip
+        """The ring (and cross) in one binary image of a candidate, and the pose from them; the cross
+        alone only if ``cross_alone``, and only when the tag's pattern around it agrees."""
+        t0 = time.perf_counter()
+        h, w = gray.shape
+        contours, hierarchy = cv2.findContours(binary, cv2.RETR_TREE, cv2.CHAIN_APPROX_NONE)
+        if hierarchy is None:
+            ms["circle"] += _ms(t0)
+            return None
+        hier = hierarchy[0]
+        ring = self._find_ring(contours, hier, w, h, offset)
+        ms["circle"] += _ms(t0)
+        t0 = time.perf_counter()
+        cross_img = self._find_cross(gray, contours, hier, w, h, offset, ring)
+        ms["cross"] += _ms(t0)
+        t0 = time.perf_counter()
+        if ring is not None:
+            return self._solve_circle(ring, cross_img, calib, ms, t0)
+        if cross_img is not None and cross_alone:
+            found = self._solve_points(DetectionMethod.CROSS, self._cross_model, cross_img, calib, ms, t0)
+            if found is not None and self._pose_pattern_matches(found[1], found[2], binary, offset, calib):
+                return found
+        return None
+
+    def _pose_pattern_matches(
+        self, rvec: np.ndarray, tvec: np.ndarray, binary: np.ndarray, offset: np.ndarray, calib: CameraCalibration
+    ) -> bool:
+        """Whether the template points of the tag that fall inside the binary ROI have the colour
+        the tag has there (at least 10 of them, 85 %)."""
+        pts3 = np.column_stack([self._template_pts, np.zeros(len(self._template_pts))]).astype(np.float64)
+        uv, _ = cv2.projectPoints(pts3, rvec, tvec, calib.k, calib.dist)
+        uv = uv.reshape(-1, 2) - offset
+        ix, iy = np.round(uv[:, 0]).astype(int), np.round(uv[:, 1]).astype(int)
+        inside = (ix >= 0) & (iy >= 0) & (ix < binary.shape[1]) & (iy < binary.shape[0])
+        if inside.sum() < 10:
+            return False
+        white = binary[iy[inside], ix[inside]] > 0
+        return float(np.mean(white == self._template_white[inside])) >= 0.85
+
     # ------------------------------------------------------------------ pattern
     def _find_ring(
         self, contours: Any, hier: np.ndarray, w: int, h: int, offset: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray] | None:
-        """The ring's outer and inner boundaries (full-image pixels), when both are whole."""
+    ) -> tuple[np.ndarray, np.ndarray | None] | None:
+        """The ring's outer and inner boundaries (full-image pixels) when the ring is whole; the inner
+        one is None when the cross, blurred, joins the ring."""
         g = self.geometry
         cross_ratio = (2 * g.cross_length_m * g.cross_width_m - g.cross_width_m**2) / (
             math.pi * g.ring_inner_radius_m**2
@@ -345,28 +389,34 @@ class TagDetector:
                 continue
             a_out = cv2.contourArea(c)
             j = hier[i][2]
-            inner, a_in = None, 0.0
+            inner, a_in, a_white, n_white = None, 0.0, 0.0, 0
             while j != -1:
                 a = cv2.contourArea(contours[j])
+                a_white += a
+                n_white += 1
                 if a > a_in:
                     inner, a_in = j, a
                 j = hier[j][0]
-            if inner is None or len(contours[inner]) < 12 or not 0.45 < a_in / max(a_out, 1e-9) < 0.85:
-                continue
-            k = hier[inner][2]
-            a_cross = 0.0
-            while k != -1:
-                a_cross = max(a_cross, cv2.contourArea(contours[k]))
-                k = hier[k][0]
-            if not 0.5 * cross_ratio < a_cross / max(a_in, 1e-9) < 1.8 * cross_ratio:
-                continue
             fill_out, _ = _ellipse_fill(c)
-            fill_in, _ = _ellipse_fill(contours[inner])
-            if not (0.93 < fill_out < 1.07 and 0.9 < fill_in < 1.1):
+            if not 0.93 < fill_out < 1.07:
                 continue
             outer_pts = c.reshape(-1, 2) + offset
-            inner_pts = contours[inner].reshape(-1, 2) + offset
             if _touches_border(outer_pts, w, h):
+                continue
+            inner_pts = None
+            if inner is not None and len(contours[inner]) >= 12 and 0.45 < a_in / max(a_out, 1e-9) < 0.85:
+                k = hier[inner][2]
+                a_cross = 0.0
+                while k != -1:
+                    a_cross = max(a_cross, cv2.contourArea(contours[k]))
+                    k = hier[k][0]
+                fill_in, _ = _ellipse_fill(contours[inner])
+                if not (0.5 * cross_ratio < a_cross / max(a_in, 1e-9) < 1.8 * cross_ratio and 0.9 < fill_in < 1.1):
+                    continue
+                inner_pts = contours[inner].reshape(-1, 2) + offset
+            elif not (2 <= n_white <= 4 and 0.25 < a_white / max(a_out, 1e-9) < 0.7):
+                # blurred, the cross touches the ring and splits the inner disk into 2 to 4 pieces:
+                # then only the ring's outer boundary is used; anything else is not the tag
                 continue
             if best is None or a_out > best[0]:
                 best = (a_out, outer_pts, inner_pts)
@@ -380,7 +430,7 @@ class TagDetector:
         w: int,
         h: int,
         offset: np.ndarray,
-        ring: tuple[np.ndarray, np.ndarray] | None,
+        ring: tuple[np.ndarray, np.ndarray | None] | None,
     ) -> np.ndarray | None:
         """The cross outline's 12 corners in model order (full-image pixels, sub-pixel), or None."""
         best = None
@@ -403,8 +453,8 @@ class TagDetector:
             if _touches_border(pts, w, h):
                 continue
             if ring is not None:
-                centre = ring[1].mean(axis=0)
-                ring_size = math.sqrt(cv2.contourArea(ring[1].astype(np.float32)))
+                centre = ring[0].mean(axis=0)
+                ring_size = 0.8 * math.sqrt(cv2.contourArea(ring[0].astype(np.float32)))
                 if np.linalg.norm(pts.mean(axis=0) - centre) > 0.2 * ring_size:
                     continue
             # alternating convexity: every third corner is concave (the inner corners)
@@ -523,7 +573,7 @@ class TagDetector:
 
     def _solve_circle(
         self,
-        ring: tuple[np.ndarray, np.ndarray],
+        ring: tuple[np.ndarray, np.ndarray | None],
         cross_img: np.ndarray | None,
         calib: CameraCalibration,
         ms: dict[str, float],
@@ -531,8 +581,15 @@ class TagDetector:
     ) -> tuple[DetectionMethod, np.ndarray, np.ndarray, np.ndarray] | None:
         g = self.geometry
         k = calib.k
-        outer = self._undistort(_sample(ring[0], CIRCLE_POINTS), calib)
-        inner = self._undistort(_sample(ring[1], CIRCLE_POINTS), calib)
+        outer_raw = _sample(ring[0], CIRCLE_POINTS)
+        if ring[1] is None:
+            # the contour of a hole runs on the white pixels around it, half a pixel outside the
+            # edge; with both boundaries the offsets cancel, with the outer one alone move it back
+            centre = outer_raw.mean(axis=0)
+            d = outer_raw - centre
+            outer_raw = outer_raw - 0.5 * d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)
+        outer = self._undistort(outer_raw, calib)
+        inner = np.zeros((0, 2)) if ring[1] is None else self._undistort(_sample(ring[1], CIRCLE_POINTS), calib)
         cross = None if cross_img is None else self._undistort(cross_img, calib)
         radii = np.concatenate(
             [np.full(len(outer), g.ring_outer_radius_m), np.full(len(inner), g.ring_inner_radius_m)]
