@@ -152,22 +152,23 @@ class Multirotor:
 
         self._fdm, self._tmp = _load_fdm(cfg)
         pm = self._fdm.get_property_manager()
-        self._node = {n: pm.get_node(n) for n in self._STATE}
-        self._get = [self._node[n].get_double_value for n in self._STATE]
-        self._set_rotor = [
-            pm.get_node(f"external_reactions/rotor{i}/magnitude").set_double_value for i in range(1, 5)
-        ]
-        self._set_yaw = pm.get_node("external_reactions/rotor_drag/n").set_double_value
-        pm.get_node("external_reactions/rotor_drag/magnitude-lbsft").set_double_value(1.0)
-        self._set_wind = [
-            pm.get_node(f"atmosphere/wind-{d}-fps").set_double_value for d in ("north", "east", "down")
-        ]
-        self._set_contact_f = [pm.get_node(f"external_reactions/contact/{a}").set_double_value for a in "xyz"]
-        pm.get_node("external_reactions/contact/magnitude").set_double_value(1.0)
-        self._set_contact_m = [
-            pm.get_node(f"external_reactions/contact_moment/{a}").set_double_value for a in "lmn"
-        ]
-        pm.get_node("external_reactions/contact_moment/magnitude-lbsft").set_double_value(1.0)
+
+        def node(name: str) -> jsbsim.FGPropertyNode:
+            # nodes are looked up once: a property access by name costs more than the whole step
+            found = pm.get_node(name)
+            if found is None:
+                raise RuntimeError(f"JSBSim model has no property {name}")
+            return found
+
+        self._get = [node(n).get_double_value for n in self._STATE]
+        self._set_rotor = [node(f"external_reactions/rotor{i}/magnitude").set_double_value for i in range(1, 5)]
+        self._set_yaw = node("external_reactions/rotor_drag/n").set_double_value
+        node("external_reactions/rotor_drag/magnitude-lbsft").set_double_value(1.0)
+        self._set_wind = [node(f"atmosphere/wind-{d}-fps").set_double_value for d in ("north", "east", "down")]
+        self._set_contact_f = [node(f"external_reactions/contact/{a}").set_double_value for a in "xyz"]
+        node("external_reactions/contact/magnitude").set_double_value(1.0)
+        self._set_contact_m = [node(f"external_reactions/contact_moment/{a}").set_double_value for a in "lmn"]
+        node("external_reactions/contact_moment/magnitude-lbsft").set_double_value(1.0)
         self._dt_s = 1.0 / cfg.physics_rate_hz
         self._fdm.set_dt(self._dt_s)
         self.touchdowns: list[Touchdown] = []
