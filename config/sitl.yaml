@@ -4,6 +4,7 @@ vehicle:
   model: F450
   mass_kg: 1.0
   thrust_to_weight: 1.85
+  gear_height_m: 0.22     # landing feet below the centre of mass (and the rangefinder)
 sensors:
   imu_rate_hz: 200
   vio_rate_hz: 40

@@ -51,6 +51,7 @@ from sitl.wind import Wind
 log = logging.getLogger(__name__)
 
 RECORD_PERIOD_S = 0.02  # ground truth at 50 Hz
+ONBOARD_CONTROLLER = 18  # MAV_TYPE_ONBOARD_CONTROLLER
 LINKS = ("api", "gcs")
 
 # MAV_LANDED_STATE
@@ -106,7 +107,8 @@ class Px4Emulator:
         self.params.set("MAV_COMP_ID", cfg.link.component_id)
         (r_dyn, r_imu, r_est, r_vio, r_range, r_wind) = rng.spawn(6)
         noise = scenario.noise.scale
-        start = np.array([scenario.vehicle.start_xy_m[0], scenario.vehicle.start_xy_m[1], 0.0])
+        # resting on its feet: the centre of mass is gear_height_m above the ground
+        start = np.array([scenario.vehicle.start_xy_m[0], scenario.vehicle.start_xy_m[1], -cfg.vehicle.gear_height_m])
         self._platform = scenario.platform_path()
         self._surface = Surface(self._platform, scenario.platform.pad_size_m)
         self._dyn = Multirotor(cfg.vehicle, start, math.radians(scenario.vehicle.start_yaw_deg), r_dyn)
@@ -135,6 +137,7 @@ class Px4Emulator:
         self._descent = False
         self._climb_controlled = False
         self._next_record_s = 0.0
+        self._obc_lost = False
         self.unsupported_commands: dict[int, int] = {}  # MAV_CMD id -> times answered UNSUPPORTED
         self.recorder: list[TruthSample] = []
         self.output: CommanderOutput = self.commander.update(0.0, CommanderInputs())
@@ -237,6 +240,7 @@ class Px4Emulator:
             climb_rate_controlled=self._climb_controlled,
             descent_commanded=self._descent,
         ))
+        self._check_onboard_computer()
         self.endpoint.emit(self._telemetry())
         if self._t_s + 1e-9 >= self._next_record_s:
             self._record()
@@ -295,6 +299,18 @@ class Px4Emulator:
         self._climb_controlled = True
         self._descent = bool(cmd.v_sp_m_s[2] > 0.9 * float(self.params["MPC_LAND_CRWL"])) or auto.idle
         return cmd.rates_rad_s, cmd.thrust
+
+    def _check_onboard_computer(self) -> None:
+        """COM_OBC_LOSS_T: an onboard computer's heartbeat loss is only reported, as in PX4."""
+        beats = [t for (_, _), (t, mav_type) in self.endpoint.peers("api").items() if mav_type == ONBOARD_CONTROLLER]
+        if not beats:
+            return
+        lost = self._t_s - max(beats) > float(self.params["COM_OBC_LOSS_T"])
+        if lost and not self._obc_lost:
+            self.endpoint.statustext(2, "Connection to mission computer lost")
+        elif self._obc_lost and not lost:
+            self.endpoint.statustext(6, "Mission computer regained")
+        self._obc_lost = lost
 
     # --------------------------------------------------------------------------- telemetry
     def _landed_state(self) -> int:

@@ -9,6 +9,7 @@ with a relative vertical speed under 1 m/s and a tilt under 20 degrees.
 from __future__ import annotations
 
 import math
+import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -101,9 +102,12 @@ def simulate(
     log = None
     if log_dir is not None:
         name = Path(scenario.source).stem if scenario.source else "run"
+        run_dir = Path(log_dir) / f"{name}-seed{scenario.seed}"
+        if run_dir.exists():  # a rerun of the same scenario and seed replaces its log
+            shutil.rmtree(run_dir)
         log = FlightLog(
             LogConfig(directory=str(log_dir)),
-            Path(log_dir) / f"{name}-seed{scenario.seed}",
+            run_dir,
             meta={"scenario": scenario.source, "seed": scenario.seed},
         )
     calib = calibration_from_config(cfg.camera.calibration_file)

@@ -68,6 +68,7 @@ from companion.planning.feasibility import Plane
 from companion.planning.search import CandidateSearch, offset_target
 from companion.planning.trajectory import Trajectory
 from companion.vision.pose import to_world
+from px4_bridge.commands import CommandTicket
 from px4_bridge.link import AutopilotLink
 
 MAV_SEVERITY_INFO = 6
@@ -143,8 +144,9 @@ class CompanionCore:
         self.finished = False
         self._reference_source: Callable[[float], Reference] | None = None
         self._target_key: Any = None
-        self._descent: tuple[float, float] | None = None  # (t_start, z_start)
+        self._descent: tuple[float, float, float] | None = None  # (t_start, z_start, rate)
         self._last_sp: RateSetpoint | None = None
+        self._tickets: list[CommandTicket] = []
         self._state_for_plan: VehicleState | None = None
         self.counters: dict[str, int] = {"detections": 0, "detections_fused": 0, "plans": 0, "no_feasible": 0}
 
@@ -253,7 +255,12 @@ class CompanionCore:
         for kind in cmd.requests:
             ticket = self.link.submit(CommandRequest(t_s, kind, altitude_m=self.cfg.mission.takeoff_height_m))
             if self.log is not None:
-                self.log.event(t_s, "cmd", kind=kind.value, ticket=id(ticket) & 0xFFFF)
+                self.log.event(t_s, "cmd", command=kind.value)
+            self._tickets.append(ticket)
+        for ticket in [tk for tk in self._tickets if tk.done]:
+            self._tickets.remove(ticket)
+            if self.log is not None:
+                self.log.event(t_s, "cmd_result", describe=ticket.describe(), status=ticket.status.value)
         if cmd.statustext:
             self.link.send_statustext(MAV_SEVERITY_INFO, f"deckland: {cmd.statustext}", t_s)
         if previous is None or previous.state != cmd.state:
@@ -303,14 +310,18 @@ class CompanionCore:
         self._descent = None
         floor = self._floor(target, float(p0[2]))
         if isinstance(target, (HoldPoint, Waypoint)):
+            # rest-to-rest minimum jerk peaks at 1.875 x the mean speed: the nominal duration flies at
+            # the set speed; longer ones are fallbacks when the nominal one is not feasible
             dist = float(np.linalg.norm(np.asarray(target.p_m) - p0))
             speed = target.speed_m_s if isinstance(target, Waypoint) else 2.0
             t_nominal = max(1.0, 1.875 * dist / max(speed, 0.1))
-            durations = np.linspace(0.8 * t_nominal, 1.6 * t_nominal + 1.0, 16)
-            result = self.planner.plan_to_waypoint(
-                t_s, p0, v0, a0, np.asarray(target.p_m, float), floor, GRAVITY_NED, target.yaw_rad,
-                durations_s=durations,
-            )
+            for stretch in (1.0, 1.5, 2.5):
+                result = self.planner.plan_to_waypoint(
+                    t_s, p0, v0, a0, np.asarray(target.p_m, float), floor, GRAVITY_NED, target.yaw_rad,
+                    durations_s=np.array([stretch * t_nominal]),
+                )
+                if result.best is not None:
+                    break
         elif isinstance(target, TrackPlatform):
             if not self.platform.initialised:
                 return
@@ -349,11 +360,12 @@ class CompanionCore:
 
     def _landing_reference(self, target: Descend, t_s: float, state: VehicleState) -> Callable[[float], Reference]:
         """Descend at ``descent_m_s`` while matching the platform's horizontal motion (paper II-F 4)."""
-        if self._descent is None:
-            z0 = self.reference.p_m[2] if self.reference is not None else float(state.p_m[2])
-            self._descent = (t_s, float(z0))
-        t0, z0 = self._descent
         rate = target.descent_m_s
+        if self._descent is None or self._descent[2] != rate:
+            # (re-)anchor the descent where the reference is now: a new rate continues from there
+            z0 = self.reference.p_m[2] if self.reference is not None else float(state.p_m[2])
+            self._descent = (t_s, float(z0), rate)
+        t0, z0, _ = self._descent
         platform = self.platform
 
         def sample(t: float) -> Reference:

@@ -73,7 +73,7 @@ class HoldPoint:
 
 @dataclass(frozen=True, slots=True, eq=False)
 class Waypoint:
-    """Fly to ``p_m`` (world NED) at about ``speed_m_s``, arriving with heading ``yaw_rad``."""
+    """Fly to ``p_m`` (world NED), peaking at about ``speed_m_s``, arriving with heading ``yaw_rad``."""
 
     p_m: np.ndarray
     yaw_rad: float

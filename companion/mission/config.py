@@ -15,6 +15,8 @@ class MissionConfig:
     exploration_speed_m_s: float = bounded(5.0, 0.2, 20.0, "m/s")
     tracking_height_m: float = bounded(2.0, 0.5, 20.0, "m")  # above the deck
     landing_descent_m_s: float = bounded(0.6, 0.05, 3.0, "m/s")
+    final_approach_height_m: float = bounded(0.6, 0.0, 5.0, "m")  # rangefinder, above the deck
+    final_descent_m_s: float = bounded(0.3, 0.05, 3.0, "m/s")
     motor_off_height_m: float = bounded(0.25, 0.05, 2.0, "m")  # rangefinder, above the deck
     match_position_m: float = bounded(0.3, 0.01, 5.0, "m")
     match_velocity_m_s: float = bounded(0.3, 0.01, 5.0, "m/s")
@@ -30,6 +32,7 @@ class MissionConfig:
     hover_speed_m_s: float = bounded(0.3, 0.01, 5.0, "m/s")  # "hovering" below this speed
     waypoint_radius_m: float = bounded(1.0, 0.1, 20.0, "m")  # a waypoint counts as reached within
     lane_overlap_frac: float = bounded(0.2, 0.0, 0.9)  # camera footprints of adjacent lanes overlap
+    exploration_spiral_legs: int = bounded(8, 0, 40)  # a square spiral out from the start before the lawnmower
     match_dwell_s: float = bounded(0.5, 0.0, 10.0, "s")  # matched this long before LANDING
     preflight_timeout_s: float = bounded(30.0, 1.0, 600.0, "s")  # arm + OFFBOARD within this
     preflight_attempts: int = bounded(3, 1, 100)  # PREFLIGHT entries before giving up

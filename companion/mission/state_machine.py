@@ -169,7 +169,7 @@ class MissionStateMachine:
             self._yaw_rad = euler_from_quat(inp.vehicle.q_wxyz)[2]
         elif state is S.EXPLORATION:
             self._visual_pose_ready = True
-            self._start_pattern(p)
+            self._start_pattern(p, spiral_first=True)
         elif state is S.TRACKING:
             self._matched_since_t_s = math.nan
         elif state is S.LOST:
@@ -254,7 +254,8 @@ class MissionStateMachine:
         elif inp.t_s - self.entered_t_s > cfg.takeoff_timeout_s:
             self._transition(S.PX4_LAND, inp.t_s, f"takeoff not done in {cfg.takeoff_timeout_s:.0f} s")
         goal = self._takeoff_p_m + np.array([0.0, 0.0, -cfg.takeoff_height_m])
-        return Waypoint(goal, self._yaw_rad, cfg.takeoff_height_m / cfg.takeoff_time_s), True
+        # a rest-to-rest minimum-jerk climb peaks at 1.875 x its mean speed
+        return Waypoint(goal, self._yaw_rad, 1.875 * cfg.takeoff_height_m / cfg.takeoff_time_s), True
 
     def _exploration(self, inp: MissionInputs) -> tuple[Target, bool]:
         if self._platform_seen(inp, since_t_s=-math.inf):
@@ -300,7 +301,9 @@ class MissionStateMachine:
             e_xy, _ = self._match_errors(inp, platform)
             if e_xy > cfg.abort_error_m:
                 self._transition(S.TRACKING, inp.t_s, f"landing aborted: {e_xy:.2f} m off the deck")
-        return Descend(cfg.landing_descent_m_s), True
+        # the last decimetres slower, so that the drop after the motors stop stays gentle
+        final = height <= cfg.final_approach_height_m
+        return Descend(cfg.final_descent_m_s if final else cfg.landing_descent_m_s), True
 
     def _lost(self, inp: MissionInputs) -> tuple[Target, bool]:
         if self._platform_seen(inp, since_t_s=self._lost_t_s):
@@ -370,10 +373,27 @@ class MissionStateMachine:
         e_xy, _ = self._match_errors(inp, inp.platform)
         return e_xy <= self.cfg.battery_platform_distance_m
 
-    def _start_pattern(self, p_m: np.ndarray) -> None:
+    def _start_pattern(self, p_m: np.ndarray, spiral_first: bool = False) -> None:
+        """The exploration waypoints: on the first sweep a square spiral out from where the vehicle
+        is (the nearby area first, no transit to a far corner), then the lawnmower over the area."""
         z = self._ground_z_m - self.cfg.exploration_height_m
         assert self._in is not None
         self._pattern = lawnmower(self._in.area_m, z, self.lane_spacing_m, p_m[:2])
+        if spiral_first:
+            x_min, x_max, y_min, y_max = self._in.area_m
+            half = 0.5 * self.lane_spacing_m
+            points = []
+            for o in search_spiral(self.lane_spacing_m, n_legs=self.cfg.exploration_spiral_legs):
+                x = min(max(p_m[0] + o[0], x_min + half), x_max - half)
+                y = min(max(p_m[1] + o[1], y_min + half), y_max - half)
+                points.append(np.array([x, y, z]))
+            spiral = []
+            for i, pt in enumerate(points):
+                nxt = points[i + 1] if i + 1 < len(points) else pt
+                d = nxt - pt
+                yaw = math.atan2(d[1], d[0]) if np.linalg.norm(d[:2]) > 1e-6 else self._yaw_rad
+                spiral.append((pt, yaw))
+            self._pattern = spiral + self._pattern
         self._pattern_index = 0
 
     def _platform_seen(self, inp: MissionInputs, since_t_s: float) -> bool:
