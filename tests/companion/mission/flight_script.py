@@ -162,7 +162,8 @@ class FlightScript:
         elif isinstance(target, Waypoint):
             d = target.p_m - self.p_m
             n = float(np.linalg.norm(d))
-            step = min(target.speed_m_s * dt, n)
+            # Waypoint.speed_m_s is the peak of a minimum-jerk move: fly at its mean, peak / 1.875
+            step = min(target.speed_m_s / 1.875 * dt, n)
             self.v_m_s = d / n * step / dt if n > 1e-9 else np.zeros(3)
         elif isinstance(target, (TrackPlatform, Descend)):
             goal = self.platform_p_m(self.t_s + dt) + self.tracking_offset_m

@@ -12,7 +12,7 @@ from companion.config.schema import ConfigError, from_mapping
 from companion.messages import CommandKind, LandedState, MainMode
 from companion.mission.commands import Descend, Idle, MissionState, TrackPlatform, Waypoint
 from companion.mission.config import MissionConfig
-from companion.mission.exploration import lawnmower
+from companion.mission.exploration import lawnmower, search_spiral
 from tests.companion.mission.flight_script import AREA_M, DECK_Z_M, FlightScript
 
 S = MissionState
@@ -54,7 +54,11 @@ def test_nominal_mission_sequence_times_and_requests() -> None:
     # the scripted vehicle catches up with the deck, then the dwell starts LANDING
     assert t_land - t_track > f.cfg.match_dwell_s
     # from 2 m above the deck to 0.25 m at 0.6 m/s
-    assert t_landed - t_land == pytest.approx((2.0 - f.cfg.motor_off_height_m) / 0.6, abs=0.1)
+    c = f.cfg  # the descent, then the slower final approach
+    expected_descent_s = (2.0 - c.final_approach_height_m) / c.landing_descent_m_s + (
+        c.final_approach_height_m - c.motor_off_height_m
+    ) / c.final_descent_m_s
+    assert t_landed - t_land == pytest.approx(expected_descent_s, abs=0.1)
     assert f.requests[-1] == (t_landed, K.FORCE_DISARM)
     assert f.log[-1].stream_setpoints  # still armed on this tick: keep PX4 out of offboard loss
     f.tick()
@@ -375,7 +379,11 @@ def test_without_rangefinder_and_battery_reading_the_mission_still_lands_on_the_
     assert f.inputs().landed_state is LandedState.IN_AIR and math.isnan(f.inputs().range_m)
     t_landed = f.run_until(S.LANDED, 20.0)
     # the deck height comes from the platform estimate: 2 m down to 0.25 m at 0.6 m/s
-    assert t_landed - t_land == pytest.approx((2.0 - f.cfg.motor_off_height_m) / 0.6, abs=0.1)
+    c = f.cfg  # the descent, then the slower final approach
+    expected_descent_s = (2.0 - c.final_approach_height_m) / c.landing_descent_m_s + (
+        c.final_approach_height_m - c.motor_off_height_m
+    ) / c.final_descent_m_s
+    assert t_landed - t_land == pytest.approx(expected_descent_s, abs=0.1)
 
 
 def test_exploration_flies_the_lawnmower_and_sweeps_again() -> None:
@@ -383,11 +391,18 @@ def test_exploration_flies_the_lawnmower_and_sweeps_again() -> None:
     f.run_until(S.EXPLORATION, 20.0)
     expected = lawnmower(AREA_M, -f.cfg.exploration_height_m, f.machine.lane_spacing_m, np.zeros(2))
     flown: list[np.ndarray] = []
-    for _ in range(int(120.0 / f.dt_s)):
+    for _ in range(int(300.0 / f.dt_s)):
         target = f.tick().target
         assert isinstance(target, Waypoint) and target.speed_m_s == f.cfg.exploration_speed_m_s
         if not flown or not np.array_equal(flown[-1], target.p_m):
             flown.append(target.p_m)
+    # first a square spiral out from where exploration began (clipped to the area), then the lawnmower
+    spiral = search_spiral(f.machine.lane_spacing_m, f.cfg.exploration_spiral_legs)
+    half = 0.5 * f.machine.lane_spacing_m
+    for got, off in zip(flown[1 : len(spiral)], spiral[1:], strict=True):
+        want = np.clip(off[:2], [AREA_M[0] + half, AREA_M[2] + half], [AREA_M[1] - half, AREA_M[3] - half])
+        np.testing.assert_allclose(got[:2], want)
+    flown = flown[len(spiral) :]
     n = len(expected)
     assert len(flown) > n + 2  # a second sweep has begun
     for got, (want, _) in zip(flown[:n], expected, strict=True):
