@@ -101,6 +101,8 @@ class _ModelFilter(ExtendedKalmanFilter):
     """filterpy's EKF with the platform's nonlinear motion in place of its linear F x."""
 
     dt_s: float = 0.0
+    x: np.ndarray  # (dim_x, 1), as filterpy keeps it
+    P: np.ndarray
 
     def predict_x(self, u=0) -> None:  # filterpy's signature; the platform has no input
         self.x = _motion(self.x[:, 0], self.dt_s)[:, None]

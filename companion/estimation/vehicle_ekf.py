@@ -95,6 +95,8 @@ class VehicleEkf:
             + [cfg.gyro_bias_walk**2] * 3
         )
         self._q_dens = q_dens  # v, theta, ba, bg noise densities squared
+        # per second of propagation: white noise on v, theta, ba, bg; its integral on p
+        self._q_rate = np.diag(np.concatenate([np.zeros(3), q_dens]))
 
     # ---------------------------------------------------------------------------------- inputs
 
@@ -102,7 +104,7 @@ class VehicleEkf:
         """Propagate with one IMU sample (specific force and rate, body FRD, at ``imu.t_s``)."""
         acc = np.asarray(imu.accel_m_s2, dtype=float)
         gyr = np.asarray(imu.gyro_rad_s, dtype=float)
-        if not (np.all(np.isfinite(acc)) and np.all(np.isfinite(gyr))):
+        if not math.isfinite(float(acc.sum() + gyr.sum())):
             self.counters.imu_out_of_order += 1
             return
         if not self._buf:
@@ -267,10 +269,7 @@ class VehicleEkf:
         f[_TH, _TH] = quat_to_rot(dq).T
         f[12, 6] = f[13, 7] = f[14, 8] = 0.0
         f[6, 12] = f[7, 13] = f[8, 14] = -dt
-        pn = f @ p @ f.T
-        qd = self._q_dens * dt
-        idx = np.arange(3, 15)
-        pn[idx, idx] += qd
+        pn = f @ p @ f.T + self._q_rate * dt
         pn[_P, _P] += _EYE3 * (self._q_dens[0] * dt**3 / 3.0)
         return xn, 0.5 * (pn + pn.T)
 
