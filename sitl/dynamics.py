@@ -315,11 +315,19 @@ class Multirotor:
         fx_sum = fy_sum = fz_sum = 0.0
         ml = mm = mn = 0.0
         n_contact, first_kind = 0, ""
+        feet_w = [
+            (
+                px + r11 * bx + r12 * by + r13 * bz,
+                py + r21 * bx + r22 * by + r23 * bz,
+                pz + r31 * bx + r32 * by + r33 * bz,
+            )
+            for bx, by, bz in self._feet
+        ]
+        below = surface.below_many([(f[0], f[1]) for f in feet_w], t_s)
+        deck = surface.deck(t_s)
         for i, (bx, by, bz) in enumerate(self._feet):
-            fx_w = px + r11 * bx + r12 * by + r13 * bz
-            fy_w = py + r21 * bx + r22 * by + r23 * bz
-            fz_w = pz + r31 * bx + r32 * by + r33 * bz
-            zs, svx, svy, svz, kind = surface.below_fast(fx_w, fy_w, t_s)
+            fx_w, fy_w, fz_w = feet_w[i]
+            zs, svx, svy, kind, fu, fv = below[i]
             pen = fz_w - zs
             if pen <= 0.0 or pen > MAX_PENETRATION_M:
                 self._anchors[i] = None
@@ -329,15 +337,18 @@ class Multirotor:
             fvx = vx + r11 * ox + r12 * oy + r13 * oz
             fvy = vy + r21 * ox + r22 * oy + r23 * oz
             fvz = vz + r31 * ox + r32 * oy + r33 * oz
-            normal = self._k_n * pen + self._c_n * (fvz - svz)
+            normal = self._k_n * pen + self._c_n * fvz  # the surfaces do not move vertically
             if normal <= 0.0:  # separating faster than the spring pushes: no pull towards the surface
                 self._anchors[i] = None
                 continue
             anchor = self._anchors[i]
             if anchor is None or anchor[0] != kind:
-                au, av = surface.to_deck(fx_w, fy_w, t_s) if kind == DECK else (fx_w, fy_w)
-                anchor = (kind, au, av)
-            ax, ay = surface.from_deck(anchor[1], anchor[2], t_s) if kind == DECK else anchor[1:]
+                anchor = (kind, fu, fv)  # deck coordinates on the deck, world on the ground
+            if kind == DECK and deck is not None:
+                ax = deck.x_m + deck.cos_h * anchor[1] - deck.sin_h * anchor[2]
+                ay = deck.y_m + deck.sin_h * anchor[1] + deck.cos_h * anchor[2]
+            else:
+                ax, ay = anchor[1], anchor[2]
             ftx = -self._k_t * (fx_w - ax) - self._c_t * (fvx - svx)
             fty = -self._k_t * (fy_w - ay) - self._c_t * (fvy - svy)
             limit = self._mu * normal

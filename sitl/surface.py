@@ -122,6 +122,29 @@ class Surface:
         w = d.turn_rate_rad_s  # about world z (down): positive turns north towards east
         return d.z_m, d.vx_m_s - w * dy, d.vy_m_s + w * dx, 0.0, DECK
 
+    def below_many(
+        self, points_xy_m: list[tuple[float, float]], t_s: float
+    ) -> list[tuple[float, float, float, str, float, float]]:
+        """``below`` for several points at one time, as floats: (z, vx, vy, kind, u, v) each.
+
+        (u, v) are the point's deck coordinates when kind is "deck", its world (x, y) otherwise.
+        The surface is horizontal and the deck moves in the plane, so the surface's vertical
+        velocity is 0. One call per physics step for all the feet keeps the contact model cheap.
+        """
+        d = self.deck(t_s)
+        if d is None:
+            return [(0.0, 0.0, 0.0, GROUND, x, y) for x, y in points_xy_m]
+        half, c, s, w = self._half, d.cos_h, d.sin_h, d.turn_rate_rad_s
+        out = []
+        for x, y in points_xy_m:
+            dx, dy = x - d.x_m, y - d.y_m
+            u, v = c * dx + s * dy, -s * dx + c * dy
+            if -half <= u <= half and -half <= v <= half:
+                out.append((d.z_m, d.vx_m_s - w * dy, d.vy_m_s + w * dx, DECK, u, v))
+            else:
+                out.append((0.0, 0.0, 0.0, GROUND, x, y))
+        return out
+
     def below(self, x_m: float, y_m: float, t_s: float) -> SurfacePoint:
         """The surface directly below (or at) world (x, y) at ``t_s``."""
         z, vx, vy, vz, kind = self.below_fast(x_m, y_m, t_s)
