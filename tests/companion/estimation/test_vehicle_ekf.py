@@ -247,3 +247,27 @@ def test_bad_inputs_are_ignored():
     ekf.on_range(RangeSample(0.0, math.nan, 0.2, 14.0, 0))
     assert ekf.counters.imu == 1 and ekf.counters.imu_out_of_order == 2
     assert np.all(np.isfinite(ekf.state(0.01).p_m))
+
+
+def test_visual_pose_lost_then_back_reanchors(flight_run):
+    streams, _, _ = flight_run
+    cfg = VehicleEstimationConfig()
+    ekf = VehicleEkf(cfg)
+    gap = (6.0, 6.0 + cfg.vio_timeout_s + 1.0)
+    lost_seen = False
+    k = 0
+    for _, msg in streams.events:
+        if isinstance(msg, VisualPose) and gap[0] <= msg.t_s < gap[1]:
+            continue
+        feed(ekf, msg)
+        if isinstance(msg, ImuSample):
+            k += 1
+            lost_seen |= ekf.health(msg.t_s).vio_lost
+            if msg.t_s >= gap[1] + 1.0:
+                break
+    t = streams.truth[k - 1].t_s
+    assert lost_seen
+    assert ekf.counters.vio_resets == 2  # the first pose after the loss re-anchors
+    h = ekf.health(t)
+    assert not h.vio_lost and not h.estimate_invalid
+    assert np.linalg.norm(ekf.state(t).p_m - streams.truth[k - 1].p_m) < 0.05
