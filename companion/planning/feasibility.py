@@ -142,6 +142,7 @@ _A6, _B2, _C, _D, _A2, _B, _R1, _R2, _AR1, _AR2, _TV, _JV2 = range(12)
 # fixed cost) for a little speculative work on sections that an earlier level may already decide.
 _LOOKAHEAD = 2
 _UNSURE = -1
+_BUDGET = 8  # queued sections per candidate and pass
 _FEASIBLE, _INDETERMINABLE, _THRUST_HIGH, _THRUST_LOW, _RATES = (int(c) for c in InputFeasibility)
 
 
@@ -271,9 +272,23 @@ def input_feasibility(batch: PrimitiveBatch, limits: InputLimits, gravity_m_s2: 
     bad = label > 0
     record(cand[bad], pts[bad, 0], label[bad])
     keep = label == _UNSURE
+    # the queue of unsure sections, ordered by (candidate, start)
     cand, t1, t2 = cand[keep], pts[keep, 0], pts[keep, 1]
     while cand.size:
-        # the sections of the next _LOOKAHEAD levels under each unsure section, in one pass; the
+        # Only the earliest _BUDGET queued sections of each candidate go into a pass; the rest wait.
+        # The answer does not depend on the order (each section's outcome is its own), but the work
+        # does: where the bound stays unsure everywhere (a jerk along the thrust: true rate 0, bound
+        # |j|/f), breadth first would halve every section down to the minimum, T / min_section_s
+        # of them per candidate, while the earliest ones alone reach the answer.
+        rest = None
+        if cand.size > _BUDGET:
+            first = np.flatnonzero(np.r_[True, cand[1:] != cand[:-1]])
+            rank = np.arange(cand.size) - np.repeat(first, np.diff(np.r_[first, cand.size]))
+            now = rank < _BUDGET
+            if not now.all():
+                rest = (cand[~now], t1[~now], t2[~now])
+                cand, t1, t2 = cand[now], t1[now], t2[now]
+        # the sections of the next _LOOKAHEAD levels under each queued section, in one pass; the
         # points are successive midpoints, exactly as the depth-first recursion makes them
         grid = np.stack([t1, t2], axis=1)
         for _ in range(_LOOKAHEAD):
@@ -294,12 +309,18 @@ def input_feasibility(batch: PrimitiveBatch, limits: InputLimits, gravity_m_s2: 
             live = np.repeat(unsure, 2, axis=1)
         rows_fail, cols_fail = np.nonzero(fail)
         record(cand[rows_fail], starts[rows_fail, cols_fail], labels[rows_fail, cols_fail])
-        # the deepest level's unsure sections go on, unless a failure comes before them
+        # the deepest level's unsure sections join the queue (row-major order keeps it ordered)
         rows_go, cols_go = np.nonzero(unsure)
-        deep_c = cand[rows_go]
-        deep_t1 = grid[rows_go, cols_go]
-        go = deep_t1 < first_bad[deep_c]
-        cand, t1, t2 = deep_c[go], deep_t1[go], grid[rows_go, cols_go + 1][go]
+        cand, t1, t2 = cand[rows_go], grid[rows_go, cols_go], grid[rows_go, cols_go + 1]
+        if rest is not None:
+            # a candidate's new sections all lie before its waiting ones: a stable sort by
+            # candidate restores the (candidate, start) order
+            cand, t1, t2 = np.concatenate([cand, rest[0]]), np.concatenate([t1, rest[1]]), np.concatenate([t2, rest[2]])
+            order = np.argsort(cand, kind="stable")
+            cand, t1, t2 = cand[order], t1[order], t2[order]
+        # nothing after a candidate's earliest failure can change its answer
+        go = t1 < first_bad[cand]
+        cand, t1, t2 = cand[go], t1[go], t2[go]
     return result
 
 

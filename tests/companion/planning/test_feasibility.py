@@ -8,6 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from companion.planning import feasibility
 from companion.planning.feasibility import (
     InputFeasibility,
     InputLimits,
@@ -88,7 +89,10 @@ def dense(b: PrimitiveBatch, k: int = 4001) -> np.ndarray:
 LIMITS = InputLimits(5.0, 15.0, 4.0, 0.02)
 
 
-def test_batch_matches_the_depth_first_recursion() -> None:
+@pytest.mark.parametrize("budget", [1, 3, 8])
+def test_batch_matches_the_depth_first_recursion(budget, monkeypatch) -> None:
+    # small budgets make sections wait in the queue, so the merge of waiting and new ones is covered
+    monkeypatch.setattr(feasibility, "_BUDGET", budget)
     rng = np.random.default_rng(11)
     for free_v, free_a, lim in [
         (False, False, LIMITS),
@@ -234,3 +238,19 @@ def test_bad_plane_and_gravity_raise() -> None:
     b = solve(np.zeros(3), np.zeros(3), np.zeros(3), 1.0, np.ones(3))
     with pytest.raises(PlanningInputError, match="gravity"):
         input_feasibility(b, LIMITS, np.array([0.0, np.nan, 9.8]))
+
+
+def test_jerk_along_the_thrust_keeps_the_bound_unsure_everywhere_yet_stays_cheap() -> None:
+    """A vertical move: the true body rate is zero but the bound |j|/f exceeds a tiny w_max on
+    every section, so every section is halved to the minimum. The answer (indeterminable, from the
+    first section) must match the depth-first recursion without halving all T / min_section_s
+    sections (2^15 of them here; the queue budget keeps the work to the earliest ones)."""
+    n = 4
+    b = solve(np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3)), np.full(n, 30.0),
+              np.tile([0.0, 0.0, -10.0], (n, 1)), np.zeros((n, 3)), np.zeros((n, 3)))
+    lim = InputLimits(1.0, 20.0, 1e-3, 1e-3)
+    t = dense(b.take(0), 20001)
+    assert b.take(0).body_rate_norm_rad_s(t, G).max() < 1e-9
+    codes = input_feasibility(b, lim, G)
+    assert (codes == F.INDETERMINABLE).all()
+    assert reference_section(b, 0, lim, 0.0, 30.0) == F.INDETERMINABLE
