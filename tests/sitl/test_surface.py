@@ -66,3 +66,22 @@ def test_ray_hits_deck_top_ground_and_side() -> None:
 def test_bad_pad_size() -> None:
     with pytest.raises(ValueError, match="pad_size_m"):
         Surface(None, 0.0)
+
+
+def test_below_many_agrees_with_below() -> None:
+    s = circle_deck()
+    t = 2.0
+    d = s.deck(t)
+    assert d is not None
+    rng = np.random.default_rng(0)
+    pts = [(d.x_m + float(a), d.y_m + float(b)) for a, b in rng.uniform(-1.2, 1.2, (50, 2))]
+    many = s.below_many(pts, t)
+    kinds = set()
+    for (x, y), (z, vx, vy, kind, u, v) in zip(pts, many, strict=True):
+        one = s.below(x, y, t)
+        assert (z, kind) == (one.z_m, one.kind)
+        assert np.allclose([vx, vy, 0.0], one.v_m_s)
+        expected_uv = s.to_deck(x, y, t) if kind == "deck" else (x, y)
+        assert (u, v) == pytest.approx(expected_uv)
+        kinds.add(kind)
+    assert kinds == {"deck", "ground"}
