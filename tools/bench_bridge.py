@@ -24,7 +24,7 @@ from px4_bridge.codec import MavlinkCodec, px4_custom_mode
 from px4_bridge.config import BridgeConfig
 
 N = 4000
-REPEATS = 5
+REPEATS = 9
 NAN21 = [math.nan] * 21
 
 
