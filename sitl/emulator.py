@@ -136,6 +136,7 @@ class Px4Emulator:
         self._thrust = 0.0
         self._descent = False
         self._climb_controlled = False
+        self._last_position_control_s = -math.inf  # PX4's hover thrust estimate lives 1 s after
         self._next_record_s = 0.0
         self._obc_lost = False
         self.unsupported_commands: dict[int, int] = {}  # MAV_CMD id -> times answered UNSUPPORTED
@@ -239,6 +240,7 @@ class Px4Emulator:
             thrust=thrust,
             climb_rate_controlled=self._climb_controlled,
             descent_commanded=self._descent,
+            hover_thrust_estimate_valid=self._t_s - self._last_position_control_s < 1.0,
         ))
         self._check_onboard_computer()
         self.endpoint.emit(self._telemetry())
@@ -297,6 +299,8 @@ class Px4Emulator:
         ))
         cmd = self._pos_ctl.update(dt_s, e.p_m, e.v_m_s, e.q_wxyz, auto)
         self._climb_controlled = True
+        if not auto.idle:
+            self._last_position_control_s = t
         self._descent = bool(cmd.v_sp_m_s[2] > 0.9 * float(self.params["MPC_LAND_CRWL"])) or auto.idle
         return cmd.rates_rad_s, cmd.thrust
 

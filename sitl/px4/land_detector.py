@@ -6,8 +6,9 @@ true (a failed condition drops the stage at once, like PX4's hysteresis ``set_hy
 
 - ground contact: no vertical movement (|vz| <= LNDMC_Z_VEL_MAX, widened x2.5 once maybe-landed),
   no horizontal movement (earth-frame |v_xy| <= LNDMC_XY_VEL_MAX) and low thrust
-  (<= MPC_THR_MIN + (MPC_THR_HOVER - MPC_THR_MIN) * 0.3); in climb-rate controlled modes it also
-  needs a commanded descent until maybe-landed;
+  (<= MPC_THR_MIN + (MPC_THR_HOVER - MPC_THR_MIN) * 0.3, or * 0.6 while the hover thrust estimator
+  is valid, i.e. in position-controlled modes); in climb-rate controlled modes it also needs a
+  commanded descent until maybe-landed;
 - maybe landed: ground contact, thrust <= MPC_THR_MIN + 0.1 (hover - min) (MPC_MANTHR_MIN + 0.01
   when the climb rate is not controlled, e.g. OFFBOARD body rates), roll/pitch rate below
   LNDMC_ROT_MAX (x2.5 once maybe-landed), not in free fall;
@@ -41,6 +42,7 @@ class LandDetectorInputs:
     thrust: float  # collective thrust command 0..1
     climb_rate_controlled: bool  # position/velocity controlled mode (Hold, Land, Takeoff, RTL)
     descent_commanded: bool  # the vertical velocity setpoint asks for a descent
+    hover_thrust_estimate_valid: bool = False  # PX4's hover thrust estimator runs (position control)
 
 
 class _Hysteresis:
@@ -90,7 +92,8 @@ class LandDetector:
         horizontal_movement = math.hypot(float(inp.v_ned_m_s[0]), float(inp.v_ned_m_s[1])) > float(
             prm["LNDMC_XY_VEL_MAX"]
         )
-        low_thrust = inp.thrust <= thr_min + (hover - thr_min) * 0.3
+        # 30 % of the range between min and hover thrust, 60 % while the hover thrust estimate is valid
+        low_thrust = inp.thrust <= thr_min + (hover - thr_min) * (0.6 if inp.hover_thrust_estimate_valid else 0.3)
         contact_now = low_thrust and not vertical_movement and not horizontal_movement
         if inp.climb_rate_controlled and not self._maybe.state and not self._landed.state:
             contact_now = contact_now and inp.descent_commanded

@@ -147,7 +147,6 @@ PARAMS: tuple[ParamSpec, ...] = (
     # the emulator's own
     _f("SIM_WIND_N", 0.0, -30.0, 30.0, "m/s", "Emulator: extra mean wind towards north"),
     _f("SIM_WIND_E", 0.0, -30.0, 30.0, "m/s", "Emulator: extra mean wind towards east"),
-    _f("SIM_WIND_GUST", 0.0, 0.0, 30.0, "m/s", "Emulator: extra gust strength (1 sigma)"),
     _i("SIM_OFFB_STRICT", 1, 0, 1, "", "Emulator: entering OFFBOARD also needs setpoints above 2 Hz for more than "
        "1 s (PX4 documentation's rule; 0 = PX4 source's rule, a setpoint within COM_OF_LOSS_T)"),
 )

@@ -18,7 +18,8 @@ Modes (``PositionSetpoint`` built by ``setpoint_for``): Hold keeps the position 
 entered; Land holds x/y and descends at MPC_Z_V_AUTO_DN above MPC_LAND_ALT1, MPC_LAND_SPEED below
 MPC_LAND_ALT2 (linear in between) and MPC_LAND_CRWL below MPC_LAND_ALT3 when the distance sensor
 is valid; Takeoff climbs at MPC_TKO_SPEED (ramped in over MPC_TKO_RAMP_T) to the takeoff height;
-Return climbs/holds altitude, flies home at up to 5 m/s, then lands. Once the land detector says
+Return climbs to RTL_RETURN_ALT above home (or keeps a higher altitude), flies home at up to
+5 m/s, then lands. Once the land detector says
 ground contact the x/y thrust is dropped; maybe-landed or landed gives idle (zero thrust), as PX4.
 World NED, body FRD, quaternions (w, x, y, z) body -> world.
 """
@@ -244,10 +245,15 @@ class AutoSetpoints:
         if a.mode == "rtl":
             home_xy = a.home_m[:2]
             d = float(np.linalg.norm(a.p_m[:2] - home_xy))
+            return_z = min(self._start_z, float(a.home_m[2]) - float(prm["RTL_RETURN_ALT"]))
+            if d > 1.0 and float(a.p_m[2]) - return_z > 1.0:  # climb to RTL_RETURN_ALT first
+                return PositionSetpoint(np.array([self._hold_p[0], self._hold_p[1], nan]),
+                                        np.array([0.0, 0.0, -float(prm["MPC_Z_VEL_MAX_UP"])]), self._yaw)
             if d > 1.0:
                 direction = (home_xy - a.p_m[:2]) / d
                 speed = min(5.0, 0.8 * d)
-                return PositionSetpoint(np.array([nan, nan, self._start_z]),
+                self._hold_p = np.array([home_xy[0], home_xy[1], return_z])
+                return PositionSetpoint(np.array([nan, nan, return_z]),
                                         np.array([direction[0] * speed, direction[1] * speed, 0.0]), self._yaw)
             if a.maybe_landed or a.landed:
                 return PositionSetpoint(np.full(3, nan), np.zeros(3), self._yaw, idle=True)

@@ -54,7 +54,8 @@ class Client:
 
     @property
     def height_m(self) -> float:
-        return -float(self.em.truth.p_m[2])
+        """Height of the centre of mass above where it rests on the ground (feet on the ground: 0)."""
+        return -float(self.em.truth.p_m[2]) - self.em.cfg.vehicle.gear_height_m
 
 
 def test_takeoff_hold_land_and_auto_disarm_like_px4() -> None:
@@ -79,8 +80,9 @@ def test_takeoff_hold_land_and_auto_disarm_like_px4() -> None:
 
     c.command(21)
     t_land = c.em.t_s
-    c.run(15.0)
-    descent = [s for s in c.em.recorder if s.t_s > t_land + 1.0 and 1.5 < -s.p_m[2] < 2.5]
+    c.run(25.0)
+    rest_z = -c.em.cfg.vehicle.gear_height_m
+    descent = [s for s in c.em.recorder if s.t_s > t_land + 1.0 and 1.5 < rest_z - s.p_m[2] < 2.5]
     v_down = float(np.mean([s.v_m_s[2] for s in descent]))
     assert v_down == pytest.approx(0.7, abs=0.1)  # MPC_LAND_SPEED below MPC_LAND_ALT2
     assert not c.em.output.armed
@@ -162,3 +164,27 @@ def vio_odometry_of_a_fresh_emulator() -> list[tuple[float, mavlink.MAVLink_mess
     c = Client()
     c.run(0.5)
     return [(t, m) for t, m in c.msgs if m.get_type() == "ODOMETRY" and m.get_srcComponent() == 197]
+
+
+def test_onboard_computer_heartbeat_loss_only_warns() -> None:
+    c = Client(params={"COM_OBC_LOSS_T": 2.0})
+    for _ in range(3):
+        c.em.receive(c.mav.heartbeat_encode(18, 8, 0, 0, 4, 3).pack(c.mav), c.em.t_s, "api")
+        c.run(1.0)
+    t_last = c.em.t_s - 1.0
+    c.run(3.0)
+    lost = [t for t, m in c.msgs if m.get_type() == "STATUSTEXT" and m.text == "Connection to mission computer lost"]
+    assert len(lost) == 1 and lost[0] - t_last == pytest.approx(2.0, abs=0.01)
+    assert c.em.output.nav_state == NavState.AUTO_LOITER and not c.em.output.failsafe
+
+
+def test_return_near_home_lands_there() -> None:
+    c = Client(params={"MIS_TAKEOFF_ALT": 3.0})
+    c.command(400, 1.0)
+    c.command(22, NAN, NAN, NAN, NAN, NAN, NAN, NAN)
+    c.run(6.0)
+    c.command(20)
+    c.run(25.0)
+    assert c.acks(20) == [0] and c.em.output.user_intended_mode == NavState.AUTO_RTL
+    assert np.linalg.norm(c.em.truth.p_m[:2] - c.em.home_m[:2]) < 0.5 and c.height_m < 0.05
+    assert not c.em.output.armed  # auto-disarmed after landing
