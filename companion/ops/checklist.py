@@ -533,7 +533,7 @@ def _disk_item(d: DiskObservation | None, cfg: CompanionConfig) -> CheckItem | N
     return CheckItem("disk", title, Status.PASS, text, value=round(d.free_mb))
 
 
-def _mavsdk_item(m: MavsdkObservation | None) -> CheckItem | None:
+def _mavsdk_item(m: MavsdkObservation | None, params: dict[str, float | None]) -> CheckItem | None:
     if m is None:
         return None
     title = "MAVSDK cross-check"
@@ -541,8 +541,16 @@ def _mavsdk_item(m: MavsdkObservation | None) -> CheckItem | None:
         return CheckItem("mavsdk", title, Status.WARN, f"skipped: {m.error or 'mavsdk is not installed'}")
     if not m.connected:
         return CheckItem("mavsdk", title, Status.FAIL, f"MAVSDK did not see the autopilot: {m.error}")
-    details = ", ".join(f"{k} {v}" for k, v in m.details.items())
-    return CheckItem("mavsdk", title, Status.PASS, f"MAVSDK sees the autopilot: {details}", value=dict(m.details))
+    # the parameters MAVSDK read must be the ones our PARAM_REQUEST_READ read (int32 bytewise decoding)
+    theirs = m.details.get("params", {})
+    differ = [f"{k}: MAVSDK {v:g}, checklist {params.get(k)}" for k, v in theirs.items()
+              if params.get(k) is not None and not math.isclose(float(v), float(params[k] or 0.0), abs_tol=1e-6)]
+    details = ", ".join(f"{k} {v}" for k, v in m.details.items() if k != "params")
+    if differ:
+        return CheckItem("mavsdk", title, Status.FAIL, "parameters differ: " + "; ".join(differ), value=dict(m.details))
+    agree = f"; {len(theirs)} parameters agree" if theirs else ""
+    return CheckItem("mavsdk", title, Status.PASS, f"MAVSDK sees the autopilot: {details}{agree}",
+                     value=dict(m.details))
 
 
 def evaluate(obs: Observations, cfg: CompanionConfig, exp: Expectations | None = None) -> list[CheckItem]:
@@ -566,7 +574,7 @@ def evaluate(obs: Observations, cfg: CompanionConfig, exp: Expectations | None =
     items.append(_estimator_item(obs.estimator, link_ok))
     items.append(_battery_item(obs.battery, cfg, exp, link_ok))
     items += _camera_items(obs.camera, obs.calibration, cfg, exp, obs.manual)
-    for item in (_disk_item(obs.disk, cfg), _mavsdk_item(obs.mavsdk)):
+    for item in (_disk_item(obs.disk, cfg), _mavsdk_item(obs.mavsdk, obs.params)):
         if item is not None:
             items.append(item)
     for key, question in MANUAL_ITEMS:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import os
 import select
 import sys
 import time
@@ -37,25 +38,46 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="cross-check the link with MAVSDK afterwards (needs the mavsdk package)")
 
 
-def _ask(question: str, stream_in: TextIO, stream_out: TextIO, timeout_s: float) -> bool | None:
-    """y/n on a terminal, with a timeout; None when nobody answered."""
-    stream_out.write(f"{question} [y/N] ")
-    stream_out.flush()
-    ready, _, _ = select.select([stream_in], [], [], timeout_s)
-    if not ready:
-        stream_out.write("\n")
-        return None
-    answer = stream_in.readline().strip().lower()
-    return answer in ("y", "yes")
+class LineReader:
+    """Lines from a file descriptor with a timeout (a terminal or a pipe), without Python's buffering:
+    a buffered readline could swallow the next answer where ``select`` no longer sees it."""
+
+    def __init__(self, fd: int) -> None:
+        self.fd = fd
+        self._pending = b""
+
+    def readline(self, timeout_s: float) -> str | None:
+        """The next line without its newline; None on timeout or end of input."""
+        end = time.monotonic() + timeout_s
+        while b"\n" not in self._pending:
+            left = end - time.monotonic()
+            if left <= 0 or not select.select([self.fd], [], [], left)[0]:
+                return None
+            chunk = os.read(self.fd, 1024)
+            if not chunk:
+                return None
+            self._pending += chunk
+        line, _, self._pending = self._pending.partition(b"\n")
+        return line.decode("utf-8", "replace")
 
 
-def manual_answers(keys_questions: list[tuple[str, str]], yes: bool, interactive: bool,
-                   stream_in: TextIO = sys.stdin, stream_out: TextIO = sys.stderr) -> dict[str, bool | None]:
+def manual_answers(keys_questions: list[tuple[str, str]], yes: bool, reader: LineReader | None,
+                   stream_out: TextIO = sys.stderr, timeout_s: float = ANSWER_TIMEOUT_S) -> dict[str, bool | None]:
+    """key -> True (yes), False (no) or None (not asked / no answer in ``timeout_s``)."""
     if yes:
         return {k: True for k, _ in keys_questions}
-    if not interactive:
-        return {k: None for k, _ in keys_questions}
-    return {k: _ask(q, stream_in, stream_out, ANSWER_TIMEOUT_S) for k, q in keys_questions}
+    answers: dict[str, bool | None] = {}
+    for key, question in keys_questions:
+        if reader is None:
+            answers[key] = None
+            continue
+        stream_out.write(f"{question} [y/N] ")
+        stream_out.flush()
+        line = reader.readline(timeout_s)
+        if line is None:
+            stream_out.write("\n")
+        answers[key] = None if line is None else line.strip().lower() in ("y", "yes")
+    return answers
 
 
 def main(args: argparse.Namespace) -> int:
@@ -88,8 +110,8 @@ def main(args: argparse.Namespace) -> int:
     questions = list(cl.MANUAL_ITEMS)
     if camera is not None and camera.opened and camera.frames and camera.detections == 0:
         questions.insert(0, (cl.TAG_MANUAL_KEY, cl.TAG_MANUAL_QUESTION))
-    interactive = sys.stdin.isatty() and not args.json
-    manual = manual_answers(questions, args.yes, interactive)
+    interactive = sys.stdin.isatty()  # prompts go to stderr: --json output stays clean
+    manual = manual_answers(questions, args.yes, LineReader(sys.stdin.fileno()) if interactive else None)
     obs = cl.Observations(link=ap.link, params=ap.params, streams=ap.streams, estimator=ap.estimator,
                           battery=ap.battery, camera=camera, calibration=calibration, disk=disk, manual=manual,
                           mavsdk=mavsdk_obs)

@@ -134,6 +134,19 @@ def test_check_fails_when_the_camera_cannot_be_opened(good_emulator: Emulator, t
     assert "cannot be opened" in str(reason) and "video99" in str(reason)
 
 
+def test_check_mavsdk_cross_check(good_emulator: Emulator, tmp_path: Path) -> None:
+    pytest.importorskip("mavsdk")
+    cfg = tmp_path / "companion.yaml"
+    cfg.write_text(f"log:\n  directory: {tmp_path}\n")
+    rc, items, err = run_check(good_emulator.url, cfg, "--yes", "--no-camera", "--mavsdk")
+    by = {i["item"]: i for i in items}
+    assert rc == 0, err
+    m = by["mavsdk"]
+    assert m["status"] == "PASS" and str(m["reason"]).endswith("3 parameters agree"), m
+    assert m["value"]["version"] == "v1.15.4" and m["value"]["armed"] is False  # type: ignore[index]
+    assert m["value"]["params"]["COM_OBL_RC_ACT"] == 4.0  # type: ignore[index]
+
+
 def test_check_without_yes_fails_the_manual_items(good_emulator: Emulator, tmp_path: Path) -> None:
     cfg = tmp_path / "companion.yaml"
     cfg.write_text(f"log:\n  directory: {tmp_path}\n")

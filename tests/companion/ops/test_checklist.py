@@ -224,8 +224,12 @@ def test_manual_items() -> None:
 def test_mavsdk_item() -> None:
     assert by_key(replace(good(), mavsdk=MavsdkObservation(False, error="no module")))["mavsdk"].status is Status.WARN
     assert by_key(replace(good(), mavsdk=MavsdkObservation(True, False, "timeout")))["mavsdk"].status is Status.FAIL
-    ok = by_key(replace(good(), mavsdk=MavsdkObservation(True, True, details={"armed": False})))["mavsdk"]
-    assert ok.status is Status.PASS and "armed False" in ok.reason
+    ok = by_key(replace(good(), mavsdk=MavsdkObservation(True, True, details={"armed": False, "params": {
+        "COM_OBL_RC_ACT": 4.0, "COM_OF_LOSS_T": 0.5}})))["mavsdk"]
+    assert ok.status is Status.PASS and ok.reason.endswith("armed False; 2 parameters agree")
+    differ = by_key(replace(good(), mavsdk=MavsdkObservation(True, True, details={"params": {"COM_OBL_RC_ACT": 0.0}})))
+    assert differ["mavsdk"].status is Status.FAIL
+    assert differ["mavsdk"].reason == "parameters differ: COM_OBL_RC_ACT: MAVSDK 0, checklist 4"
 
 
 def test_report_json_round_trip() -> None:
