@@ -8,8 +8,10 @@ Two workloads:
   (acceleration free); the floor is 0.5 m above the deck. Default limits of PlanningConfig.
 - ``random``: random initial and final states and durations 0.3..4 s with fixed accelerations,
   tighter limits; a mix of every outcome that makes the recursive halving go deeper.
+- ``vertical``: the method's worst case, see ``vertical``.
 
-Each measurement is the best of REPEATS runs (after one warm-up), in wall time on one core.
+Each measurement is the best of up to REPEATS runs (after one warm-up; fewer, at least 10, when one
+run is slow), in wall time on one core.
 Run: ``.venv/bin/python -m tools.bench_planning``.
 """
 
@@ -83,10 +85,24 @@ def random_states(n: int, rng: np.random.Generator) -> Workload:
     )
 
 
+def vertical(n: int, rng: np.random.Generator) -> Workload:
+    """The method's worst case: vertical rest-to-rest moves (the jerk along the thrust, so the true
+    body rate is 0) against a tiny w_max, so the bound |j|/f stays above it on every section and
+    each candidate is halved down to the minimum section (answer: indeterminable)."""
+    durations = np.sort(rng.uniform(0.5, 4.0, n))
+    return Workload(
+        "vertical", np.zeros(3), np.zeros(3), np.zeros(3), durations, np.tile([0.0, 0.0, -2.0], (n, 1)),
+        np.zeros((n, 3)), np.zeros((n, 3)), InputLimits(2.0, 16.0, 1e-3, 0.02),
+        Plane(np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, -1.0])),
+    )
+
+
 def _times_us(fn: Callable[[], object]) -> np.ndarray:
-    fn()  # warm-up
-    out = np.empty(REPEATS)
-    for i in range(REPEATS):
+    t0 = time.perf_counter()
+    fn()  # warm-up, and a guess of the cost: slow cases get fewer runs (at least 10, about 1 s)
+    repeats = int(min(REPEATS, max(10, 1.0 / max(time.perf_counter() - t0, 1e-9))))
+    out = np.empty(repeats)
+    for i in range(repeats):
         t0 = time.perf_counter()
         fn()
         out[i] = time.perf_counter() - t0
@@ -146,12 +162,12 @@ def main() -> int:
     rows: list[str] = []
     lines_out: list[str] = []
     goal_met = True
-    for maker in (tracking, random_states):
+    for maker in (tracking, random_states, vertical):
         for n in BATCHES:
             w = maker(n, np.random.default_rng(n))
             r = measure(w)
             total = r.total
-            if n == 1000 and total > GOAL_US_1000:
+            if n == 1000 and total > GOAL_US_1000 and maker is not vertical:
                 goal_met = False
             hist = ", ".join(f"{k} {v}" for k, v in r.hist.items() if v)
             row = (
@@ -173,7 +189,7 @@ def main() -> int:
             "# Planning benchmark",
             "",
             "Written by `.venv/bin/python -m tools.bench_planning`; numbers are the best of "
-            f"{REPEATS} runs (wall time, one process).",
+            f"up to {REPEATS} runs (at least 10; about 1 s per measurement), wall time, one process.",
             "",
             f"- date: {now}",
             f"- machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
@@ -191,7 +207,10 @@ def main() -> int:
             "|---|---|---|---|---|---|---|---|---|",
             *rows,
             "",
-            f"Goal: 1000 candidates in at most {GOAL_US_1000:.0f} us: **{'met' if goal_met else 'NOT met'}**.",
+            f"Goal: 1000 candidates in at most {GOAL_US_1000:.0f} us (tracking and random workloads): "
+            f"**{'met' if goal_met else 'NOT met'}**. The vertical workload is the method's worst case",
+            "(every section unsure down to the minimum length); it is listed to show that the work stays",
+            "bounded there, not as a goal.",
             "",
             "## One CandidateSearch.plan cycle (tracking workload, default PlanningConfig)",
             "",

@@ -196,3 +196,22 @@ def test_replanning_at_50_hz_catches_the_moving_deck(predictor) -> None:
     assert switches > 10
     assert max(thrust) <= cfg.f_max_m_s2 + 1e-6 and min(thrust) >= cfg.f_min_m_s2 - 1e-6
     assert max(rates) <= cfg.w_max_rad_s + 1e-6
+
+
+def test_free_end_velocity_and_acceleration_from_the_target() -> None:
+    s = search(n_candidates=50, duration_sampling="grid")
+
+    def position_only(times_s: np.ndarray):
+        return platform(times_s)[0] + DECK_OFFSET, None, None
+
+    res = s.plan(0.0, P0, V0, A0, position_only, FLOOR)
+    traj = res.chosen
+    assert traj is not None
+    np.testing.assert_allclose(traj.end_position_m, platform(np.array([traj.end_time_s]))[0][0] + DECK_OFFSET,
+                               atol=1e-9)
+    # free velocity and acceleration: zero snap and jerk at the end (the optimality conditions)
+    _, _, _, j_end = traj.state(traj.end_time_s)
+    np.testing.assert_allclose(j_end, 0.0, atol=1e-9)
+    # the fixed-velocity plan to the same points costs at least as much
+    fixed = search(n_candidates=50, duration_sampling="grid").plan(0.0, P0, V0, A0, TARGET, FLOOR)
+    assert fixed.best_cost >= res.best_cost - 1e-9
