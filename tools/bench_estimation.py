@@ -196,7 +196,8 @@ def main(argv: list[str] | None = None) -> int:
         "",
         f"Written by `python -m tools.bench_estimation` on {datetime.date.today().isoformat()}, "
         f"Python {platform.python_version()}, {platform.machine()} {platform.processor() or '?'}, "
-        f"{os.cpu_count()} CPUs (shared with other work). Best of {REPEATS} repeats of the mean per call.",
+        f"{os.cpu_count()} CPUs shared with other work (load average {os.getloadavg()[0]:.1f} at the "
+        f"end). Best of {REPEATS} repeats of the mean per call.",
         "",
         "| step | us per call |",
         "|---|---|",
