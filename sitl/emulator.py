@@ -107,11 +107,16 @@ class Px4Emulator:
         self.params.set("MAV_COMP_ID", cfg.link.component_id)
         (r_dyn, r_imu, r_est, r_vio, r_range, r_wind) = rng.spawn(6)
         noise = scenario.noise.scale
-        # resting on its feet: the centre of mass is gear_height_m above the ground
-        start = np.array([scenario.vehicle.start_xy_m[0], scenario.vehicle.start_xy_m[1], -cfg.vehicle.gear_height_m])
         self._platform = scenario.platform_path()
         self._surface = Surface(self._platform, scenario.platform.pad_size_m)
+        # resting on its feet on whatever is below the start point (the ground, or the deck):
+        # the centre of mass is gear_height_m above that surface
+        x0, y0 = scenario.vehicle.start_xy_m
+        below = self._surface.below(x0, y0, 0.0)
+        start = np.array([x0, y0, below.z_m - cfg.vehicle.gear_height_m])
         self._dyn = Multirotor(cfg.vehicle, start, math.radians(scenario.vehicle.start_yaw_deg), r_dyn)
+        if below.kind == "deck":  # carried by the deck from the start, not dropped onto it at rest
+            self._dyn.reset(start, math.radians(scenario.vehicle.start_yaw_deg), v_m_s=below.v_m_s)
         self._imu = Imu(cfg.sensors, r_imu, noise)
         self._estimate = Px4Estimate(cfg.sensors, r_est, noise)
         self._vio = VisualInertialOdometry(cfg.sensors, r_vio, noise)
@@ -136,6 +141,7 @@ class Px4Emulator:
         self._thrust = 0.0
         self._descent = False
         self._climb_controlled = False
+        self._flying = False  # PX4's takeoff state "flight" (mc_pos_control Takeoff)
         self._last_position_control_s = -math.inf  # PX4's hover thrust estimate lives 1 s after
         self._next_record_s = 0.0
         self._obc_lost = False
@@ -269,6 +275,12 @@ class Px4Emulator:
             self.endpoint.statustext(severity, text)
         if out.armed and not was_armed:
             self._home_m = self._est.p_m.copy()  # PX4 sets home when it arms on the ground
+        # PX4's takeoff state: flight once a takeoff (or offboard control) starts, back on the ground
+        # when the land detector says landed; armed on the ground in Hold it idles (ready for takeoff)
+        if not out.armed or self.land_detector.flags.landed:
+            self._flying = False
+        if out.armed and out.nav_state in (NavState.AUTO_TAKEOFF, NavState.OFFBOARD):
+            self._flying = True
         self.output = out
         return out
 
@@ -295,7 +307,7 @@ class Px4Emulator:
             t_s=t, mode=mode, mode_entered_t_s=out.mode_entered_t_s, p_m=e.p_m, v_m_s=e.v_m_s,
             yaw_rad=euler_from_quat(e.q_wxyz)[2], home_m=self._home_m, takeoff_height_m=out.takeoff_height_m,
             distance_bottom_m=rng_m, ground_contact=flags.ground_contact, maybe_landed=flags.maybe_landed,
-            landed=flags.landed,
+            landed=flags.landed, flying=self._flying,
         ))
         cmd = self._pos_ctl.update(dt_s, e.p_m, e.v_m_s, e.q_wxyz, auto)
         self._climb_controlled = True

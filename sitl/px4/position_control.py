@@ -182,6 +182,7 @@ class AutoInputs:
     ground_contact: bool
     maybe_landed: bool
     landed: bool
+    flying: bool = True  # PX4's takeoff state is "flight" (False: armed on the ground, spooled up, idle)
 
 
 class AutoSetpoints:
@@ -237,7 +238,7 @@ class AutoSetpoints:
                                         np.array([0.0, 0.0, -climb]), self._yaw)
             return PositionSetpoint(np.array([self._hold_p[0], self._hold_p[1], target_z]), np.zeros(3), self._yaw)
         if a.mode == "land":
-            if a.maybe_landed or a.landed:
+            if a.maybe_landed or a.landed or not a.flying:
                 return PositionSetpoint(np.full(3, nan), np.zeros(3), self._yaw, idle=True)
             return PositionSetpoint(np.array([self._hold_p[0], self._hold_p[1], nan]),
                                     np.array([0.0, 0.0, self._land_speed(a)]), self._yaw,
@@ -260,7 +261,8 @@ class AutoSetpoints:
             return PositionSetpoint(np.array([home_xy[0], home_xy[1], nan]),
                                     np.array([0.0, 0.0, self._land_speed(a)]), self._yaw,
                                     no_xy_thrust=a.ground_contact)
-        # hold: on the ground stay idle (PX4 does not take off in Hold), in the air hold position
-        if a.landed:
+        # hold: on the ground stay idle (PX4's takeoff state machine does not take off in Hold), in the
+        # air hold position
+        if a.landed or not a.flying:
             return PositionSetpoint(np.full(3, nan), np.zeros(3), self._yaw, idle=True)
         return PositionSetpoint(self._hold_p.copy(), np.zeros(3), self._yaw)

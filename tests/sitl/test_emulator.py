@@ -188,3 +188,39 @@ def test_return_near_home_lands_there() -> None:
     assert c.acks(20) == [0] and c.em.output.user_intended_mode == NavState.AUTO_RTL
     assert np.linalg.norm(c.em.truth.p_m[:2] - c.em.home_m[:2]) < 0.5 and c.height_m < 0.05
     assert not c.em.output.armed  # auto-disarmed after landing
+
+
+def test_on_a_deck_driving_faster_than_lndmc_xy_vel_max_px4_never_lands_and_only_forced_disarm_works() -> None:
+    """PX4_FACTS: the land detector uses earth-frame velocity, so a vehicle on a 3 m/s deck is not landed."""
+    cfg = load_sitl_config()
+    scenario = load_scenario("default", overrides={
+        "vehicle": {"start_xy_m": [0.0, 0.0]},
+        "platform": {"path": "straight", "start_xy_m": [0.0, 0.0], "heading_deg": 0.0, "speed_m_s": 3.0},
+    })
+    em = Px4Emulator(cfg, scenario, np.random.default_rng(4))
+    mav = mavlink.MAVLink(None, 255, 190)
+    results: list[int] = []
+
+    def command(*params: float) -> None:
+        em.receive(mav.command_long_encode(1, 1, 400, 0, *params, 0, 0, 0, 0).pack(mav), em.t_s, "api")
+
+    def run(seconds: float) -> None:
+        for _ in range(int(round(seconds / DT))):
+            em.step(DT)
+            for pkt in em.drain("api"):
+                results.extend(m.result for m in mav.parse_buffer(pkt) or [] if m.get_type() == "COMMAND_ACK")
+            em.drain("gcs")
+
+    command(1.0, 0.0, 0.0)  # arm (idle in Hold: the vehicle stays on the deck)
+    run(4.0)
+    truth = em.truth
+    assert truth.on_ground and np.linalg.norm(truth.v_m_s[:2]) == pytest.approx(3.0, abs=0.1)
+    assert -truth.p_m[2] == pytest.approx(0.5 + cfg.vehicle.gear_height_m, abs=0.02)  # on the deck top
+    flags = em.land_detector.flags
+    assert not (flags.landed or flags.maybe_landed or flags.ground_contact)
+    command(0.0, 0.0, 0.0)
+    run(0.1)
+    assert results[-1] == 1 and em.output.armed  # TEMPORARILY_REJECTED: "not landed"
+    command(0.0, 21196.0, 0.0)
+    run(0.1)
+    assert results[-1] == 0 and not em.output.armed
