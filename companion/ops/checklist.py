@@ -1,24 +1,46 @@
 """The field-test checklist as pure logic: observations in, PASS / WARN / FAIL items out.
 
 ``evaluate(obs, cfg)`` turns what ``companion.ops.probe`` collected from the vehicle (or the
-emulator), the camera and the companion computer into ``CheckItem`` s, each with the reason a person
-at the field can act on. Nothing here does IO or reads a clock: the tests build ``Observations`` by
-hand. The PX4 parameters the product relies on are data (``PARAM_RULES``): each says what the value
-should be and why, from PX4_FACTS.md and from what the mission and the app assume.
+emulator), the camera and the companion computer (``companion.ops.check_items``) into
+``CheckItem`` s, each with the reason a person at the field can act on. Nothing here does IO or reads
+a clock: the tests build ``Observations`` by hand. The PX4 parameters are data in
+``companion.ops.check_params``.
 """
 
 from __future__ import annotations
 
-import enum
 import json
 import math
-from collections.abc import Callable, Iterable, Sequence
-from dataclasses import asdict, dataclass, field
+from collections.abc import Iterable, Sequence
+from dataclasses import asdict
 from typing import Any
 
 from companion.config.companion import CompanionConfig
 from companion.estimation.config import VehicleEstimationConfig
 from companion.messages import AttitudeSample, ImuSample, LocalPosition, Odometry, RangeSample, VisualPose
+from companion.ops.check_items import (
+    BatteryObservation,
+    CalibrationObservation,
+    CameraObservation,
+    CheckItem,
+    DiskObservation,
+    EstimatorObservation,
+    Expectations,
+    LinkObservation,
+    MavsdkObservation,
+    Observations,
+    Status,
+    StreamObservation,
+)
+from companion.ops.check_params import PARAM_RULES, ParamRule
+
+__all__ = [
+    "MANUAL_ITEMS", "PARAM_RULES", "TAG_MANUAL_KEY", "TAG_MANUAL_QUESTION", "BatteryObservation",
+    "CalibrationObservation", "CameraObservation", "CheckItem", "DiskObservation", "EstimatorObservation",
+    "Expectations", "LinkObservation", "MavsdkObservation", "Observations", "ParamRule", "Status",
+    "StreamObservation", "estimator_observation", "evaluate", "exit_code", "firmware_text", "format_text",
+    "report_json", "summary",
+]
 
 MAV_AUTOPILOT_PX4 = 12
 MAV_TYPE_QUADROTOR = 2
@@ -26,267 +48,6 @@ MAV_STATE_CRITICAL = 5
 MAV_STATE_EMERGENCY = 6
 MAV_SEVERITY_WARNING = 4
 
-
-class Status(enum.Enum):
-    PASS = "PASS"
-    WARN = "WARN"
-    FAIL = "FAIL"
-
-
-@dataclass(frozen=True)
-class CheckItem:
-    """One line of the checklist: ``key`` is stable (scripts grep it), ``reason`` is for people."""
-
-    key: str
-    title: str
-    status: Status
-    reason: str
-    manual: bool = False
-    value: Any = None  # the measured value (number, text, or a small mapping), for the report
-
-    def to_json(self) -> dict[str, Any]:
-        return {"item": self.key, "title": self.title, "status": self.status.value, "reason": self.reason,
-                "manual": self.manual, "value": self.value}
-
-
-# ----------------------------------------------------------------------------------- observations
-
-
-@dataclass(frozen=True)
-class LinkObservation:
-    """What the MAVLink link showed over the window (times on the companion clock, s)."""
-
-    url: str
-    connected: bool
-    error: str = ""  # why not connected (no heartbeat within the timeout, transport error)
-    window_s: float = 0.0
-    heartbeats: int = 0
-    heartbeat_hz: float = math.nan
-    autopilot: int | None = None  # MAV_AUTOPILOT
-    vehicle_type: int | None = None  # MAV_TYPE
-    system_id: int | None = None
-    armed: bool = False
-    system_status: int | None = None  # MAV_STATE
-    flight_sw_version: int | None = None  # AUTOPILOT_VERSION.flight_sw_version, None = not answered
-    signed_packets: int = 0
-    unsigned_packets: int = 0
-    bad_frames: dict[str, int] = field(default_factory=dict)  # bad_crc, malformed, ... counts
-    stream_requests: dict[str, str] = field(default_factory=dict)  # message -> confirmed | denied | ...
-    statustexts: tuple[tuple[int, str], ...] = ()  # (MAV_SEVERITY, text) from the autopilot
-
-
-@dataclass(frozen=True)
-class StreamObservation:
-    """One telemetry stream over the window; ``valid`` counts samples with a usable value."""
-
-    name: str
-    count: int
-    window_s: float
-    requested_hz: float  # what the companion asks for (0: the autopilot's default)
-    expected_hz: float  # what the checklist wants
-    valid: int | None = None
-
-    @property
-    def rate_hz(self) -> float:
-        return self.count / self.window_s if self.window_s > 0 else math.nan
-
-
-@dataclass(frozen=True)
-class EstimatorObservation:
-    """The companion's estimator fed with the window's inputs (``estimator_observation``)."""
-
-    source: str  # ekf | px4
-    invalid_reasons: tuple[str, ...]  # EstimatorHealth flags that are set
-    height_only: bool
-    pos_std_m: float
-    counters: dict[str, int] = field(default_factory=dict)
-
-
-@dataclass(frozen=True)
-class CameraObservation:
-    opened: bool
-    error: str = ""
-    source: str = ""
-    frames: int = 0
-    rate_hz: float = math.nan  # from the frames' capture times
-    width: int | None = None
-    height: int | None = None
-    detections: int = 0
-    tag_distance_m: float = math.nan  # median distance to the tag when seen
-
-
-@dataclass(frozen=True)
-class CalibrationObservation:
-    path: str  # "" = the CONTRACTS.md defaults
-    ok: bool
-    error: str = ""
-    width: int | None = None
-    height: int | None = None
-
-
-@dataclass(frozen=True)
-class DiskObservation:
-    path: str
-    free_mb: float
-    writable: bool
-    error: str = ""
-
-
-@dataclass(frozen=True)
-class BatteryObservation:
-    voltage_v: float
-    remaining_frac: float
-    cells: int | None = None
-    samples: int = 0
-
-
-@dataclass(frozen=True)
-class MavsdkObservation:
-    """The independent cross-check with MAVSDK (``--mavsdk``)."""
-
-    available: bool
-    connected: bool = False
-    error: str = ""
-    details: dict[str, Any] = field(default_factory=dict)
-
-
-@dataclass(frozen=True)
-class Observations:
-    link: LinkObservation
-    params: dict[str, float | None] = field(default_factory=dict)  # None: asked, not answered
-    streams: dict[str, StreamObservation] = field(default_factory=dict)  # imu, vio, range
-    estimator: EstimatorObservation | None = None
-    battery: BatteryObservation | None = None
-    camera: CameraObservation | None = None
-    calibration: CalibrationObservation | None = None
-    disk: DiskObservation | None = None
-    manual: dict[str, bool | None] = field(default_factory=dict)  # key -> confirmed (None: no answer)
-    mavsdk: MavsdkObservation | None = None
-
-
-@dataclass(frozen=True)
-class Expectations:
-    """Thresholds of the checklist that are not in the companion config."""
-
-    heartbeat_min_hz: float = 0.8  # PX4 sends 1 Hz
-    rate_pass_frac: float = 0.8  # of the expected rate: PASS above, WARN above rate_warn_frac, else FAIL
-    rate_warn_frac: float = 0.5
-    vio_rate_hz: float = 40.0  # the visual-inertial odometry (paper: 40 Hz)
-    firmware_min: tuple[int, int] = (1, 14)  # PX4 releases whose failsafe behaviour PX4_FACTS.md describes
-    battery_warn_frac: float = 0.6  # start a test flight with at least this
-    cell_warn_v: float = 3.6  # resting LiPo cell voltage below this: nearly empty
-    tag_max_distance_m: float = 20.0  # a detection farther than this is not the tag held under the camera
-
-
-# --------------------------------------------------------------------------------- parameter rules
-
-
-Verdict = tuple[Status, str]
-
-
-@dataclass(frozen=True)
-class ParamRule:
-    """A PX4 parameter this product needs: ``check(value, cfg)`` -> (status, what is wrong or right)."""
-
-    name: str
-    expected: str  # what it should be, in words
-    why: str
-    check: Callable[[float, CompanionConfig], Verdict]
-
-
-def _range(lo: float, hi: float, unit: str, bad: Status = Status.FAIL) -> Callable[[float, CompanionConfig], Verdict]:
-    def check(v: float, _cfg: CompanionConfig) -> Verdict:
-        if lo <= v <= hi:
-            return Status.PASS, f"{v:g} {unit}".rstrip()
-        return bad, f"{v:g} {unit} is outside [{lo:g}, {hi:g}]".replace("  ", " ")
-
-    return check
-
-
-def _obl_rc_act(v: float, _cfg: CompanionConfig) -> Verdict:
-    names = {0: "Position", 1: "Altitude", 2: "Stabilized", 3: "Return", 4: "Land", 5: "Hold", 6: "Terminate",
-             7: "Disarm"}
-    name = names.get(int(v), "unknown")
-    if int(v) in (4, 5):
-        return Status.PASS, f"{int(v)} ({name})"
-    return Status.FAIL, f"{int(v)} ({name}): without RC the offboard-loss action must be 4 Land or 5 Hold"
-
-
-def _rcl_except(v: float, _cfg: CompanionConfig) -> Verdict:
-    if int(v) & 0b100:
-        return Status.PASS, f"{int(v)} (bit 2 set: RC loss ignored in offboard)"
-    return Status.FAIL, f"{int(v)}: bit 2 not set, the missing RC triggers the RC-loss failsafe in offboard"
-
-
-def _fail_act_t(v: float, _cfg: CompanionConfig) -> Verdict:
-    if 0.0 <= v <= 5.0:
-        return Status.PASS, f"{v:g} s"
-    return Status.WARN, f"{v:g} s: the vehicle holds this long before the failsafe action (over a moving deck)"
-
-
-def _disarm_land(v: float, _cfg: CompanionConfig) -> Verdict:
-    if v > 0.0:
-        return Status.PASS, f"{v:g} s (auto-disarm after a landing PX4 detects, e.g. a Land failsafe on ground)"
-    return Status.WARN, f"{v:g}: auto-disarm after landing is off; after a failsafe landing the motors keep idling"
-
-
-def _land_speed(v: float, cfg: CompanionConfig) -> Verdict:
-    if v <= 1.0:
-        return Status.PASS, f"{v:g} m/s"
-    return Status.WARN, f"{v:g} m/s: the Land failsafe descends fast (mission descends at " \
-                        f"{cfg.mission.landing_descent_m_s:g} m/s)"
-
-
-def _lndmc_xy(v: float, _cfg: CompanionConfig) -> Verdict:
-    return Status.PASS, (f"{v:g} m/s: on a deck moving faster PX4 never reports landed; the mission stops the "
-                         f"motors with the forced disarm (21196)")
-
-
-def _obc_loss(v: float, _cfg: CompanionConfig) -> Verdict:
-    if 0.0 < v <= 5.0:
-        return Status.PASS, f"{v:g} s (warning only; the offboard-loss failsafe protects)"
-    return Status.WARN, f"{v:g} s: PX4 warns late (or never) about a silent onboard computer"
-
-
-def _dll_act(v: float, _cfg: CompanionConfig) -> Verdict:
-    if int(v) == 0:
-        return Status.PASS, "0 (disabled)"
-    return Status.WARN, f"{int(v)}: a lost ground-station link would take over from the landing"
-
-
-def _low_bat_vs_mission(v: float, cfg: CompanionConfig) -> Verdict:
-    own = cfg.mission.battery_low_frac
-    if own > v:
-        return Status.PASS, f"{v:g} (the mission acts first, at {own:g})"
-    return Status.WARN, f"{v:g}: PX4's critical battery action comes before the mission's ({own:g})"
-
-
-def _takeoff_alt(v: float, cfg: CompanionConfig) -> Verdict:
-    want = cfg.mission.takeoff_height_m
-    if abs(v - want) <= 0.5:
-        return Status.PASS, f"{v:g} m"
-    return Status.WARN, f"{v:g} m: takeoff without a known home climbs there, the mission expects {want:g} m"
-
-
-PARAM_RULES: tuple[ParamRule, ...] = (
-    ParamRule("COM_OF_LOSS_T", "0 < value <= 1.0 s", "offboard loss detected quickly (a hung control loop stops "
-              "the setpoint stream)", _range(0.01, 1.0, "s")),
-    ParamRule("COM_OBL_RC_ACT", "4 (Land) or 5 (Hold)", "the offboard-loss action must not need RC", _obl_rc_act),
-    ParamRule("COM_RCL_EXCEPT", "bit 2 set (value & 4)", "the vehicle flies without RC: RC loss is ignored in "
-              "offboard", _rcl_except),
-    ParamRule("COM_FAIL_ACT_T", "0..5 s", "PX4 holds this long before a failsafe action", _fail_act_t),
-    ParamRule("COM_DISARM_LAND", "> 0 s", "auto-disarm after a landing PX4 detects (ground, failsafe Land)",
-              _disarm_land),
-    ParamRule("MPC_LAND_SPEED", "<= 1.0 m/s", "descent rate of the Land failsafe", _land_speed),
-    ParamRule("LNDMC_XY_VEL_MAX", "any (information)", "PX4's land detector works on earth-frame speed: on a "
-              "moving deck it never triggers, so the forced disarm stops the motors", _lndmc_xy),
-    ParamRule("COM_OBC_LOSS_T", "0 < value <= 5 s", "onboard computer heartbeat loss (warning only)", _obc_loss),
-    ParamRule("NAV_DLL_ACT", "0 (disabled)", "a ground-station link loss must not take over the landing", _dll_act),
-    ParamRule("BAT_CRIT_THR", "below mission.battery_low_frac", "the mission should land on its own before "
-              "PX4's battery failsafe", _low_bat_vs_mission),
-    ParamRule("MIS_TAKEOFF_ALT", "mission.takeoff_height_m +- 0.5 m", "NAV_TAKEOFF climbs there when home is "
-              "not known yet", _takeoff_alt),
-)
 
 MANUAL_ITEMS: tuple[tuple[str, str], ...] = (
     ("propellers", "Propellers on, right direction, and tight?"),
