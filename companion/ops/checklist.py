@@ -118,7 +118,8 @@ def _link_items(link: LinkObservation, exp: Expectations) -> list[CheckItem]:
                                value=link.vehicle_type))
     if link.flight_sw_version is None:
         items.append(CheckItem("firmware", "PX4 firmware version", Status.WARN,
-                               "no AUTOPILOT_VERSION answer to MAV_CMD_REQUEST_MESSAGE 148"))
+                               "no AUTOPILOT_VERSION (148) answer to MAV_CMD_REQUEST_MESSAGE (512) "
+                               "nor to MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES (520)"))
     else:
         v = link.flight_sw_version
         major_minor = ((v >> 24) & 0xFF, (v >> 16) & 0xFF)

@@ -27,12 +27,14 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from companion.cli import UsageError
 from companion.clock import Clock, MonotonicClock
 from companion.config.companion import CompanionConfig
 from companion.config.schema import ConfigError
 from companion.messages import (
     AttitudeSample,
     BatteryState,
+    CommandStatus,
     Heartbeat,
     ImuSample,
     LocalPosition,
@@ -53,7 +55,7 @@ from companion.ops.checklist import (
     estimator_observation,
 )
 from px4_bridge.codec import MavlinkCodec
-from px4_bridge.commands import CommandSpec
+from px4_bridge.commands import CommandSpec, CommandTicket
 from px4_bridge.link import AutopilotLink
 from px4_bridge.transport import open_transport
 
@@ -120,6 +122,7 @@ class _AutopilotSession:
         self.unsigned = 0
         self.texts: list[tuple[int, str]] = []
         self.last_heartbeat: Heartbeat | None = None
+        self.version_ticket: CommandTicket | None = None
 
     async def open(self) -> None:
         await self.transport.open(self._on_data)
@@ -187,9 +190,22 @@ class _AutopilotSession:
         self.flush()
 
     def request_autopilot_version(self) -> None:
+        """MAV_CMD_REQUEST_MESSAGE (512) for AUTOPILOT_VERSION; ``fallback_version_request`` if refused."""
         spec = CommandSpec(mavlink.MAV_CMD_REQUEST_MESSAGE,
                            (float(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION), 0, 0, 0, 0, 0, 0),
                            "request AUTOPILOT_VERSION")
+        self.version_ticket = self.link.commands.submit_spec(spec, self.clock.now())
+        self.link.service(self.clock.now())
+        self.flush()
+
+    def fallback_version_request(self) -> None:
+        """Older PX4 releases answer MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES (520) only."""
+        t = self.version_ticket
+        if self.autopilot_version is not None or t is None or not t.done or t.status is CommandStatus.ACCEPTED:
+            return
+        self.version_ticket = None
+        spec = CommandSpec(mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, (1.0, 0, 0, 0, 0, 0, 0),
+                           "request autopilot capabilities")
         self.link.commands.submit_spec(spec, self.clock.now())
         self.link.service(self.clock.now())
         self.flush()
@@ -224,8 +240,9 @@ async def probe_autopilot(cfg: CompanionConfig, url: str, param_names: list[str]
     try:
         session = _AutopilotSession(cfg, url, clock)
         await session.open()
-    except OSError as exc:
-        return AutopilotResult(LinkObservation(url, False, f"cannot open the link: {exc}"))
+    except (OSError, UsageError) as exc:  # the URL was checked before: this is the port or the device
+        hint = " (is `deckland run` or the deckland service using it? stop it first)" if "in use" in str(exc) else ""
+        return AutopilotResult(LinkObservation(url, False, f"cannot open the link: {exc}{hint}"))
     try:
         if not await _ticking(session, timing.connect_timeout_s, session.heartbeat_event):
             return AutopilotResult(LinkObservation(url, False, f"no autopilot HEARTBEAT within "
@@ -240,11 +257,12 @@ async def probe_autopilot(cfg: CompanionConfig, url: str, param_names: list[str]
             if not missing:
                 break
             session.request_params(missing)
-            await _ticking(session, min(timing.param_timeout_s, max(window_end - time.monotonic(), 0.0))
-                           or timing.param_timeout_s)
+            await _ticking(session, timing.param_timeout_s)  # rounds may outlast the window: names matter more
+            session.fallback_version_request()
         rest = window_end - time.monotonic()
         if rest > 0:
             await _ticking(session, rest)
+        session.fallback_version_request()
         if session.autopilot_version is None:  # one more chance, PX4 answers within a few ms
             await _ticking(session, 0.3)
         t_end = session.measuring_to
