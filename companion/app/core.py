@@ -220,6 +220,8 @@ class CompanionCore:
                 method=det.method.value,
                 t_cam=det.t_cam_m,
                 cov_cam=det.cov_cam_m2,
+                yaw_cam=det.yaw_cam_rad,
+                stage_ms=det.stage_ms,
                 p_world=world.p_world_m,
                 fused=fused,
             )
@@ -248,6 +250,8 @@ class CompanionCore:
         )
 
     def plan_tick(self, t_s: float) -> None:
+        if self.log is not None:
+            self.log.event(t_s, "tp")
         state = self.estimator.state(t_s)
         cmd = self.policy.tick(self.mission_inputs(t_s, state))
         previous = self.command
@@ -325,7 +329,7 @@ class CompanionCore:
         elif isinstance(target, TrackPlatform):
             if not self.platform.initialised:
                 return
-            goal = offset_target(self.platform.predict_many, np.array([0.0, 0.0, -target.height_above_deck_m]))
+            goal = offset_target(self.platform.predict_many, np.array([0.0, 0.0, -self._tracking_height(target, t_s, state)]))
             result = self.planner.plan(t_s, p0, v0, a0, goal, floor, GRAVITY_NED, 0.0)
         else:
             return
@@ -343,6 +347,24 @@ class CompanionCore:
                 n_feasible=result.n_feasible,
             )
         self._reference_source = _trajectory_source(result.chosen)
+
+    def _tracking_height(self, target: TrackPlatform, t_s: float, state: VehicleState) -> float:
+        """Height above the deck to track at: the mission's, once the platform estimate is confident.
+
+        Until then the vehicle keeps (at most) its current height, so the platform stays in the
+        camera's wider view while the filter learns its heading and speed."""
+        est = self.platform.estimate(t_s)
+        if est is None:
+            return target.height_above_deck_m
+        cov = np.asarray(est.cov)
+        pos_std = math.sqrt(max(cov[0, 0], cov[1, 1])) if cov.shape[0] >= 2 else math.inf
+        speed_std = math.sqrt(cov[4, 4]) if cov.shape[0] >= 5 else math.inf
+        heading_std = math.sqrt(cov[3, 3]) if cov.shape[0] >= 4 else math.inf
+        confident = pos_std < 0.3 and speed_std < 0.4 and heading_std < 0.2
+        if confident:
+            return target.height_above_deck_m
+        current = float(est.p_m[2] - state.p_m[2])
+        return max(target.height_above_deck_m, min(current, self.cfg.mission.exploration_height_m))
 
     def _floor(self, target: Any, z_now_m: float) -> Plane:
         """The plane the plan must stay above: the ground, or a floor above the deck while tracking.
@@ -383,6 +405,8 @@ class CompanionCore:
         return sample
 
     def control_tick(self, t_s: float) -> None:
+        if self.log is not None:
+            self.log.event(t_s, "tc")
         state = self.estimator.state(t_s)
         if np.all(np.isfinite(state.p_m)):
             self.poses.add(t_s, state.p_m, state.q_wxyz)

@@ -18,6 +18,8 @@ class PlanningConfig:
     w_max_rad_s: float = bounded(6.0, 0.01, 100.0, "rad/s")
     min_section_s: float = bounded(0.02, 1e-4, 1.0, "s")
     switch_distance_m: float = bounded(0.15, 0.0, 100.0, "m")
+    # added to the jerk cost per second of duration when choosing a candidate (0: the paper's rule)
+    time_weight: float = bounded(0.0, 0.0, 1e6, "m^2/s^6")
     floor_clearance_m: float = bounded(0.5, 0.0, 20.0, "m")  # above the deck until landing
     # how the n durations cover [horizon_min_s, horizon_max_s]: one uniform draw in each of n equal
     # bins (stratified), the bins' centres (grid), or n independent uniform draws (random)

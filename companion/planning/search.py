@@ -62,12 +62,17 @@ class CandidateBatch:
         out["position"] = crossing
         return out
 
-    def cheapest_feasible(self) -> int | None:
-        """Index of the cheapest feasible candidate, None if none is feasible."""
+    def cheapest_feasible(self, time_weight: float = 0.0) -> int | None:
+        """Index of the cheapest feasible candidate, None if none is feasible.
+
+        The cost is the jerk integral (the paper's), plus ``time_weight`` per second of duration:
+        with 0 the longest candidates win (the jerk cost falls as 1/T^5) and the vehicle trails a
+        moving target; a small weight buys an earlier intercept."""
         ok = self.feasible
         if not ok.any():
             return None
-        return int(np.argmin(np.where(ok, self.primitives.cost, np.inf)))
+        cost = self.primitives.cost + time_weight * self.primitives.duration_s
+        return int(np.argmin(np.where(ok, cost, np.inf)))
 
 
 def evaluate_candidates(
@@ -224,7 +229,7 @@ class CandidateSearch:
 
     def _select(self, batch: CandidateBatch, yaw_rad: float) -> SearchResult:
         reasons = batch.reasons()
-        best_i = batch.cheapest_feasible()
+        best_i = batch.cheapest_feasible(self.cfg.time_weight)
         n_feasible = int(np.count_nonzero(batch.feasible))
         if best_i is None:
             return SearchResult(self._running, False, 0, reasons, float("nan"), None, len(batch.primitives), batch)
