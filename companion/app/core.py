@@ -329,7 +329,8 @@ class CompanionCore:
         elif isinstance(target, TrackPlatform):
             if not self.platform.initialised:
                 return
-            goal = offset_target(self.platform.predict_many, np.array([0.0, 0.0, -self._tracking_height(target, t_s, state)]))
+            height = self._tracking_height(target, t_s, state)
+            goal = offset_target(self.platform.predict_many, np.array([0.0, 0.0, -height]))
             result = self.planner.plan(t_s, p0, v0, a0, goal, floor, GRAVITY_NED, 0.0)
         else:
             return

@@ -41,13 +41,14 @@ from companion.vision.tag import TagGeometry
 
 DOWNSAMPLE = 2
 BLOCK_PX = 51  # adaptive threshold block on the halved image (102 px at full resolution)
-DARK_MARGIN = 12  # gray levels darker than the local mean to count as black
+DARK_MARGIN = 16  # gray levels darker than the local mean to count as black
 MIN_INLIER_FRAC = 0.8
 MAX_RMS_PX = 2.5
 SIGMA_FLOOR_PX = 0.3
 CIRCLE_POINTS = 32  # per ring boundary
-ICP_ITERATIONS = 4
+ICP_ITERATIONS = 3
 MAX_CANDIDATES = 8
+UPSAMPLE_BELOW_PX = 120  # candidates smaller than this (full-resolution px) are searched at 2x
 # the range-scaled part of the covariance (1 sigma, fraction of the range): lateral, along the line
 # of sight; calibrated on the evaluation set (benchmarks/vision_eval.md), where the errors are
 # dominated by blur and threshold biases that the reprojection residuals do not show
@@ -98,6 +99,76 @@ def _sample(contour: np.ndarray, n: int) -> np.ndarray:
         return pts
     idx = np.linspace(0, len(pts), n, endpoint=False).astype(int)
     return pts[idx]
+
+
+def _gauss_newton(
+    model: np.ndarray, img: np.ndarray, k: np.ndarray, r: np.ndarray, t: np.ndarray, iterations: int
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Gauss-Newton steps of the pinhole reprojection error (undistorted pixels) over the pose
+    (R, t), rotation updated on the left by exp([d]x). Written out because OpenCV's LM costs about
+    0.3 ms a call in set-up alone, and the circle fit calls it once per re-assignment. Returns R, t
+    and the mean squared residual (px^2) before the last step."""
+    fx, fy, cx, cy = k[0, 0], k[1, 1], k[0, 2], k[1, 2]
+    err = math.inf
+    for _ in range(iterations):
+        rx = model @ r.T
+        pc = rx + t
+        z = pc[:, 2]
+        if np.any(z <= 1e-6):
+            break
+        iz = 1.0 / z
+        u = fx * pc[:, 0] * iz + cx
+        v = fy * pc[:, 1] * iz + cy
+        res = np.concatenate([u - img[:, 0], v - img[:, 1]])
+        err = float(np.mean(res[: len(z)] ** 2 + res[len(z) :] ** 2))
+        # d(u, v)/d(pc), then d(pc)/d(rotation) = -[R X]x and d(pc)/d(t) = I, written out
+        n = len(z)
+        ju0, ju2 = fx * iz, -fx * pc[:, 0] * iz * iz
+        jv1, jv2 = fy * iz, -fy * pc[:, 1] * iz * iz
+        a0, a1, a2 = rx[:, 0], rx[:, 1], rx[:, 2]
+        jac = np.zeros((2 * n, 6))
+        jac[:n, 0], jac[:n, 1], jac[:n, 2] = a1 * ju2, a2 * ju0 - a0 * ju2, -a1 * ju0
+        jac[:n, 3], jac[:n, 5] = ju0, ju2
+        jac[n:, 0], jac[n:, 1], jac[n:, 2] = a1 * jv2 - a2 * jv1, -a0 * jv2, a0 * jv1
+        jac[n:, 4], jac[n:, 5] = jv1, jv2
+        h = jac.T @ jac
+        h += 1e-9 * np.trace(h) * np.eye(6)  # the circle alone leaves the yaw free
+        step = -np.linalg.solve(h, jac.T @ res)
+        r = _exp_so3(step[:3]) @ r
+        t = t + step[3:]
+    return r, t, err
+
+
+def _mean_sq_reprojection(model: np.ndarray, img: np.ndarray, k: np.ndarray, r: np.ndarray, t: np.ndarray) -> float:
+    pc = model @ r.T + t
+    z = np.maximum(pc[:, 2], 1e-9)
+    du = k[0, 0] * pc[:, 0] / z + k[0, 2] - img[:, 0]
+    dv = k[1, 1] * pc[:, 1] / z + k[1, 2] - img[:, 1]
+    return float(np.mean(du * du + dv * dv))
+
+
+def _exp_so3(w: np.ndarray) -> np.ndarray:
+    angle = float(np.linalg.norm(w))
+    if angle < 1e-12:
+        return np.eye(3)
+    a = w / angle
+    kx = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+    return np.eye(3) + math.sin(angle) * kx + (1.0 - math.cos(angle)) * (kx @ kx)
+
+
+class _RoiFrame:
+    """Pixels of a (possibly enlarged) ROI <-> pixels of the full image (pixel centres aligned)."""
+
+    def __init__(self, offset: np.ndarray, scale: int) -> None:
+        self.offset = offset
+        self.scale = scale
+        self._shift = offset + (0.5 / scale - 0.5)
+
+    def to_full(self, pts: np.ndarray) -> np.ndarray:
+        return pts / self.scale + self._shift
+
+    def to_roi(self, pts: np.ndarray) -> np.ndarray:
+        return (pts - self._shift) * self.scale
 
 
 def _ippe_oriented(
@@ -229,19 +300,34 @@ class TagDetector:
         hier = hierarchy[0]
         h, w = small.shape
         min_area = 0.5 * (self.cfg.min_tag_px / DOWNSAMPLE) ** 2
+        side_min = 0.5 * self.cfg.min_tag_px / DOWNSAMPLE
         out: list[tuple[float, float, np.ndarray]] = []
-        for i, c in enumerate(contours):
-            if hier[i][2] == -1 or len(c) < 4:
-                continue  # a white component without any hole: no pattern inside
+        # only contours with something inside can hold the pattern (most are texture speckle)
+        for i in np.flatnonzero(hier[:, 2] != -1):
+            c = contours[i]
+            x, y, bw, bh = cv2.boundingRect(c)
+            if bw < side_min or bh < side_min or (bw >= w - 2 and bh >= h - 2):
+                continue  # too small, or the ground's own outline around the whole frame
             area = cv2.contourArea(c)
-            if area < min_area or area > 0.97 * w * h or self._depth(hier, i) % 2 == 1:
-                continue  # too small, the whole frame, or a hole
-            pts = c.reshape(-1, 2)
-            cut = _touches_border(pts, w, h)
+            if area < min_area or self._depth(hier, i) % 2 == 1:
+                continue  # too small, or a hole
+            cut = _touches_border(c.reshape(-1, 2), w, h)
             if not cut:
                 poly = cv2.approxPolyDP(c, 0.04 * cv2.arcLength(c, True), True)
                 if len(poly) != 4 or not cv2.isContourConvex(poly):
                     continue
+            m = 3
+            xa, ya = max(0, x - m), max(0, y - m)
+            xb, yb = min(w, x + bw + m), min(h, y + bh + m)
+            mask = np.zeros((yb - ya, xb - xa), np.uint8)
+            cv2.drawContours(mask, [c - (xa, ya)], 0, 255, -1)
+            around = cv2.subtract(cv2.dilate(mask, self._kernel3), mask)
+            if cv2.countNonZero(around) < 8:
+                continue
+            patch = small[ya:yb, xa:xb]
+            # the tag's white square is much brighter than the dark pad around it
+            if cv2.mean(patch, mask)[0] < 1.4 * cv2.mean(patch, around)[0]:
+                continue
             biggest_hole, nested = 0.0, 0.0
             j = hier[i][2]
             while j != -1:
@@ -251,22 +337,6 @@ class TagDetector:
                     nested = 1.0  # a hole holding white: the ring around the inner disk
                 j = hier[j][0]
             if biggest_hole < 0.02 * area:
-                continue
-            x, y, bw, bh = cv2.boundingRect(c)
-            m = 3
-            xa, ya = max(0, x - m), max(0, y - m)
-            xb, yb = min(w, x + bw + m), min(h, y + bh + m)
-            mask = np.zeros((yb - ya, xb - xa), np.uint8)
-            cv2.drawContours(mask, [c - (xa, ya)], 0, 255, -1)
-            around = cv2.subtract(cv2.dilate(mask, self._kernel3), mask)
-            patch = small[ya:yb, xa:xb]
-            n_around = cv2.countNonZero(around)
-            if n_around < 8:
-                continue  # nothing around it in the frame (the ground's own outline)
-            mean_in = cv2.mean(patch, mask)[0]
-            mean_around = cv2.mean(patch, around)[0]
-            # the tag's white square is much brighter than the dark pad around it
-            if mean_in < 1.4 * mean_around:
                 continue
             out.append((nested, area, c.astype(np.float64)))
         out.sort(key=lambda a: (-a[0], -a[1]))
@@ -290,8 +360,14 @@ class TagDetector:
         x0, y0 = max(0, x - m), max(0, y - m)
         x1, y1 = min(w, x + bw + m + DOWNSAMPLE), min(h, y + bh + m + DOWNSAMPLE)
         roi = gray[y0:y1, x0:x1]
+        # a small tag is searched in its ROI enlarged twice (bilinear): its thin ring and cross
+        # then stay apart in the binary image, and the outlines follow the edges to half a pixel
+        scale = 2 if max(bw, bh) < UPSAMPLE_BELOW_PX else 1
+        frame = _RoiFrame(np.array([x0, y0], np.float64), scale)
+        if scale != 1:
+            roi = cv2.resize(roi, None, fx=scale, fy=scale, interpolation=cv2.INTER_LINEAR)
         mask: np.ndarray = np.zeros(roi.shape, np.uint8)
-        cv2.drawContours(mask, [np.round(contour - (x0, y0)).astype(np.int32)], 0, 255, -1)
+        cv2.drawContours(mask, [np.round(frame.to_roi(contour)).astype(np.int32)], 0, 255, -1)
         mask = cv2.dilate(mask, np.ones((5, 5), np.uint8))
         values = roi[mask > 0]
         if values.size < 16:
@@ -299,33 +375,32 @@ class TagDetector:
         level, _ = cv2.threshold(values.reshape(1, -1), 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
         _, binary = cv2.threshold(roi, level, 255, cv2.THRESH_BINARY)
         binary = cv2.bitwise_and(binary, mask)
-        offset = np.array([x0, y0], np.float64)
         ms["circle"] += _ms(t0)
-        found = self._pattern_pose(gray, binary, offset, calib, ms, cross_alone=True)
+        found = self._pattern_pose(gray, binary, frame, calib, ms, cross_alone=True)
         if found is None and (bw * bh) * DOWNSAMPLE**2 < 0.25 * w * h:
             # motion blur and low exposure can join the thin ring to the white around it at one
             # global level; a threshold against the local mean (a block of about a sixth of the tag)
             # still separates it, and its edges stay symmetric about the ring's centre line
             t0 = time.perf_counter()
-            block = int(np.clip(math.sqrt(max(bw * bh, 1)) * DOWNSAMPLE / 6.0, 5, 51)) | 1
+            block = int(np.clip(math.sqrt(max(bw * bh, 1)) * scale / 6.0, 5, 51)) | 1
             local = cv2.adaptiveThreshold(roi, 255, cv2.ADAPTIVE_THRESH_MEAN_C, cv2.THRESH_BINARY, block, 2)
             local = cv2.bitwise_and(local, mask)
             ms["circle"] += _ms(t0)
-            found = self._pattern_pose(gray, local, offset, calib, ms, cross_alone=False)
+            found = self._pattern_pose(gray, local, frame, calib, ms, cross_alone=False)
         if found is not None:
             return found
         t0 = time.perf_counter()
         contours, hierarchy = cv2.findContours(binary, cv2.RETR_TREE, cv2.CHAIN_APPROX_NONE)
         quad = None
         if hierarchy is not None:
-            quad = self._find_quad(gray, contours, hierarchy[0], binary, w, h, offset)
+            quad = self._find_quad(gray, contours, hierarchy[0], binary, w, h, frame)
         ms["quadrangle"] += _ms(t0)
         if quad is not None:
             return self._solve_points(DetectionMethod.QUAD, self._square_model, quad, calib, ms, time.perf_counter())
         return None
 
     def _pattern_pose(
-        self, gray: np.ndarray, binary: np.ndarray, offset: np.ndarray, calib: CameraCalibration,
+        self, gray: np.ndarray, binary: np.ndarray, frame: _RoiFrame, calib: CameraCalibration,
         ms: dict[str, float], cross_alone: bool,
     ) -> tuple[DetectionMethod, np.ndarray, np.ndarray, np.ndarray] | None:  # fmt: skip
         """The ring (and cross) in one binary image of a candidate, and the pose from them; the cross
@@ -337,28 +412,28 @@ class TagDetector:
             ms["circle"] += _ms(t0)
             return None
         hier = hierarchy[0]
-        ring = self._find_ring(contours, hier, w, h, offset)
+        ring = self._find_ring(contours, hier, w, h, frame)
         ms["circle"] += _ms(t0)
         t0 = time.perf_counter()
-        cross_img = self._find_cross(gray, contours, hier, w, h, offset, ring)
+        cross_img = self._find_cross(gray, contours, hier, w, h, frame, ring)
         ms["cross"] += _ms(t0)
         t0 = time.perf_counter()
         if ring is not None:
             return self._solve_circle(ring, cross_img, calib, ms, t0)
         if cross_img is not None and cross_alone:
             found = self._solve_points(DetectionMethod.CROSS, self._cross_model, cross_img, calib, ms, t0)
-            if found is not None and self._pose_pattern_matches(found[1], found[2], binary, offset, calib):
+            if found is not None and self._pose_pattern_matches(found[1], found[2], binary, frame, calib):
                 return found
         return None
 
     def _pose_pattern_matches(
-        self, rvec: np.ndarray, tvec: np.ndarray, binary: np.ndarray, offset: np.ndarray, calib: CameraCalibration
+        self, rvec: np.ndarray, tvec: np.ndarray, binary: np.ndarray, frame: _RoiFrame, calib: CameraCalibration
     ) -> bool:
         """Whether the template points of the tag that fall inside the binary ROI have the colour
         the tag has there (at least 10 of them, 85 %)."""
         pts3 = np.column_stack([self._template_pts, np.zeros(len(self._template_pts))]).astype(np.float64)
         uv, _ = cv2.projectPoints(pts3, rvec, tvec, calib.k, calib.dist)
-        uv = uv.reshape(-1, 2) - offset
+        uv = frame.to_roi(uv.reshape(-1, 2))
         ix, iy = np.round(uv[:, 0]).astype(int), np.round(uv[:, 1]).astype(int)
         inside = (ix >= 0) & (iy >= 0) & (ix < binary.shape[1]) & (iy < binary.shape[0])
         if inside.sum() < 10:
@@ -368,7 +443,7 @@ class TagDetector:
 
     # ------------------------------------------------------------------ pattern
     def _find_ring(
-        self, contours: Any, hier: np.ndarray, w: int, h: int, offset: np.ndarray
+        self, contours: Any, hier: np.ndarray, w: int, h: int, frame: _RoiFrame
     ) -> tuple[np.ndarray, np.ndarray | None] | None:
         """The ring's outer and inner boundaries (full-image pixels) when the ring is whole; the inner
         one is None when the cross, blurred, joins the ring."""
@@ -400,7 +475,7 @@ class TagDetector:
             fill_out, _ = _ellipse_fill(c)
             if not 0.93 < fill_out < 1.07:
                 continue
-            outer_pts = c.reshape(-1, 2) + offset
+            outer_pts = frame.to_full(c.reshape(-1, 2))
             if _touches_border(outer_pts, w, h):
                 continue
             inner_pts = None
@@ -413,11 +488,19 @@ class TagDetector:
                 fill_in, _ = _ellipse_fill(contours[inner])
                 if not (0.5 * cross_ratio < a_cross / max(a_in, 1e-9) < 1.8 * cross_ratio and 0.9 < fill_in < 1.1):
                     continue
-                inner_pts = contours[inner].reshape(-1, 2) + offset
+                inner_pts = frame.to_full(contours[inner].reshape(-1, 2))
             elif not (2 <= n_white <= 4 and 0.25 < a_white / max(a_out, 1e-9) < 0.7):
                 # blurred, the cross touches the ring and splits the inner disk into 2 to 4 pieces:
                 # then only the ring's outer boundary is used; anything else is not the tag
                 continue
+            if inner_pts is None:
+                # the contour of a hole runs on the white pixels around it, half a (ROI) pixel
+                # outside the edge; with both boundaries the offsets cancel, with the outer one
+                # alone it is moved back
+                d = outer_pts - outer_pts.mean(axis=0)
+                outer_pts = outer_pts - 0.5 / frame.scale * d / np.maximum(
+                    np.linalg.norm(d, axis=1, keepdims=True), 1e-9
+                )
             if best is None or a_out > best[0]:
                 best = (a_out, outer_pts, inner_pts)
         return None if best is None else (best[1], best[2])
@@ -429,7 +512,7 @@ class TagDetector:
         hier: np.ndarray,
         w: int,
         h: int,
-        offset: np.ndarray,
+        frame: _RoiFrame,
         ring: tuple[np.ndarray, np.ndarray | None] | None,
     ) -> np.ndarray | None:
         """The cross outline's 12 corners in model order (full-image pixels, sub-pixel), or None."""
@@ -449,7 +532,7 @@ class TagDetector:
             poly = cv2.approxPolyDP(c, max(0.8, 0.015 * peri), True).reshape(-1, 2).astype(np.float64)
             if len(poly) != 12:
                 continue
-            pts = poly + offset
+            pts = frame.to_full(poly)
             if _touches_border(pts, w, h):
                 continue
             if ring is not None:
@@ -491,7 +574,7 @@ class TagDetector:
         binary: np.ndarray,
         w: int,
         h: int,
-        offset: np.ndarray,
+        frame: _RoiFrame,
     ) -> np.ndarray | None:
         """The white square's 4 corners, if it is whole and shows the tag's dark pattern inside."""
         best_i, best_a = -1, 0.0
@@ -506,7 +589,7 @@ class TagDetector:
         poly = cv2.approxPolyDP(c, 0.04 * cv2.arcLength(c, True), True).reshape(-1, 2).astype(np.float64)
         if len(poly) != 4 or not cv2.isContourConvex(poly.astype(np.int32).reshape(-1, 1, 2)):
             return None
-        if _touches_border(poly + offset, w, h):
+        if _touches_border(frame.to_full(poly), w, h):
             return None
         if not self._pattern_matches(poly, binary):
             return None
@@ -514,7 +597,7 @@ class TagDetector:
         win = int(max(1, min(5, side * 0.05)))
         refined = cv2.cornerSubPix(
             gray,
-            (poly + offset).astype(np.float32).reshape(-1, 1, 2),
+            frame.to_full(poly).astype(np.float32).reshape(-1, 1, 2),
             (win, win),
             (-1, -1),
             (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.01),
@@ -558,7 +641,7 @@ class TagDetector:
             return None
         inliers = np.ones(len(pts), bool)
         if len(pts) > 4:
-            _, mask = cv2.findHomography(model[:, :2], pts, cv2.RANSAC, self.cfg.ransac_reproj_px)
+            _, mask = cv2.findHomography(model[:, :2], pts, cv2.USAC_FAST, self.cfg.ransac_reproj_px)
             if mask is None:
                 ms["pnp"] += _ms(t0)
                 return None
@@ -581,14 +664,7 @@ class TagDetector:
     ) -> tuple[DetectionMethod, np.ndarray, np.ndarray, np.ndarray] | None:
         g = self.geometry
         k = calib.k
-        outer_raw = _sample(ring[0], CIRCLE_POINTS)
-        if ring[1] is None:
-            # the contour of a hole runs on the white pixels around it, half a pixel outside the
-            # edge; with both boundaries the offsets cancel, with the outer one alone move it back
-            centre = outer_raw.mean(axis=0)
-            d = outer_raw - centre
-            outer_raw = outer_raw - 0.5 * d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)
-        outer = self._undistort(outer_raw, calib)
+        outer = self._undistort(_sample(ring[0], CIRCLE_POINTS), calib)
         inner = np.zeros((0, 2)) if ring[1] is None else self._undistort(_sample(ring[1], CIRCLE_POINTS), calib)
         cross = None if cross_img is None else self._undistort(cross_img, calib)
         radii = np.concatenate(
@@ -598,53 +674,50 @@ class TagDetector:
         # one ICP step from each first pose picks the plane; the rest refine the best one only
         best = None
         for rvec, tvec in self._ellipse_init(outer, k, g.ring_outer_radius_m):
-            model = self._circle_model(ring_pts, radii, rvec, tvec, k)
+            rot, t = cv2.Rodrigues(rvec)[0], tvec.reshape(3).copy()
+            model = self._circle_model(ring_pts, radii, rot, t, k)
             if model is None:
                 continue
-            rvec, tvec = cv2.solvePnPRefineLM(model, ring_pts, k, None, rvec, tvec, self._lm_quick)
-            proj, _ = cv2.projectPoints(model, rvec, tvec, k, None)
-            err = float(np.mean(np.sum((proj.reshape(-1, 2) - ring_pts) ** 2, axis=1)))
-            if cv2.Rodrigues(rvec)[0][2, 2] > 0 and (best is None or err < best[0]):
-                best = (err, rvec, tvec, model)
-        if best is not None:
-            _, rvec, tvec, model = best
-            for _ in range(ICP_ITERATIONS - 1):
-                new_model = self._circle_model(ring_pts, radii, rvec, tvec, k)
-                if new_model is None:
-                    break
-                model = new_model
-                rvec, tvec = cv2.solvePnPRefineLM(model, ring_pts, k, None, rvec, tvec, self._lm_quick)
-            best = (0.0, rvec, tvec, model)
+            rot, t, _ = _gauss_newton(model, ring_pts, k, rot, t, 1)
+            err = _mean_sq_reprojection(model, ring_pts, k, rot, t)
+            if rot[2, 2] > 0 and (best is None or err < best[0]):
+                best = (err, rot, t, model)
         if best is None:
             ms["pnp"] += _ms(t0)
             return None
-        _, rvec, tvec, model = best
+        _, rot, t, model = best
+        for _ in range(ICP_ITERATIONS):
+            new_model = self._circle_model(ring_pts, radii, rot, t, k)
+            if new_model is None:
+                break
+            model = new_model
+            rot, t, _ = _gauss_newton(model, ring_pts, k, rot, t, 1)
         all_model, all_img = model, ring_pts
         if cross is not None:
             # the circle fixes the plane; each cross corner takes the nearest model corner in it
-            plane = self._to_plane(cross, rvec, tvec, k)
+            plane = self._to_plane(cross, rot, t, k)
             if plane is not None:
                 d2 = np.sum((plane[:, None, :] - self._cross_model[None, :, :2]) ** 2, axis=2)
                 nearest = np.argmin(d2, axis=1)
                 if len(np.unique(nearest)) == len(nearest):
                     all_model = np.vstack([model, self._cross_model[nearest]])
                     all_img = np.vstack([ring_pts, cross])
-                    rvec, tvec = cv2.solvePnPRefineLM(all_model, all_img, k, None, rvec, tvec)
-        _, mask = cv2.findHomography(all_model[:, :2], all_img, cv2.RANSAC, self.cfg.ransac_reproj_px)
+        rvec, tvec = cv2.Rodrigues(rot)[0], t.reshape(3, 1)
+        _, mask = cv2.findHomography(all_model[:, :2], all_img, cv2.USAC_FAST, self.cfg.ransac_reproj_px)
         if mask is None or mask.mean() < MIN_INLIER_FRAC:
             ms["pnp"] += _ms(t0)
             return None
         inl = mask.ravel().astype(bool)
-        rvec, tvec = cv2.solvePnPRefineLM(all_model[inl], all_img[inl], k, None, rvec, tvec)
+        rot, t, _ = _gauss_newton(all_model[inl], all_img[inl], k, rot, t, 2)
+        rvec, tvec = cv2.Rodrigues(rot)[0], t.reshape(3, 1)
         out = self._finish(DetectionMethod.CIRCLE, all_model[inl], all_img[inl], k, rvec, tvec)
         ms["pnp"] += _ms(t0)
         return out
 
     @staticmethod
-    def _to_plane(pts: np.ndarray, rvec: np.ndarray, tvec: np.ndarray, k: np.ndarray) -> np.ndarray | None:
+    def _to_plane(pts: np.ndarray, r: np.ndarray, t: np.ndarray, k: np.ndarray) -> np.ndarray | None:
         """Image points mapped to the tag plane (x, y in {P}, m) through the pose's homography."""
-        r = cv2.Rodrigues(rvec)[0]
-        hmg = k @ np.column_stack([r[:, 0], r[:, 1], tvec.reshape(3)])
+        hmg = k @ np.column_stack([r[:, 0], r[:, 1], t.reshape(3)])
         try:
             h_inv = np.linalg.inv(hmg)
         except np.linalg.LinAlgError:
@@ -653,10 +726,10 @@ class TagDetector:
         return p[:, :2] / p[:, 2:3]
 
     def _circle_model(
-        self, pts: np.ndarray, radii: np.ndarray, rvec: np.ndarray, tvec: np.ndarray, k: np.ndarray
+        self, pts: np.ndarray, radii: np.ndarray, r: np.ndarray, t: np.ndarray, k: np.ndarray
     ) -> np.ndarray | None:
         """The circle points nearest to the image points mapped into the plane (ICP assignment)."""
-        plane = self._to_plane(pts, rvec, tvec, k)
+        plane = self._to_plane(pts, r, t, k)
         if plane is None:
             return None
         theta = np.arctan2(plane[:, 1], plane[:, 0])
