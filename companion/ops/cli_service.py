@@ -18,12 +18,14 @@ import shlex
 import shutil
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 UNIT_NAME = "deckland.service"
 CONFIG_PATH = "/etc/deckland/companion.yaml"
 LOG_DIR = "/var/log/deckland"
 STATE_DIR = "/var/lib/deckland"
+SERVICE_GROUPS = ("dialout", "video")  # the serial port, the camera
 _USER_RE = re.compile(r"[a-z_][a-z0-9_-]{0,31}")
 
 
@@ -77,15 +79,36 @@ def _under(root: Path, absolute: str) -> Path:
     return root / absolute.lstrip("/")
 
 
-def _run(argv: list[str], done: list[str]) -> None:
+Runner = Callable[[list[str]], None]
+
+
+def run_command(argv: list[str]) -> None:
+    """Run ``argv`` (60 s at most); RuntimeError with its stderr when it fails."""
     res = subprocess.run(argv, capture_output=True, text=True, timeout=60, check=False)
     if res.returncode != 0:
         raise RuntimeError(f"{shlex.join(argv)} failed ({res.returncode}): {res.stderr.strip()}")
-    done.append(f"ran {shlex.join(argv)}")
 
 
-def install(root: Path, user: str, config_file: str | None, enable: bool, executable: str | None) -> list[str]:
-    """Install everything under ``root``; returns what was done, one line each."""
+def _existing_groups(names: tuple[str, ...]) -> list[str]:
+    import grp
+
+    out = []
+    for name in names:
+        try:
+            grp.getgrnam(name)
+        except KeyError:
+            continue
+        out.append(name)
+    return out
+
+
+def install(root: Path, user: str, config_file: str | None, enable: bool, executable: str | None, *,
+            system: bool | None = None, run: Runner = run_command,
+            which: Callable[[str], str | None] = shutil.which) -> list[str]:
+    """Install everything under ``root``; returns what was done, one line each.
+
+    ``system`` (default: ``root`` is /) also creates the user and runs systemctl, through ``run``.
+    """
     from companion.cli import UsageError
     from companion.config import default_config_path
 
@@ -93,6 +116,11 @@ def install(root: Path, user: str, config_file: str | None, enable: bool, execut
         raise UsageError(f"--user {user!r} is not a valid user name (lower case, digits, _ and -)")
     text = config_text(config_file)  # before anything is written: a bad config changes nothing
     done: list[str] = []
+
+    def step(argv: list[str]) -> None:
+        run(argv)
+        done.append(f"ran {shlex.join(argv)}")
+
     unit_path = _under(root, "/etc/systemd/system") / UNIT_NAME
     template = default_config_path(f"systemd/{UNIT_NAME}").read_text()
     unit_path.parent.mkdir(parents=True, exist_ok=True)
@@ -104,10 +132,16 @@ def install(root: Path, user: str, config_file: str | None, enable: bool, execut
     cfg_path.write_text(text)
     cfg_path.chmod(0o644)
     done.append(f"wrote {cfg_path} ({'from ' + config_file if config_file else 'embedded default'})")
-    system = root.resolve() == Path("/")
-    if system and shutil.which("useradd") and not _user_exists(user):
-        _run(["useradd", "--system", "--user-group", "--no-create-home", "--home-dir", STATE_DIR,
-              "--shell", "/usr/sbin/nologin", "--groups", "dialout,video", user], done)
+    if system is None:
+        system = root.resolve() == Path("/")
+    if system and which("useradd") and not _user_exists(user):
+        # the unit's SupplementaryGroups must exist too, or systemd refuses to start it
+        groups = _existing_groups(SERVICE_GROUPS)
+        missing = sorted(set(SERVICE_GROUPS) - set(groups))
+        if missing:
+            done.append(f"note: group(s) {', '.join(missing)} do not exist: create them or edit SupplementaryGroups")
+        step(["useradd", "--system", "--user-group", "--no-create-home", "--home-dir", STATE_DIR,
+              "--shell", "/usr/sbin/nologin", *(["--groups", ",".join(groups)] if groups else []), user])
     for d in (LOG_DIR, STATE_DIR):
         path = _under(root, d)
         path.mkdir(parents=True, exist_ok=True)
@@ -115,10 +149,10 @@ def install(root: Path, user: str, config_file: str | None, enable: bool, execut
         if system and _user_exists(user):
             shutil.chown(path, user, user)
         done.append(f"created {path}")
-    if system and shutil.which("systemctl"):
-        _run(["systemctl", "daemon-reload"], done)
+    if system and which("systemctl"):
+        step(["systemctl", "daemon-reload"])
         if enable:
-            _run(["systemctl", "enable", UNIT_NAME], done)
+            step(["systemctl", "enable", UNIT_NAME])
     elif not system:
         done.append(f"scratch root {root}: no user created, systemctl not run")
     else:

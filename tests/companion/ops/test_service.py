@@ -16,6 +16,7 @@ import yaml
 from companion.cli import main as cli_main
 from companion.clock import SimClock
 from companion.config import load_companion_config
+from companion.ops.cli_service import install
 from companion.ops.sd_notify import Notifier, ServiceWatchdog
 
 REPO = Path(__file__).resolve().parents[3]
@@ -83,6 +84,38 @@ def test_install_bad_config_exits_2_naming_the_key(tmp_path: Path, capsys: pytes
     assert cli_main(["install-service", "--root", str(root), "--config", str(bad)]) == 2
     assert "control.rate_hz" in capsys.readouterr().err
     assert not (root / "etc").exists()  # nothing written
+
+
+@pytest.mark.parametrize("enable", [True, False])
+def test_install_system_mode_runs_useradd_and_systemctl(tmp_path: Path, enable: bool) -> None:
+    """The / install path, on a scratch root with the commands recorded instead of run."""
+    ran: list[list[str]] = []
+    done = install(tmp_path, "dkfake-user", None, enable, "/usr/bin/deckland", system=True, run=ran.append,
+                   which=lambda name: f"/usr/sbin/{name}")
+    groups = [g for g in ("dialout", "video") if _group_exists(g)]
+    assert ran[0] == ["useradd", "--system", "--user-group", "--no-create-home", "--home-dir", "/var/lib/deckland",
+                      "--shell", "/usr/sbin/nologin", *(["--groups", ",".join(groups)] if groups else []),
+                      "dkfake-user"]
+    assert ran[1:] == [["systemctl", "daemon-reload"]] + ([["systemctl", "enable", "deckland.service"]] if enable
+                                                         else [])
+    assert done[-1] == ("ran systemctl enable deckland.service" if enable else "ran systemctl daemon-reload")
+    if os.getuid() != 0:
+        return  # the rest chowns the folders to an existing user: root only
+    ran.clear()
+    done = install(tmp_path, "root", None, True, "/usr/bin/deckland", system=True, run=ran.append,
+                   which=lambda name: None)
+    assert ran == [] and done[-1] == "systemctl not found: enable the unit by hand"  # root exists: no useradd
+    assert (tmp_path / "var/log/deckland").stat().st_uid == 0
+
+
+def _group_exists(name: str) -> bool:
+    import grp
+
+    try:
+        grp.getgrnam(name)
+    except KeyError:
+        return False
+    return True
 
 
 def test_install_bad_user_and_root(tmp_path: Path) -> None:
