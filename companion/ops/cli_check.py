@@ -25,7 +25,9 @@ ANSWER_TIMEOUT_S = 120.0
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", default=None, metavar="FILE", help="companion config merged over the defaults")
-    parser.add_argument("--url", default=None, metavar="URL", help="MAVLink URL (default: the config's bridge.url)")
+    parser.add_argument("--url", default=None, metavar="URL",
+                        help="MAVLink URL (default: the config's bridge.url); for `deckland sitl` with its default "
+                        "ports: udp://14540@127.0.0.1:14580")
     parser.add_argument("--yes", action="store_true", help="confirm the manual items without asking")
     parser.add_argument("--json", action="store_true", help="one JSON object per item on stdout")
     parser.add_argument("--report", default=None, metavar="FILE",
