@@ -15,6 +15,9 @@ class CameraConfig:
     device: str = "/dev/video0"  # or a GStreamer pipeline ending in appsink
     files: str = ""  # a video file or an image folder, for replay
     rate_hz: float = bounded(20.0, 1.0, 200.0, "Hz")
+    stream_host: str = "127.0.0.1"  # the SITL camera stream (source: sitl, real-time SITL)
+    stream_port: int = bounded(5600, 1, 65535)
+    max_frame_age_s: float = bounded(0.1, 0.001, 10.0, "s")  # older on arrival: counted as late
     # rotation camera -> body (rows), default: looking down, image top = forward
     r_body_cam: tuple[float, ...] = bounded((0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0))
     t_body_cam_m: tuple[float, float, float] = bounded((0.0, 0.0, 0.05), -2.0, 2.0, "m")

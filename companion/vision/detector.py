@@ -303,7 +303,7 @@ class TagDetector:
         side_min = 0.5 * self.cfg.min_tag_px / DOWNSAMPLE
         out: list[tuple[float, float, np.ndarray]] = []
         # only contours with something inside can hold the pattern (most are texture speckle)
-        for i in np.flatnonzero(hier[:, 2] != -1):
+        for i in np.flatnonzero(hier[:, 2] != -1).tolist():
             c = contours[i]
             x, y, bw, bh = cv2.boundingRect(c)
             if bw < side_min or bh < side_min or (bw >= w - 2 and bh >= h - 2):
@@ -641,7 +641,7 @@ class TagDetector:
             return None
         inliers = np.ones(len(pts), bool)
         if len(pts) > 4:
-            _, mask = cv2.findHomography(model[:, :2], pts, cv2.USAC_FAST, self.cfg.ransac_reproj_px)
+            _, mask = cv2.findHomography(model[:, :2], pts, cv2.RANSAC, self.cfg.ransac_reproj_px)
             if mask is None:
                 ms["pnp"] += _ms(t0)
                 return None
@@ -703,7 +703,7 @@ class TagDetector:
                     all_model = np.vstack([model, self._cross_model[nearest]])
                     all_img = np.vstack([ring_pts, cross])
         rvec, tvec = cv2.Rodrigues(rot)[0], t.reshape(3, 1)
-        _, mask = cv2.findHomography(all_model[:, :2], all_img, cv2.USAC_FAST, self.cfg.ransac_reproj_px)
+        _, mask = cv2.findHomography(all_model[:, :2], all_img, cv2.RANSAC, self.cfg.ransac_reproj_px)
         if mask is None or mask.mean() < MIN_INLIER_FRAC:
             ms["pnp"] += _ms(t0)
             return None

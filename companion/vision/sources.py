@@ -5,6 +5,7 @@ Every source returns ``Frame`` (gray uint8, capture time on the companion clock,
 from ``read()``, or None when no frame is ready / the source ended, and counts in ``stats``:
 frames delivered, dropped (gaps in the sequence or in the timestamps), late (older than
 ``max_age_s`` when read) and errors. Sources do IO; they are used at the app's edges only.
+A source that cannot be opened raises ConfigError (exit 2 in the CLI).
 """
 
 from __future__ import annotations
@@ -17,7 +18,9 @@ import cv2
 import numpy as np
 
 from companion.clock import Clock
+from companion.config.schema import ConfigError
 from companion.messages import Frame
+from companion.vision.config import CameraConfig
 from companion.vision.detector import to_gray
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm")
@@ -70,7 +73,7 @@ class OpenCvSource(_Counting):
         else:
             self._cap = cv2.VideoCapture(spec)
         if not self._cap.isOpened():
-            raise OSError(f"camera source {spec!r} cannot be opened")
+            raise ConfigError(spec, "camera", "cannot be opened as a camera, GStreamer pipeline or video file")
         self._seq = 0
         self._t0 = clock.now()
 
@@ -102,7 +105,7 @@ class ImageFolderSource(_Counting):
         super().__init__(clock, rate_hz, max_age_s=float("inf"))
         folder = Path(folder)
         if not folder.is_dir():
-            raise OSError(f"image folder {str(folder)!r} does not exist")
+            raise ConfigError(str(folder), "camera.files", "is not a folder of images")
         self.paths = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
         self.t0_s = t0_s
         self._i = 0
@@ -168,3 +171,15 @@ class SitlStreamSource(_Counting):
 
     def close(self) -> None:
         self._sock.close()
+
+
+def open_source(cfg: CameraConfig, clock: Clock) -> OpenCvSource | ImageFolderSource | SitlStreamSource:
+    """The camera source ``camera.source`` names: sitl (the stream), device or files (replay: a
+    video file or an image folder)."""
+    if cfg.source == "sitl":
+        return SitlStreamSource(clock, cfg.stream_host, cfg.stream_port, cfg.rate_hz, cfg.max_frame_age_s)
+    if cfg.source == "device":
+        return OpenCvSource(cfg.device, clock, cfg.rate_hz, cfg.max_frame_age_s)
+    if Path(cfg.files).is_dir():
+        return ImageFolderSource(cfg.files, clock, cfg.rate_hz, clock.now())
+    return OpenCvSource(cfg.files, clock, cfg.rate_hz, cfg.max_frame_age_s)

@@ -61,3 +61,19 @@ def test_sitl_stream_roundtrip_counts_superseded_and_late_frames():
     # frames 0..3 were sent except 2: every one not read is dropped, and the last one is late
     assert client.stats.frames + client.stats.dropped == 4 - 0
     assert client.stats.late >= 1
+
+
+def test_open_source_from_config(tmp_path):
+    import pytest
+
+    from companion.config.schema import ConfigError
+    from companion.vision.config import CameraConfig
+    from companion.vision.sources import open_source
+
+    cv2.imwrite(str(tmp_path / "a.png"), np.zeros((8, 8), np.uint8))
+    src = open_source(CameraConfig(source="files", files=str(tmp_path)), SimClock(2.0))
+    assert isinstance(src, ImageFolderSource) and src.read().t_s == 2.0
+    with pytest.raises(ConfigError):
+        open_source(CameraConfig(source="files", files=str(tmp_path / "none.avi")), SimClock())
+    with pytest.raises(ConfigError):
+        open_source(CameraConfig(source="device", device=str(tmp_path / "video99")), SimClock())
