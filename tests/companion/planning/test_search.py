@@ -215,3 +215,13 @@ def test_free_end_velocity_and_acceleration_from_the_target() -> None:
     # the fixed-velocity plan to the same points costs at least as much
     fixed = search(n_candidates=50, duration_sampling="grid").plan(0.0, P0, V0, A0, TARGET, FLOOR)
     assert fixed.best_cost >= res.best_cost - 1e-9
+
+
+def test_time_weight_buys_an_earlier_intercept() -> None:
+    plain = search(n_candidates=100, duration_sampling="grid").plan(0.0, P0, V0, A0, TARGET, FLOOR)
+    hurried = search(n_candidates=100, duration_sampling="grid", time_weight=200.0).plan(
+        0.0, P0, V0, A0, TARGET, FLOOR)
+    assert plain.chosen is not None and hurried.chosen is not None
+    assert hurried.chosen.duration_s < plain.chosen.duration_s
+    # best_cost stays the jerk integral of the chosen primitive
+    assert hurried.best_cost == hurried.chosen.cost >= plain.best_cost
