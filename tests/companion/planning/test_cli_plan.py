@@ -110,3 +110,27 @@ def test_nan_and_malformed_input_exit_2(tmp_path: Path) -> None:
     assert res.returncode == 2 and "<stdin>:2: not valid JSON" in res.stderr and res.stdout == ""
     res = run(["--json", str(tmp_path / "missing.json")])
     assert res.returncode == 2 and "cannot be read" in res.stderr
+
+
+def test_any_frame_the_gravity_is_given_in() -> None:
+    """The same problem in a z-up frame (every vector's z negated, gravity (0, 0, -9.81)) gives the
+    same cost and answers, and the mirrored samples."""
+
+    def flip(v: list[float]) -> list[float]:
+        return [v[0], v[1], -v[2]]
+
+    up = dict(SPEC, p0=flip(SPEC["p0"]), v0=flip(SPEC["v0"]), a0=flip(SPEC["a0"]), pf=flip(SPEC["pf"]),
+              vf=flip(SPEC["vf"]), gravity=flip(SPEC["gravity"]),
+              floor={"point": flip(SPEC["floor"]["point"]), "normal": flip(SPEC["floor"]["normal"])})
+    tight = dict(SPEC, limits=dict(SPEC["limits"], w_max=1.0))
+    tight_up = dict(up, limits=tight["limits"])
+    stdin = "\n".join(json.dumps(s) for s in (SPEC, up, tight, tight_up))
+    res = run(["--json", "-"], stdin)
+    assert res.returncode == 0, res.stderr
+    ned, zup, ned_t, zup_t = (json.loads(line) for line in res.stdout.splitlines())
+    for a, b in ((ned, zup), (ned_t, zup_t)):
+        assert a["cost"] == pytest.approx(b["cost"], rel=1e-12)
+        assert a["input_feasibility"] == b["input_feasibility"]
+        assert a["position_feasible"] == b["position_feasible"]
+        np.testing.assert_allclose(np.array(a["p"]) * [1, 1, -1], b["p"], atol=1e-12)
+    assert ned_t["input_feasibility"] == "rates"
