@@ -325,23 +325,25 @@ class Multirotor:
         ]
         below = surface.below_many([(f[0], f[1]) for f in feet_w], t_s)
         deck = surface.deck(t_s)
+        k_n, c_n, k_t, c_t, mu = self._k_n, self._c_n, self._k_t, self._c_t, self._mu
+        anchors = self._anchors
         for i, (bx, by, bz) in enumerate(self._feet):
             fx_w, fy_w, fz_w = feet_w[i]
             zs, svx, svy, kind, fu, fv = below[i]
             pen = fz_w - zs
             if pen <= 0.0 or pen > MAX_PENETRATION_M:
-                self._anchors[i] = None
+                anchors[i] = None
                 continue
             # foot velocity: v + R (omega x r)
             ox, oy, oz = wq * bz - wr * by, wr * bx - wp * bz, wp * by - wq * bx
             fvx = vx + r11 * ox + r12 * oy + r13 * oz
             fvy = vy + r21 * ox + r22 * oy + r23 * oz
             fvz = vz + r31 * ox + r32 * oy + r33 * oz
-            normal = self._k_n * pen + self._c_n * fvz  # the surfaces do not move vertically
+            normal = k_n * pen + c_n * fvz  # the surfaces do not move vertically
             if normal <= 0.0:  # separating faster than the spring pushes: no pull towards the surface
-                self._anchors[i] = None
+                anchors[i] = None
                 continue
-            anchor = self._anchors[i]
+            anchor = anchors[i]
             if anchor is None or anchor[0] != kind:
                 anchor = (kind, fu, fv)  # deck coordinates on the deck, world on the ground
             if kind == DECK and deck is not None:
@@ -349,17 +351,17 @@ class Multirotor:
                 ay = deck.y_m + deck.sin_h * anchor[1] + deck.cos_h * anchor[2]
             else:
                 ax, ay = anchor[1], anchor[2]
-            ftx = -self._k_t * (fx_w - ax) - self._c_t * (fvx - svx)
-            fty = -self._k_t * (fy_w - ay) - self._c_t * (fvy - svy)
-            limit = self._mu * normal
+            ftx = -k_t * (fx_w - ax) - c_t * (fvx - svx)
+            fty = -k_t * (fy_w - ay) - c_t * (fvy - svy)
+            limit = mu * normal
             mag = math.hypot(ftx, fty)
             if mag > limit:  # sliding: Coulomb force, the anchor follows the foot
                 scale = limit / mag
                 ftx, fty = ftx * scale, fty * scale
-                ax, ay = fx_w + ftx / self._k_t, fy_w + fty / self._k_t
+                ax, ay = fx_w + ftx / k_t, fy_w + fty / k_t
                 au, av = surface.to_deck(ax, ay, t_s) if kind == DECK else (ax, ay)
                 anchor = (kind, au, av)
-            self._anchors[i] = anchor
+            anchors[i] = anchor
             fzn = -normal
             fx_sum += ftx
             fy_sum += fty
