@@ -65,6 +65,13 @@ def _disarm_land(v: float, _cfg: CompanionConfig) -> Verdict:
     return Status.WARN, f"{v:g}: auto-disarm after landing is off; after a failsafe landing the motors keep idling"
 
 
+def _disarm_preflight(v: float, cfg: CompanionConfig) -> Verdict:
+    if v <= 0.0 or v >= 5.0:
+        return Status.PASS, f"{v:g} s" + (" (off)" if v <= 0.0 else "")
+    return Status.WARN, f"{v:g} s: PX4 disarms this soon after arming without a takeoff (the mission arms, then " \
+                        f"switches to OFFBOARD and takes off)"
+
+
 def _land_speed(v: float, cfg: CompanionConfig) -> Verdict:
     if v <= 1.0:
         return Status.PASS, f"{v:g} m/s"
@@ -112,6 +119,8 @@ PARAM_RULES: tuple[ParamRule, ...] = (
     ParamRule("COM_FAIL_ACT_T", "0..5 s", "PX4 holds this long before a failsafe action", _fail_act_t),
     ParamRule("COM_DISARM_LAND", "> 0 s", "auto-disarm after a landing PX4 detects (ground, failsafe Land)",
               _disarm_land),
+    ParamRule("COM_DISARM_PRFLT", "<= 0 (off) or >= 5 s", "time between arming and takeoff before PX4 disarms",
+              _disarm_preflight),
     ParamRule("MPC_LAND_SPEED", "<= 1.0 m/s", "descent rate of the Land failsafe", _land_speed),
     ParamRule("LNDMC_XY_VEL_MAX", "any (information)", "PX4's land detector works on earth-frame speed: on a "
               "moving deck it never triggers, so the forced disarm stops the motors", _lndmc_xy),

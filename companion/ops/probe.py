@@ -341,12 +341,18 @@ def _camera_work(cfg: CompanionConfig, window_s: float, clock: Clock, out: dict[
     from companion.vision.calibration import CameraCalibration, calibration_from_config
 
     cam = cfg.camera
-    label = cam.device if cam.source == "device" else cam.files if cam.source == "files" else "sitl stream"
+    label = cam.device if cam.source == "device" else cam.files if cam.source == "files" else "stream 127.0.0.1:5600"
     label = f"{cam.source} {label}"
     try:
         src = _open_source(cfg, clock)
-    except OSError as exc:
+    except ConfigError as exc:  # companion.vision.sources: a source that cannot be opened
+        out["camera"] = CameraObservation(False, f"{exc.source}: {exc.problem}", label)
+        return
+    except OSError as exc:  # no SITL stream, no such file
         out["camera"] = CameraObservation(False, str(exc), label)
+        return
+    except Exception as exc:  # cv2.error and the like: whatever stops it is the item's reason
+        out["camera"] = CameraObservation(False, f"{type(exc).__name__}: {exc}", label)
         return
     try:
         calib = calibration_from_config(cam.calibration_file)
@@ -392,8 +398,10 @@ def probe_camera(cfg: CompanionConfig, timing: ProbeTiming, clock: Clock | None 
     worker.join(timing.camera_timeout_s)
     if "camera" in out:
         return out["camera"]
-    return CameraObservation(False, f"no answer within {timing.camera_timeout_s:g} s (the device read hangs)",
-                             cfg.camera.source)
+    if worker.is_alive():
+        return CameraObservation(False, f"no answer within {timing.camera_timeout_s:g} s (the device read hangs)",
+                                 cfg.camera.source)
+    return CameraObservation(False, "the camera check stopped with an error (see stderr)", cfg.camera.source)
 
 
 # ------------------------------------------------------------------------------------- the disk

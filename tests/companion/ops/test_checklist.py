@@ -37,6 +37,7 @@ from companion.ops.checklist import (
 CFG = load_companion_config()
 GOOD_PARAMS: dict[str, float | None] = {
     "COM_OF_LOSS_T": 0.5, "COM_OBL_RC_ACT": 4, "COM_RCL_EXCEPT": 4, "COM_FAIL_ACT_T": 3.0, "COM_DISARM_LAND": 2.0,
+    "COM_DISARM_PRFLT": 10.0,
     "MPC_LAND_SPEED": 0.7, "LNDMC_XY_VEL_MAX": 1.5, "COM_OBC_LOSS_T": 5.0, "NAV_DLL_ACT": 0, "BAT_CRIT_THR": 0.07,
     "MIS_TAKEOFF_ALT": 2.0,
 }
@@ -89,6 +90,8 @@ def test_all_good_passes() -> None:
         ("COM_FAIL_ACT_T", 10.0, Status.WARN, "holds this long"),
         ("COM_DISARM_LAND", -1.0, Status.WARN, "auto-disarm after landing is off"),
         ("MPC_LAND_SPEED", 1.5, Status.WARN, "descends fast"),
+        ("COM_DISARM_PRFLT", 2.0, Status.WARN, "disarms this soon"),
+        ("COM_DISARM_PRFLT", -1.0, Status.PASS, "(off)"),
         ("NAV_DLL_ACT", 2, Status.WARN, "ground-station link"),
         ("BAT_CRIT_THR", 0.25, Status.WARN, "before the mission's (0.2)"),
         ("MIS_TAKEOFF_ALT", 10.0, Status.WARN, "expects 2 m"),

@@ -14,6 +14,8 @@ import socket
 import struct
 import time
 
+import cv2
+import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from companion.config import load_companion_config
@@ -151,3 +153,31 @@ def test_probe_disk_and_calibration(tmp_path) -> None:  # type: ignore[no-untype
     assert disk.writable and disk.free_mb > 0 and disk.path.endswith("not/yet")
     calib = probe.probe_calibration(cfg)
     assert not calib.ok and "cannot be read" in calib.error
+
+
+def test_probe_camera_opens_reads_and_detects(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from tests.companion.vision.conftest import make_platform, make_renderer, make_truth
+
+    renderer = make_renderer(decoys=5)
+    for i in range(4):
+        cv2.imwrite(str(tmp_path / f"{i}.png"), renderer.render(make_truth((0.0, 0.1 * i, -3.0)), make_platform(), 0.0))
+    cfg = load_companion_config(overrides={"camera": {"source": "files", "files": str(tmp_path), "rate_hz": 10}})
+    cam = probe.probe_camera(cfg, probe.ProbeTiming(camera_window_s=2.0))
+    assert cam.opened and cam.frames == 4 and (cam.width, cam.height) == (752, 480)
+    assert cam.rate_hz == pytest.approx(10.0)  # the folder's frames are stamped at camera.rate_hz
+    assert cam.detections == 4 and 2.2 < cam.tag_distance_m < 2.8  # camera 3 m up, deck 0.5 m high
+    missing = load_companion_config(overrides={"camera": {"source": "device", "device": str(tmp_path / "video7")}})
+    cam = probe.probe_camera(missing, probe.ProbeTiming())
+    assert not cam.opened and "cannot be opened" in cam.error and cam.source.endswith("video7")
+
+
+def test_probe_camera_that_hangs_is_left_behind(monkeypatch: pytest.MonkeyPatch) -> None:
+    class Hung:
+        def read(self) -> None:
+            time.sleep(30)  # a V4L2 read that never returns
+
+    monkeypatch.setattr(probe, "_open_source", lambda cfg, clock: Hung())
+    t0 = time.monotonic()
+    cam = probe.probe_camera(load_companion_config(), probe.ProbeTiming(camera_window_s=0.2, camera_timeout_s=0.5))
+    assert time.monotonic() - t0 < 2.0
+    assert not cam.opened and cam.error == "no answer within 0.5 s (the device read hangs)"
