@@ -54,10 +54,19 @@ def exec_start(executable: str | None) -> str:
 
 
 def render_unit(template: str, executable_line: str, user: str) -> str:
-    """The packaged unit with ExecStart, User and Group replaced."""
+    """The packaged unit with ExecStart, User and Group replaced.
+
+    An executable under /home or /root (a venv in the user's home) would be hidden by ProtectHome=yes:
+    then the home folders are made read-only instead.
+    """
     out = re.sub(r"^ExecStart=.*$", f"ExecStart={executable_line}", template, count=1, flags=re.M)
     out = re.sub(r"^User=.*$", f"User={user}", out, count=1, flags=re.M)
-    return re.sub(r"^Group=.*$", f"Group={user}", out, count=1, flags=re.M)
+    out = re.sub(r"^Group=.*$", f"Group={user}", out, count=1, flags=re.M)
+    program = shlex.split(executable_line)[0]
+    if program.startswith(("/home/", "/root/")):
+        out = re.sub(r"^ProtectHome=.*$", "# deckland runs from a home folder: readable, not writable\n"
+                     "ProtectHome=read-only", out, count=1, flags=re.M)
+    return out
 
 
 def config_text(config_file: str | None) -> str:

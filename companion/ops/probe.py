@@ -346,7 +346,7 @@ def _camera_work(cfg: CompanionConfig, window_s: float, clock: Clock, out: dict[
     try:
         src = _open_source(cfg, clock)
     except ConfigError as exc:  # companion.vision.sources: a source that cannot be opened
-        out["camera"] = CameraObservation(False, f"{exc.source}: {exc.problem}", label)
+        out["camera"] = CameraObservation(False, exc.problem, label)
         return
     except OSError as exc:  # no SITL stream, no such file
         out["camera"] = CameraObservation(False, str(exc), label)

@@ -66,6 +66,12 @@ def test_install_into_scratch_root(tmp_path: Path, capsys: pytest.CaptureFixture
     assert f"wrote {unit}" in out and "systemctl not run" in out
 
 
+def test_install_from_a_home_venv_keeps_it_readable(tmp_path: Path) -> None:
+    assert cli_main(["install-service", "--root", str(tmp_path), "--exec", "/home/odroid/venv/bin/deckland"]) == 0
+    svc = _unit_settings((tmp_path / "etc/systemd/system/deckland.service").read_text())["Service"]
+    assert svc["ProtectHome"] == "read-only" and svc["ExecStart"].startswith("/home/odroid/venv/bin/deckland run")
+
+
 def test_install_given_config(tmp_path: Path) -> None:
     user_cfg = tmp_path / "mine.yaml"
     user_cfg.write_text("bridge:\n  url: serial:///dev/ttyS1:921600\ncamera:\n  source: device\n")
