@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import socket
 import subprocess
@@ -58,7 +59,8 @@ def test_install_into_scratch_root(tmp_path: Path, capsys: pytest.CaptureFixture
     assert svc["StandardOutput"] == "journal" and svc["NoNewPrivileges"] == "yes"
     assert svc["ProtectSystem"] == "strict" and svc["ProtectHome"] == "yes"
     assert "/var/log/deckland" in svc["ReadWritePaths"].split()
-    assert "PrivateDevices" not in svc  # would hide /dev/ttyS* and /dev/video*
+    # each would hide /dev/ttyS* and /dev/video* (the last two add a device allow-list)
+    assert not {"PrivateDevices", "DeviceAllow", "DevicePolicy", "ProtectClock", "ProtectKernelLogs"} & set(svc)
     assert (s["Unit"]["StartLimitIntervalSec"], s["Unit"]["StartLimitBurst"]) == ("60", "5")
     # the installed config is valid and logs where the unit may write
     assert load_companion_config(cfg).log.directory == "/var/log/deckland"
@@ -146,6 +148,11 @@ def test_systemd_analyze_verify_installed_unit(tmp_path: Path) -> None:
     broken.write_text(unit.read_text().replace("WatchdogSec=", "WatchdogSecs="))
     res = subprocess.run([analyze, "verify", str(broken)], capture_output=True, text=True, timeout=30)
     assert "Unknown key 'WatchdogSecs'" in res.stderr  # the check above would have seen a mistake
+    res = subprocess.run([analyze, "security", "--offline=yes", str(unit)], capture_output=True, text=True,
+                         timeout=30)
+    found = re.search(r"Overall exposure level for deckland.service: ([0-9.]+)", res.stdout + res.stderr)
+    assert found is not None, res.stdout + res.stderr
+    assert float(found.group(1)) <= 4.0  # 3.8 with this unit; 7.2 with only the basic options
 
 
 # ---------------------------------------------------------------------------------- sd_notify
