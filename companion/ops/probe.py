@@ -20,7 +20,7 @@ import struct
 import threading
 import time
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -101,8 +101,6 @@ class _AutopilotSession:
         self.url = url
         self.clock = clock
         self.transport = open_transport(url, b.tcp_reconnect_s)
-        from dataclasses import replace
-
         self.link = AutopilotLink(replace(b, url=url), datagrams=self.transport.datagrams)
         self._framer = MavlinkCodec(b.system_id, b.component_id, b.vio_component_id, target_system=b.target_system,
                                     datagrams=self.transport.datagrams)
@@ -168,6 +166,9 @@ class _AutopilotSession:
             return
         if isinstance(m, (ImuSample, VisualPose, RangeSample, Odometry, LocalPosition, AttitudeSample)):
             self.samples.append(m)
+        if isinstance(m, BatteryState) and t <= self.measuring_to:  # the latest value counts, not the rate
+            self.battery = m
+            self.battery_samples += 1
         if not self._in_window(t):
             return
         if isinstance(m, ImuSample):
@@ -177,9 +178,6 @@ class _AutopilotSession:
         elif isinstance(m, RangeSample):
             self.typed["range"] += 1
             self.range_valid += int(math.isfinite(m.distance_m))
-        elif isinstance(m, BatteryState):
-            self.battery = m
-            self.battery_samples += 1
 
     def flush(self) -> None:
         for buf in self.link.drain():
@@ -269,11 +267,11 @@ async def probe_autopilot(cfg: CompanionConfig, url: str, param_names: list[str]
         session.measuring_to = -math.inf  # stop counting while the result is built
     finally:
         await session.close()
-    return _result(session, cfg, url, param_names, timing, t_end)
+    return _result(session, cfg, url, param_names, timing, exp, t_end)
 
 
 def _result(s: _AutopilotSession, cfg: CompanionConfig, url: str, names: list[str], timing: ProbeTiming,
-            t_end: float) -> AutopilotResult:
+            exp: Expectations, t_end: float) -> AutopilotResult:
     hb = s.last_heartbeat
     times = s.heartbeat_times
     hb_hz = (len(times) - 1) / (times[-1] - times[0]) if len(times) >= 2 and times[-1] > times[0] else \
@@ -293,7 +291,7 @@ def _result(s: _AutopilotSession, cfg: CompanionConfig, url: str, names: list[st
     streams = {
         "imu": StreamObservation("HIGHRES_IMU", s.typed["imu"], w, b.rate_highres_imu_hz,
                                  _expected(b.rate_highres_imu_hz, 200.0)),
-        "vio": StreamObservation("visual pose ODOMETRY", s.typed["vio"], w, 0.0, Expectations().vio_rate_hz),
+        "vio": StreamObservation("visual pose ODOMETRY", s.typed["vio"], w, 0.0, exp.vio_rate_hz),
         "range": StreamObservation("DISTANCE_SENSOR", s.typed["range"], w, b.rate_distance_sensor_hz,
                                    _expected(b.rate_distance_sensor_hz, 50.0), valid=s.range_valid),
     }
@@ -378,7 +376,9 @@ def _camera_work(cfg: CompanionConfig, window_s: float, clock: Clock, out: dict[
             if det is not None:
                 distances.append(float(np.linalg.norm(det.t_cam_m)))
     finally:
-        src.close() if hasattr(src, "close") else None
+        close = getattr(src, "close", None)  # ImageFolderSource has nothing to close
+        if close is not None:
+            close()
     rate = (len(times) - 1) / (times[-1] - times[0]) if len(times) >= 2 and times[-1] > times[0] else math.nan
     out["camera"] = CameraObservation(
         True, "", label, len(times), rate, size[0] if size else None, size[1] if size else None,
