@@ -54,6 +54,7 @@ def test_install_into_scratch_root(tmp_path: Path, capsys: pytest.CaptureFixture
     svc = s["Service"]
     assert svc["ExecStart"] == "/opt/dk/bin/deckland run --config /etc/deckland/companion.yaml"
     assert (svc["Type"], svc["WatchdogSec"], svc["Restart"]) == ("notify", "2s", "on-failure")
+    assert svc["RestartPreventExitStatus"] == "2"  # a bad config does not get better by restarting
     assert (svc["User"], svc["Group"]) == ("pilot", "pilot")
     assert svc["SupplementaryGroups"].split() == ["dialout", "video"]
     assert svc["StandardOutput"] == "journal" and svc["NoNewPrivileges"] == "yes"
