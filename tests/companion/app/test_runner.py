@@ -1,0 +1,390 @@
+"""The asyncio app: timer scheduling on a hand-advanced clock, the stop hand-over against a fake PX4
+in memory (a real SIGTERM on the ground, Hold refused, a vehicle PX4 flies itself), the camera feed
+off the loop, the CLI's bad input, and end to end against `deckland sitl` run as a process: the
+check flight arms, goes OFFBOARD and climbs to 2 m, and the stop leaves PX4 in Hold."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from companion.app.runner import App, AppResult, CameraFeed, Handover, TickSchedule, run_periodic
+from companion.cli import main as cli_main
+from companion.clock import MonotonicClock, SimClock
+from companion.config.companion import load_companion_config
+from companion.messages import AutoSubMode, Frame, Heartbeat, LocalPosition, MainMode
+from companion.mission.check_flight import CheckFlight, CheckPhase
+from companion.mission.commands import Idle, MissionCommand, MissionInputs, MissionState
+from companion.ops.flightlog import EventLogReader, decode_bytes
+from px4_bridge.codec import MavlinkCodec
+from px4_bridge.transport import DataCallback, Transport
+from tests.px4_bridge.fake_autopilot import AUTO_LOITER, OFFBOARD, POSCTL, FakeAutopilot
+
+REPO = Path(__file__).resolve().parents[3]
+
+# ------------------------------------------------------------------------------------- timers
+
+
+def _drive(schedule: TickSchedule, clock: SimClock, until_s: float, work_s: Callable[[int], float],
+           oversleep_s: float = 0.0) -> list[tuple[float, float]]:
+    """Run ``run_periodic`` on ``clock``: sleeping advances it (plus ``oversleep_s``), tick k takes
+    ``work_s(k)`` seconds. Returns (time, lateness) of every tick."""
+    ticks: list[tuple[float, float]] = []
+    stop = asyncio.Event()
+
+    async def sleep(d: float) -> None:
+        clock.advance(d + (oversleep_s if d > 0 else 0.0))
+
+    def tick(now: float, late: float) -> None:
+        ticks.append((now, late))
+        clock.advance(work_s(len(ticks) - 1))
+        if clock.now() >= until_s:
+            stop.set()
+
+    asyncio.run(run_periodic(schedule, tick, clock, stop, sleep=sleep))
+    return ticks
+
+
+def test_ticks_stay_on_their_slots_when_every_wake_up_is_late() -> None:
+    clock = SimClock()
+    sched = TickSchedule(0.01, 0.0)
+    ticks = _drive(sched, clock, 1.0, lambda k: 0.001, oversleep_s=0.003)
+    # 3 ms late on every wake-up, 1 ms of work: the slots do not drift (next = previous + period)
+    times = np.array([t for t, _ in ticks])
+    slots = np.arange(len(times)) * 0.01
+    assert len(ticks) == 101  # slots 0.00 .. 1.00; the one at 1.00 ends the run
+    assert np.allclose(times[1:] - slots[1:], 0.003, atol=1e-9)
+    assert sched.overruns == 0
+    assert math.isclose(sched.next_s, 1.01, abs_tol=1e-9)
+
+
+def test_a_tick_late_by_more_than_a_period_skips_the_missed_slots_and_counts_them() -> None:
+    clock = SimClock()
+    sched = TickSchedule(0.01, 0.0)
+    # tick 5 (slot 0.05) takes 35 ms: slots 0.06 and 0.07 are skipped, 0.08 runs at 0.085 (5 ms late)
+    ticks = _drive(sched, clock, 0.2, lambda k: 0.035 if k == 5 else 0.0)
+    times = [round(t, 6) for t, _ in ticks]
+    assert times[:8] == [0.0, 0.01, 0.02, 0.03, 0.04, 0.05, 0.085, 0.09]
+    assert sched.overruns == 2
+    assert math.isclose(ticks[6][1], 0.025, abs_tol=1e-9)  # against slot 0.06, before skipping
+    assert math.isclose(sched.max_late_s, 0.025, abs_tol=1e-9)
+    # back on the original grid, no burst: one tick per slot from 0.09 on
+    assert np.allclose(np.diff(times[7:]), 0.01, atol=1e-9)
+    assert times[-1] == 0.2 and len(ticks) == 19  # 21 slots in 0.00 .. 0.20, less the 2 skipped
+
+
+def test_schedule_rejects_a_non_positive_period() -> None:
+    with pytest.raises(ValueError):
+        TickSchedule(0.0, 0.0)
+
+
+# ------------------------------------------------------------------------------------- fake PX4
+
+
+class FakePx4Transport(Transport):
+    """A px4_bridge Transport that talks to ``FakeAutopilot`` in memory; the fake streams heartbeat,
+    EXTENDED_SYS_STATE and HIGHRES_IMU at 50 Hz while open."""
+
+    def __init__(self, ap: FakeAutopilot, clock: MonotonicClock, landed_state: int) -> None:
+        super().__init__()
+        self.ap = ap
+        self.clock = clock
+        self.landed_state = landed_state
+        self.sent: list[mavlink.MAVLink_message] = []
+        self._parser = mavlink.MAVLink(None)
+        self._parser.robust_parsing = True
+        self._task: asyncio.Task[None] | None = None
+        self._t0 = clock.now()
+
+    async def open(self, on_data: DataCallback) -> None:
+        self._on_data = on_data
+        self._task = asyncio.get_running_loop().create_task(self._telemetry())
+
+    async def _telemetry(self) -> None:
+        while True:
+            t = self.clock.now() - self._t0
+            self._deliver(self.ap.heartbeat())
+            self._deliver(self.ap.pack(self.ap.mav.extended_sys_state_encode(0, self.landed_state)))
+            self._deliver(self.ap.imu(t))
+            await asyncio.sleep(0.02)
+
+    def send(self, data: bytes) -> None:
+        self.sent.extend(m for m in self._parser.parse_buffer(data) or [] if m.get_type() != "BAD_DATA")
+        answers = self.ap.handle(data, self.clock.now())
+        loop = asyncio.get_running_loop()
+        for buf in answers:
+            loop.call_soon(self._deliver, buf)
+
+    async def close(self) -> None:
+        if self._task is not None:
+            self._task.cancel()
+
+    def texts(self) -> list[str]:
+        return [m.text for m in self.sent if m.get_type() == "STATUSTEXT"]
+
+    def commands(self) -> list[tuple[int, float, float, float]]:
+        return [(m.command, m.param1, m.param2, m.param3) for m in self.sent if m.get_type() == "COMMAND_LONG"]
+
+
+class StreamIdle:
+    """A mission policy that only streams idle setpoints (the vehicle sits armed on the ground)."""
+
+    def tick(self, inp: MissionInputs) -> MissionCommand:
+        return MissionCommand(inp.t_s, MissionState.PREFLIGHT, Idle(), (), None, True)
+
+
+def _fake_app(tmp: Path, armed: bool, mode: int, landed_state: int,
+              refuse: dict[int, int] | None = None) -> tuple[App, FakePx4Transport, FakeAutopilot]:
+    ap = FakeAutopilot()
+    ap.armed = armed
+    ap.custom_mode = mode
+    ap.refuse.update(refuse or {})
+    clock = MonotonicClock()
+    transport = FakePx4Transport(ap, clock, landed_state)
+    cfg = load_companion_config(overrides={"estimation": {"vehicle": {"source": "px4"}}})
+    app = App(cfg, clock, policy=StreamIdle(), transport=transport, camera=False, log_dir=tmp,
+              handover_timeout_s=1.0)
+    return app, transport, ap
+
+
+async def _when(cond: Callable[[], bool], timeout_s: float) -> bool:
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        if cond():
+            return True
+        await asyncio.sleep(0.01)
+    return False
+
+
+def test_sigterm_on_the_ground_disarms_and_closes_the_log(tmp_path: Path) -> None:
+    app, transport, ap = _fake_app(tmp_path, armed=True, mode=POSCTL, landed_state=mavlink.MAV_LANDED_STATE_ON_GROUND)
+
+    async def scenario() -> AppResult:
+        run = asyncio.get_running_loop().create_task(app.run())
+        def armed() -> bool:
+            hb = app.core.status.heartbeat
+            return hb is not None and hb.armed
+
+        assert await _when(armed, 2.0)
+        os.kill(os.getpid(), signal.SIGTERM)  # a real signal, through the loop's handler
+        return await asyncio.wait_for(run, 5.0)
+
+    result = asyncio.run(scenario())
+    assert result.reason == "SIGTERM"
+    assert result.handover is Handover.DISARMED
+    disarms = [c for c in transport.commands() if c[0] == mavlink.MAV_CMD_COMPONENT_ARM_DISARM]
+    assert disarms == [(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 0.0, 0.0)]  # a normal disarm, not forced
+    assert not ap.armed
+    assert "deckland: stopping (SIGTERM)" in transport.texts()
+    assert "deckland: stopped: disarmed on the ground" in transport.texts()
+    assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL  # the handler is gone with the app
+    assert result.control_ticks > 0
+    assert result.run_dir is not None
+    records = list(EventLogReader(result.run_dir))
+    assert records[-1]["k"] == "end" and records[-1]["handover"] == "disarmed"
+    kinds = {r["k"] for r in records}
+    assert {"rx", "tx", "tc", "tp", "handover"} <= kinds
+
+
+def test_hold_refused_in_the_air_is_reported_and_the_app_ends(tmp_path: Path) -> None:
+    app, transport, ap = _fake_app(tmp_path, armed=True, mode=OFFBOARD, landed_state=mavlink.MAV_LANDED_STATE_IN_AIR,
+                                   refuse={mavlink.MAV_CMD_DO_SET_MODE: mavlink.MAV_RESULT_DENIED})
+
+    async def scenario() -> AppResult:
+        run = asyncio.get_running_loop().create_task(app.run())
+        assert await _when(lambda: app.core.status.heartbeat is not None, 2.0)
+        app.stop("test")
+        return await asyncio.wait_for(run, 5.0)
+
+    result = asyncio.run(scenario())
+    assert result.handover is Handover.HOLD_FAILED
+    modes = [c for c in transport.commands() if c[0] == mavlink.MAV_CMD_DO_SET_MODE]
+    assert modes and modes[0][2:] == (4.0, 3.0)  # AUTO.LOITER asked for
+    assert ap.armed and ap.custom_mode == OFFBOARD
+    assert any(t.startswith("deckland: stopped: Hold failed") for t in transport.texts())
+
+
+def test_a_vehicle_px4_flies_itself_is_left_alone(tmp_path: Path) -> None:
+    app, transport, ap = _fake_app(tmp_path, armed=True, mode=AUTO_LOITER, landed_state=mavlink.MAV_LANDED_STATE_IN_AIR)
+
+    async def scenario() -> AppResult:
+        run = asyncio.get_running_loop().create_task(app.run())
+        assert await _when(lambda: app.core.status.heartbeat is not None, 2.0)
+        app.stop("test")
+        return await asyncio.wait_for(run, 5.0)
+
+    result = asyncio.run(scenario())
+    assert result.handover is Handover.LEFT_TO_PX4
+    assert not [c for c in transport.commands() if c[0] in (mavlink.MAV_CMD_DO_SET_MODE,
+                                                           mavlink.MAV_CMD_COMPONENT_ARM_DISARM)]
+
+
+# ------------------------------------------------------------------------------------- camera
+
+
+class ListSource:
+    def __init__(self, frames: list[Frame]) -> None:
+        self.frames = list(frames)
+        self.closed = False
+
+    def read(self) -> Frame | None:
+        return self.frames.pop(0) if self.frames else None
+
+    def close(self) -> None:
+        self.closed = True
+
+
+def test_camera_feed_detects_off_the_loop_and_delivers_on_it() -> None:
+    img = np.zeros((48, 75), np.uint8)
+    source = ListSource([Frame(0.0, i, img) for i in range(30)])
+    detector_threads: set[int] = set()
+
+    def slow_detect(image: np.ndarray, t_s: float, seq: int) -> None:
+        detector_threads.add(threading.get_ident())
+        time.sleep(0.01)  # slower than the frames come: the oldest waiting frame is dropped
+
+    async def scenario() -> tuple[list[tuple[int, int]], CameraFeed]:
+        loop = asyncio.get_running_loop()
+        got: list[tuple[int, int]] = []
+        feed = CameraFeed(source, slow_detect, loop, MonotonicClock(),
+                          lambda det, frame, t: got.append((frame.seq, threading.get_ident())))
+        feed.start()
+        await _when(lambda: feed.frames == 30 and feed.results + feed.dropped >= 30, 3.0)
+        await asyncio.sleep(0.05)
+        feed.close()
+        return got, feed
+
+    got, feed = asyncio.run(scenario())
+    loop_thread = threading.get_ident()
+    assert feed.frames == 30
+    assert feed.results == len(got) and feed.results + feed.dropped == 30
+    assert feed.dropped > 0  # 30 frames at once, one detector at 10 ms each
+    assert all(tid == loop_thread for _, tid in got)  # results arrive on the event loop's thread
+    assert loop_thread not in detector_threads
+    seqs = [s for s, _ in got]
+    assert seqs == sorted(seqs) and seqs[-1] == 29  # the newest frame is never the one dropped
+    assert source.closed
+
+
+# ------------------------------------------------------------------------------------- CLI
+
+
+@pytest.mark.parametrize("argv", [
+    ["run", "--url", "bogus://x", "--no-camera"],
+    ["run", "--config", "/nonexistent/companion.yaml"],
+    ["run", "--duration", "-1"],
+    ["run", "--area", "5", "1", "0", "1"],
+])
+def test_bad_input_exits_2_without_a_log(argv: list[str], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert cli_main([*argv, "--log", str(tmp_path / "logs")]) == 2
+    assert "deckland run:" in capsys.readouterr().err
+    assert not (tmp_path / "logs").exists()
+
+
+# ------------------------------------------------------------------------------------- end to end
+
+
+def _free_port_pair(offset: int) -> int:
+    """A UDP port p with p + offset free too."""
+    for _ in range(50):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.bind(("127.0.0.1", 0))
+            p = int(s.getsockname()[1])
+        if p + offset > 65535:
+            continue
+        try:
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s2:
+                s2.bind(("0.0.0.0", p + offset))
+        except OSError:
+            continue
+        return p
+    raise RuntimeError("no free UDP port pair")
+
+
+def test_check_flight_against_deckland_sitl_climbs_in_offboard_and_stops_in_hold(tmp_path: Path) -> None:
+    api_port, gcs_port = _free_port_pair(40), _free_port_pair(4020)
+    sitl_cfg = tmp_path / "sitl.yaml"
+    sitl_cfg.write_text(f"link:\n  api_port: {api_port}\n  gcs_port: {gcs_port}\n")
+    proc = subprocess.Popen(
+        [sys.executable, "-c", "import sys; from companion.cli import main; sys.exit(main())", "sitl",
+         "--config", str(sitl_cfg)], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    try:
+        assert proc.stdout is not None
+        ready = proc.stdout.readline()
+        why = proc.stderr.read() if proc.poll() is not None and proc.stderr else ""
+        assert ready.startswith("deckland sitl: ready"), ready + why
+        assert f"(local {api_port + 40})" in ready, ready
+        cfg = load_companion_config(overrides={"bridge": {"url": f"udp://{api_port}@127.0.0.1:{api_port + 40}"}})
+        flight = CheckFlight()
+        app = App(cfg, MonotonicClock(), policy=flight, camera=False, log_dir=tmp_path / "logs")
+        t_stop: list[float] = []
+
+        async def fly() -> AppResult:
+            run = asyncio.get_running_loop().create_task(app.run(duration_s=35.0))
+            # one second into the hover at 2 m: stop, as SIGTERM would
+            await _when(lambda: flight.phase is CheckPhase.HOVER and app.clock.now() - flight.entered_t_s > 1.0, 30.0)
+            t_stop.append(app.clock.now())
+            app.stop("test")
+            return await asyncio.wait_for(run, 8.0)
+
+        result = asyncio.run(fly())
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=5)
+
+    assert result.reason == "test", result
+    assert result.handover is Handover.HOLD
+    # what PX4 said, read back from the flight log's received packets
+    codec = MavlinkCodec(1, 191, 197, datagrams=True)
+    beats: list[Heartbeat] = []
+    positions: list[LocalPosition] = []
+    sent_texts: list[str] = []
+    parser = mavlink.MAVLink(None)
+    assert result.run_dir is not None
+    for rec in EventLogReader(result.run_dir):
+        if rec["k"] == "rx":
+            for m in codec.decode(decode_bytes(rec["b"]), rec["t"]):
+                if isinstance(m, Heartbeat):
+                    beats.append(m)
+                elif isinstance(m, LocalPosition):
+                    positions.append(m)
+        elif rec["k"] == "tx":
+            sent_texts += [m.text for m in parser.parse_buffer(decode_bytes(rec["b"])) or []
+                           if m.get_type() == "STATUSTEXT"]
+    z0 = positions[0].p_m[2]
+    offboard = [b.t_s for b in beats if b.main_mode is MainMode.OFFBOARD and b.armed]
+    assert offboard and offboard[0] < t_stop[0]
+    height = np.array([z0 - p.p_m[2] for p in positions])
+    t_pos = np.array([p.t_s for p in positions])
+    at_stop = float(np.interp(t_stop[0], t_pos, height))
+    in_offboard = height[(t_pos >= offboard[0]) & (t_pos <= t_stop[0])]
+    print(f"height at the stop {at_stop:.2f} m, max in OFFBOARD {in_offboard.max():.2f} m; "
+          f"control {result.control_ticks} ticks, {result.control_overruns} overruns, "
+          f"max late {1e3 * result.control_max_late_s:.1f} ms")
+    assert 1.8 < at_stop < 2.2
+    assert in_offboard.max() < 2.3
+    last = beats[-1]
+    assert last.armed and last.main_mode is MainMode.AUTO and last.sub_mode is AutoSubMode.LOITER
+    assert abs(height[-1] - 2.0) < 0.3  # Hold keeps the height
+    assert "deckland: stopping (test)" in sent_texts
+    assert "deckland: check flight: takeoff" in sent_texts  # the mission's transitions go out as STATUSTEXT
+    assert result.control_ticks > 500
