@@ -72,7 +72,8 @@ def main(argv: list[str] | None = None) -> int:
         f"Written by `python -m tools.bench_vision --frames {args.frames} --seed {args.seed}` on "
         f"{datetime.date.today().isoformat()}; {host.processor() or host.machine()}, {os.cpu_count()} CPUs "
         f"(shared with other jobs), OpenCV {cv2.__version__} with 1 thread. {len(frames)} frames of "
-        f"752x480: {n_tag} with the whole tag in view (1 to 12 m), {n_none} with decoys only.",
+        f"752x480: {n_tag} with the whole tag in view (1 to 12 m), {n_none} with decoys only. "
+        f"Load average at the end: {' '.join(f'{x:.2f}' for x in os.getloadavg())}.",
         "",
         "## Stage times of the tag detector (like the paper's Table I)",
         "",

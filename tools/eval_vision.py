@@ -83,11 +83,12 @@ def evaluate(seed: int, n_full: int, n_partial: int, n_none: int) -> dict:
     }
 
 
-def report(r: dict, seed: int) -> str:
+def report(r: dict, seed: int, others: list[tuple[int, dict]] | None = None) -> str:
     lines = [
         "# Tag detector evaluation (Algorithm 1)",
         "",
-        f"Written by `python -m tools.eval_vision --seed {seed}` on {datetime.date.today().isoformat()}, "
+        f"Written by `python -m tools.eval_vision --seed {seed} --other-seeds "
+        f"{' '.join(str(s) for s, _ in others or [])}` on {datetime.date.today().isoformat()}, "
         f"{host.processor() or host.machine()}, {os.cpu_count()} CPUs. The set is rendered by "
         "`tools/make_eval_set.py` (heights 1 to 12 m above the deck, tilts up to 30 deg, motion blur, "
         "noise, exposure gain 0.5 to 1.7, vignetting, decoys on a textured ground).",
@@ -126,6 +127,21 @@ def report(r: dict, seed: int) -> str:
         f"- frames: {r['n_none']}, false positives: {r['false_pos']}",
         "",
     ]
+    if others:
+        lines += [
+            "## Other seeds (other ground, decoys and poses; same generator)",
+            "",
+            "| seed | whole-tag frames >= 40 px | detected | median error [%] | 95th pct [%] | max [%] | "
+            "partial detected | no-tag frames | false positives |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+        for s, o in others:
+            lines.append(
+                f"| {s} | {o['n_full']} | {100.0 * o['n_found'] / max(o['n_full'], 1):.2f} % | "
+                f"{100 * o['median']:.3f} | {100 * o['p95']:.3f} | {100 * o['max']:.3f} | "
+                f"{100.0 * o['partial_found'] / max(o['n_partial'], 1):.1f} % | {o['n_none']} | {o['false_pos']} |"
+            )
+        lines.append("")
     return "\n".join(lines)
 
 
@@ -135,10 +151,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--partial", type=int, default=200)
     parser.add_argument("--none", type=int, default=500)
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--other-seeds", type=int, nargs="*", default=[2, 3, 4, 5])
     parser.add_argument("--out", type=Path, default=Path("benchmarks/vision_eval.md"))
     args = parser.parse_args(argv)
     r = evaluate(args.seed, args.full, args.partial, args.none)
-    text = report(r, args.seed)
+    others = [(s, evaluate(s, args.full, args.partial, args.none)) for s in args.other_seeds]
+    text = report(r, args.seed, others)
     print(text)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(text)

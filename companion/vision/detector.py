@@ -156,6 +156,68 @@ def _exp_so3(w: np.ndarray) -> np.ndarray:
     return np.eye(3) + math.sin(angle) * kx + (1.0 - math.cos(angle)) * (kx @ kx)
 
 
+def _refine_quad_edges(gray: np.ndarray, poly: np.ndarray) -> np.ndarray | None:
+    """Sub-pixel corners of a bright quadrangle on a dark surround: along each side, the mid-level
+    crossing of the gray profile across the edge (which blur, being symmetric, does not move) at a
+    dozen places, a line through them, and the corners where the lines meet. None when a side has
+    no clear edge."""
+    n_side, half = 12, 0.05  # samples per side; profile half-length as a fraction of the side
+    p = np.asarray(poly, np.float64)
+    centre = p.mean(axis=0)
+    lines = []
+    for i in range(4):
+        a, b = p[i], p[(i + 1) % 4]
+        d = b - a
+        length = float(np.hypot(d[0], d[1]))
+        if length < 8.0:
+            return None
+        u = d / length
+        nrm = np.array([-u[1], u[0]])
+        if np.dot(nrm, centre - a) > 0:
+            nrm = -nrm  # pointing out of the quadrangle
+        r = max(2.0, half * length)
+        steps = np.linspace(-r, r, int(4 * r) + 1)
+        s = np.linspace(0.15, 0.85, n_side)
+        base = a + s[:, None] * d
+        pts = base[:, None, :] + steps[None, :, None] * nrm
+        prof = cv2.remap(
+            gray, pts[..., 0].astype(np.float32), pts[..., 1].astype(np.float32), cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_REPLICATE,
+        ).astype(np.float64)  # fmt: skip
+        lo, hi = prof.min(axis=1), prof.max(axis=1)
+        mid = 0.5 * (lo + hi)
+        good = (hi - lo) > 20.0
+        found = []
+        for k in np.flatnonzero(good):
+            row = prof[k]
+            above = row >= mid[k]
+            # the last light-to-dark change going outwards: the square's own edge
+            idx = np.flatnonzero(above[:-1] & ~above[1:])
+            if len(idx) == 0:
+                continue
+            j = idx[-1]
+            f = (row[j] - mid[k]) / max(row[j] - row[j + 1], 1e-9)
+            found.append(base[k] + (steps[j] + f * (steps[1] - steps[0])) * nrm)
+        if len(found) < 4:
+            return None
+        q = np.array(found)
+        m = q.mean(axis=0)
+        _, _, vt = np.linalg.svd(q - m)
+        lines.append((m, vt[0]))
+    corners = []
+    for i in range(4):
+        (m1, d1), (m2, d2) = lines[i - 1], lines[i]
+        a_mat = np.column_stack([d1, -d2])
+        if abs(np.linalg.det(a_mat)) < 1e-6:
+            return None
+        t = np.linalg.solve(a_mat, m2 - m1)
+        corners.append(m1 + t[0] * d1)
+    out = np.array(corners)
+    if np.max(np.linalg.norm(out - p, axis=1)) > 0.15 * np.sqrt(abs(cv2.contourArea(p.astype(np.float32)))):
+        return None  # moved too far: the edges found are not this quadrangle's
+    return out
+
+
 class _RoiFrame:
     """Pixels of a (possibly enlarged) ROI <-> pixels of the full image (pixel centres aligned)."""
 
@@ -391,9 +453,8 @@ class TagDetector:
             return found
         t0 = time.perf_counter()
         contours, hierarchy = cv2.findContours(binary, cv2.RETR_TREE, cv2.CHAIN_APPROX_NONE)
-        quad = None
-        if hierarchy is not None:
-            quad = self._find_quad(gray, contours, hierarchy[0], binary, w, h, frame)
+        hier = hierarchy[0] if hierarchy is not None else np.zeros((0, 4), np.int32)
+        quad = self._find_quad(gray, contours, hier, contour, w, h, frame)
         ms["quadrangle"] += _ms(t0)
         if quad is not None:
             return self._solve_points(DetectionMethod.QUAD, self._square_model, quad, calib, ms, time.perf_counter())
@@ -489,10 +550,27 @@ class TagDetector:
                 if not (0.5 * cross_ratio < a_cross / max(a_in, 1e-9) < 1.8 * cross_ratio and 0.9 < fill_in < 1.1):
                     continue
                 inner_pts = frame.to_full(contours[inner].reshape(-1, 2))
-            elif not (2 <= n_white <= 4 and 0.25 < a_white / max(a_out, 1e-9) < 0.7):
+            elif 2 <= n_white <= 4 and 0.25 < a_white / max(a_out, 1e-9) < 0.7:
                 # blurred, the cross touches the ring and splits the inner disk into 2 to 4 pieces:
-                # then only the ring's outer boundary is used; anything else is not the tag
-                continue
+                # their outlines away from the cross are arcs of the ring's inner edge
+                (ecx, ecy), (ea, eb), eang = cv2.fitEllipse(c)
+                ca, sa = math.cos(math.radians(eang)), math.sin(math.radians(eang))
+                arcs = []
+                j = hier[i][2]
+                while j != -1:
+                    q = frame.to_full(contours[j].reshape(-1, 2).astype(np.float64))
+                    dx = frame.to_roi(q) - (ecx, ecy)
+                    along = (dx[:, 0] * ca + dx[:, 1] * sa) / (0.5 * ea)
+                    across = (-dx[:, 0] * sa + dx[:, 1] * ca) / (0.5 * eb)
+                    rho = np.hypot(along, across)
+                    # the cross reaches 0.61 of the outer radius, the inner edge lies at 0.8
+                    arcs.append(q[rho > 0.7])
+                    j = hier[j][0]
+                arc_pts = np.vstack(arcs)
+                if len(arc_pts) >= 12:
+                    inner_pts = arc_pts
+            else:
+                continue  # anything else inside the ring is not the tag
             if inner_pts is None:
                 # the contour of a hole runs on the white pixels around it, half a (ROI) pixel
                 # outside the edge; with both boundaries the offsets cancel, with the outer one
@@ -571,51 +649,58 @@ class TagDetector:
         gray: np.ndarray,
         contours: Any,
         hier: np.ndarray,
-        binary: np.ndarray,
+        candidate: np.ndarray,
         w: int,
         h: int,
         frame: _RoiFrame,
     ) -> np.ndarray | None:
-        """The white square's 4 corners, if it is whole and shows the tag's dark pattern inside."""
+        """The white square's 4 corners (full-image pixels), if it is whole and shows the tag's
+        dark pattern inside. The outline is the largest white region of the full-resolution
+        binary image, or, when blur has broken that one, the candidate's own (coarse) outline."""
+        polys = []
         best_i, best_a = -1, 0.0
         for i, c in enumerate(contours):
             if hier[i][3] == -1:
                 a = cv2.contourArea(c)
                 if a > best_a:
                     best_i, best_a = i, a
-        if best_i < 0:
-            return None
-        c = contours[best_i]
-        poly = cv2.approxPolyDP(c, 0.04 * cv2.arcLength(c, True), True).reshape(-1, 2).astype(np.float64)
-        if len(poly) != 4 or not cv2.isContourConvex(poly.astype(np.int32).reshape(-1, 1, 2)):
-            return None
-        if _touches_border(frame.to_full(poly), w, h):
-            return None
-        if not self._pattern_matches(poly, binary):
-            return None
-        side = float(np.sqrt(best_a))
-        win = int(max(1, min(5, side * 0.05)))
-        refined = cv2.cornerSubPix(
-            gray,
-            frame.to_full(poly).astype(np.float32).reshape(-1, 1, 2),
-            (win, win),
-            (-1, -1),
-            (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.01),
-        )
-        return refined.reshape(-1, 2).astype(np.float64)
+        if best_i >= 0:
+            c = contours[best_i]
+            polys.append(frame.to_full(cv2.approxPolyDP(c, 0.04 * cv2.arcLength(c, True), True).reshape(-1, 2)))
+        cand = candidate.astype(np.float32).reshape(-1, 1, 2)
+        polys.append(cv2.approxPolyDP(cand, 0.04 * cv2.arcLength(cand, True), True).reshape(-1, 2))
+        for poly in polys:
+            poly = poly.astype(np.float64)
+            if len(poly) != 4 or not cv2.isContourConvex(poly.astype(np.float32).reshape(-1, 1, 2)):
+                continue
+            if _touches_border(poly, w, h):
+                continue
+            refined = _refine_quad_edges(gray, poly)
+            if refined is not None and self._pattern_matches(refined, gray):
+                return refined
+        return None
 
-    def _pattern_matches(self, poly: np.ndarray, binary: np.ndarray) -> bool:
-        """Whether the binary image inside the quadrangle ``poly`` (ROI pixels) shows the tag's
-        pattern: white in the square's corners and between cross and ring, black on the ring and
-        the cross. The tag is symmetric under quarter turns, so the corner order does not matter."""
+    def _pattern_matches(self, poly: np.ndarray, gray: np.ndarray) -> bool:
+        """Whether the gray image inside the quadrangle ``poly`` (full-image pixels) shows the tag's
+        pattern: light in the square's corners and between cross and ring, dark on the ring and the
+        cross, each judged against the light and dark levels found at those points (so blur and
+        exposure only shrink the contrast). The tag is symmetric under quarter turns, so the corner
+        order does not matter."""
         signed = 0.5 * np.sum(poly[:, 0] * np.roll(poly[:, 1], -1) - np.roll(poly[:, 0], -1) * poly[:, 1])
         pts = poly if signed > 0 else poly[::-1]
         hmg = cv2.getPerspectiveTransform(self._square_model[:, :2].astype(np.float32), pts.astype(np.float32))
         uv = cv2.perspectiveTransform(self._template_pts.reshape(-1, 1, 2), hmg).reshape(-1, 2)
-        ix = np.clip(np.round(uv[:, 0]).astype(int), 0, binary.shape[1] - 1)
-        iy = np.clip(np.round(uv[:, 1]).astype(int), 0, binary.shape[0] - 1)
-        white = binary[iy, ix] > 0
-        return float(np.mean(white == self._template_white)) >= 0.9
+        ix = np.clip(np.round(uv[:, 0]).astype(int), 0, gray.shape[1] - 1)
+        iy = np.clip(np.round(uv[:, 1]).astype(int), 0, gray.shape[0] - 1)
+        g = gray[iy, ix].astype(np.float64)
+        light = float(np.median(g[self._template_white]))
+        dark = float(np.min(g[~self._template_white]))
+        if light - dark < 20.0:
+            return False  # no contrast: not a printed pattern
+        # light points must be above the middle level, dark points clearly below the light one
+        # (blur along the thin ring lifts it towards the middle, never above three quarters)
+        ok = np.where(self._template_white, g > dark + 0.5 * (light - dark), g < dark + 0.75 * (light - dark))
+        return float(np.mean(ok)) >= 0.9
 
     # ------------------------------------------------------------------ pose
     def _undistort(self, pts: np.ndarray, calib: CameraCalibration) -> np.ndarray:

@@ -90,3 +90,19 @@ def test_distorted_lens_detected_through_the_calibration():
     assert det is not None
     true = true_t_cam(r, truth, plat)
     assert np.linalg.norm(det.t_cam_m - true) / np.linalg.norm(true) < 0.01
+
+
+def test_strong_motion_blur_still_detected():
+    from tests.companion.vision.conftest import make_renderer
+
+    r = make_renderer(seed=4, decoys=0, exposure_s=0.006)
+    plat = make_platform((0.0, 0.0), heading=0.4)
+    det = TagDetector(VisionConfig(), CameraCalibration())
+    errors = []
+    for i, rates in enumerate([(2.0, 0.0, 0.0), (0.0, 2.0, 0.0), (1.4, 1.4, 0.5)]):
+        truth = make_truth([0.6 * i, -0.4, -10.0], (0.1, -0.1, 0.3 * i), v=(3.0, 0.0, 0.0), w=rates)
+        d = det.detect(r.render(truth, plat, 0.0, gain=0.8), 0.0, i)
+        assert d is not None
+        true = true_t_cam(r, truth, plat)
+        errors.append(np.linalg.norm(d.t_cam_m - true) / np.linalg.norm(true))
+    assert max(errors) < 0.03
