@@ -22,6 +22,7 @@ from companion.config.companion import CompanionConfig, load_companion_config
 from companion.geometry import tilt_rad
 from companion.mission.commands import MissionState
 from companion.ops.flightlog import FlightLog
+from companion.ops.replay import replay_meta
 from companion.vision.calibration import calibration_from_config
 from companion.vision.tag import TagGeometry
 from sitl.config import SitlConfig, load_sitl_config
@@ -99,6 +100,7 @@ def simulate(
     r_emu, r_cam, r_lock, r_core = root.spawn(4)
     emulator = Px4Emulator(sitl_cfg, scenario, r_emu)
     area = (scenario.area_m.x[0], scenario.area_m.x[1], scenario.area_m.y[0], scenario.area_m.y[1])
+    calib = calibration_from_config(cfg.camera.calibration_file)
     log = None
     if log_dir is not None:
         name = Path(scenario.source).stem if scenario.source else "run"
@@ -108,9 +110,14 @@ def simulate(
         log = FlightLog(
             LogConfig(directory=str(log_dir)),
             run_dir,
-            meta={"scenario": scenario.source, "seed": scenario.seed},
+            meta={
+                "scenario": scenario.source,
+                "seed": scenario.seed,
+                # what `deckland replay` needs to rebuild the core: r_core is spawn(4)[3] above
+                **replay_meta(cfg, area, scenario.seed, (4, 3), calib.width, calib.fx,
+                              "mission" if policy is None else type(policy).__name__),
+            },
         )
-    calib = calibration_from_config(cfg.camera.calibration_file)
     core = CompanionCore(cfg, area, r_core, policy=policy, log=log, image_width_px=calib.width, fx_px=calib.fx)
     render = detect = None
     if camera:

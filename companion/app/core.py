@@ -200,7 +200,11 @@ class CompanionCore:
         pose = self.poses.at(det.t_s)
         if pose is None:
             if self.log is not None:
-                self.log.event(t_s, "det_dropped", capture_t=det.t_s, why="no pose at capture time")
+                self.log.event(
+                    t_s, "det_dropped", capture_t=det.t_s, why="no pose at capture time", seq=det.seq,
+                    method=det.method.value, t_cam=det.t_cam_m, cov_cam=det.cov_cam_m2,
+                    yaw_cam=det.yaw_cam_rad, stage_ms=det.stage_ms,
+                )
             return
         world = to_world(det, pose[0], pose[1], self.r_body_cam, self.t_body_cam_m)
         fused = self.platform.update(world)
@@ -253,7 +257,14 @@ class CompanionCore:
         if self.log is not None:
             self.log.event(t_s, "tp")
         state = self.estimator.state(t_s)
-        cmd = self.policy.tick(self.mission_inputs(t_s, state))
+        inputs = self.mission_inputs(t_s, state)
+        if self.log is not None:  # the estimates at the plan rate, for `deckland plot` (world NED)
+            pe = inputs.platform
+            self.log.event(
+                t_s, "est", p=state.p_m, v=state.v_m_s,
+                pp=pe.p_m if pe is not None else None, pv=pe.v_m_s if pe is not None else None,
+            )
+        cmd = self.policy.tick(inputs)
         previous = self.command
         self.command = cmd
         for kind in cmd.requests:

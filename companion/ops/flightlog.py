@@ -38,6 +38,13 @@ def decode_bytes(text: str) -> bytes:
     return base64.b64decode(text.encode("ascii"), validate=True)
 
 
+def record_time(t_s: float) -> float:
+    """A record's time as written: the float itself (JSON keeps every bit), not a rounded one, so
+    that a replay feeds the core exactly the times it had (a time rounded to 1 us moved a
+    truncated ``time_boot_ms`` by 1 ms)."""
+    return float(t_s)
+
+
 def prune_runs(log_dir: Path, max_total_mb: float, keep: Path | None = None) -> list[Path]:
     """Delete the oldest run folders until the total size is under ``max_total_mb``."""
     if not log_dir.is_dir():
@@ -83,7 +90,7 @@ class FlightLog:
     # -- writing ---------------------------------------------------------------------------
     def event(self, t_s: float, kind: str, **fields: Any) -> None:
         """Queue one record; it reaches the disk at the next flush."""
-        fields["t"] = round(float(t_s), 6)
+        fields["t"] = record_time(t_s)
         fields["k"] = kind
         self._buf.append(json.dumps(fields, separators=(",", ":"), default=_jsonable) + "\n")
 
@@ -197,8 +204,10 @@ class EventLogReader:
     def __iter__(self) -> Iterator[dict[str, Any]]:
         for seg in self.segments:
             offset = 0
-            with open(seg, "rb") as f:
-                for lineno, raw in enumerate(f, start=1):
+            with _open_segment(seg) as f:
+                lines = _Lines(f)
+                lineno = 0
+                for lineno, raw in enumerate(lines, start=1):
                     if not raw.endswith(b"\n"):
                         self.damage = LogDamage(seg, lineno, offset, "truncated record")
                         return
@@ -213,6 +222,40 @@ class EventLogReader:
                     offset += len(raw)
                     self.records_read += 1
                     yield rec
+                if lines.error is not None:
+                    self.damage = LogDamage(seg, lineno + 1, offset, f"damaged compressed data ({lines.error})")
+                    return
+
+
+class _Lines:
+    """The lines of a file; a decompression error ends them and is kept in ``error``."""
+
+    def __init__(self, f: Any) -> None:
+        self._f = f
+        self.error: Exception | None = None
+
+    def __iter__(self) -> Iterator[bytes]:
+        import lzma
+        import zlib
+
+        try:
+            yield from self._f
+        except (OSError, EOFError, lzma.LZMAError, zlib.error) as exc:
+            self.error = exc
+
+
+def _open_segment(path: Path) -> Any:
+    """An events file for reading as bytes; ``.gz`` and ``.xz`` ones (stored reference logs)
+    decompress on the fly."""
+    if path.suffix == ".gz":
+        import gzip
+
+        return gzip.open(path, "rb")
+    if path.suffix == ".xz":
+        import lzma
+
+        return lzma.open(path, "rb")
+    return open(path, "rb")
 
 
 def _segment_index(p: Path) -> int:
