@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -324,10 +324,10 @@ def compare_record(rec: Mapping[str, Any], rep: Mapping[str, Any], tol: Toleranc
 
 
 def compare(
-    recorded: list[Mapping[str, Any]],
-    replayed: list[Mapping[str, Any]],
+    recorded: Sequence[Mapping[str, Any]],
+    replayed: Sequence[Mapping[str, Any]],
     tolerances: Tolerances | None = None,
-    lines: list[int] | None = None,
+    lines: Sequence[int] | None = None,
 ) -> Divergence | None:
     """The first output that differs (in order), or None when every output matches within tolerance.
 

@@ -255,3 +255,29 @@ def test_compare_decodes_packets_to_name_the_mavlink_field() -> None:
     assert attitude_target(0.5)["b"] != attitude_target(0.5 + 1e-7)["b"]
     assert compare_record(attitude_target(0.5), attitude_target(0.5 + 1e-7), Tolerances(1e-6, 1e-6)) is None
     assert "tx" in OUTPUT_KINDS
+
+
+def test_a_detection_dropped_for_want_of_a_pose_replays(tmp_path: Path) -> None:
+    from companion.app.core import CompanionCore
+    from companion.config.companion import load_companion_config
+    from companion.messages import DetectionMethod, TagDetection
+    from companion.ops.replay import OutputCollector, Replayer, replay_meta
+
+    cfg = load_companion_config()
+    area = (-30.0, 30.0, -30.0, 30.0)
+    meta = {"t": 0.0, "k": "meta", **replay_meta(cfg, area, seed=5)}
+    setup = ReplaySetup.from_meta(meta)
+    recorded = OutputCollector()
+    core = CompanionCore(cfg, area, setup.rng(), log=recorded)
+    det = TagDetection(0.08, 4, DetectionMethod.CROSS, np.array([0.1, -0.2, 2.0]), np.eye(3) * 1e-3, 0.3,
+                       {"total": 2.5})
+    core.on_detection(det, 0.1)  # before any control tick: no pose at the capture time
+    (rec,) = recorded.records
+    assert rec["k"] == "det_dropped" and rec["t_cam"] == [0.1, -0.2, 2.0] and rec["seq"] == 4
+    replayer = Replayer(setup)
+    replayer.feed(rec, 2)
+    assert replayer.outputs.records == recorded.records and replayer.inputs_fed == 1
+    # a record from before the detection was logged whole cannot be fed: counted, not guessed
+    old = {"t": 0.1, "k": "det_dropped", "capture_t": 0.08, "why": "no pose at capture time"}
+    replayer.feed(old, 3)
+    assert replayer.unreplayable == [3] and replayer.inputs_fed == 1
