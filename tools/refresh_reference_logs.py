@@ -50,9 +50,9 @@ REFERENCES: tuple[Reference, ...] = (
     Reference(
         "circle_close",
         "paper_fig9",
-        {"seed": 3, "time_limit_s": 40,
+        {"seed": 4, "time_limit_s": 40,
          "platform": {"path": "circle", "radius_m": 10, "start_xy_m": [-6, 8], "heading_deg": 0, "speed_m_s": 1.0}},
-        "a circle of 10 m radius at 1.0 m/s that passes below the vehicle at about 6.5 s, seed 3",
+        "a circle of 10 m radius at 1.0 m/s that passes below the vehicle at about 6.5 s, seed 4",
     ),
 )
 
