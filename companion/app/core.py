@@ -30,7 +30,7 @@ from companion.control.thrust_model import HoverThrustModel
 from companion.estimation.platform_ekf import PlatformEkf
 from companion.estimation.px4_estimate import Px4EstimateSource
 from companion.estimation.vehicle_ekf import VehicleEkf
-from companion.geometry import GRAVITY_NED
+from companion.geometry import GRAVITY_NED, tilt_rad
 from companion.messages import (
     AttitudeSample,
     AutoSubMode,
@@ -147,6 +147,9 @@ class CompanionCore:
         self._descent: tuple[float, float, float] | None = None  # (t_start, z_start, rate)
         self._last_sp: RateSetpoint | None = None
         self._tickets: list[CommandTicket] = []
+        self._track_yaw_rad: float | None = None
+        self._locked = False
+        self._lock_z0: tuple[float, float] | None = None
         self._state_for_plan: VehicleState | None = None
         self.counters: dict[str, int] = {"detections": 0, "detections_fused": 0, "plans": 0, "no_feasible": 0}
 
@@ -315,6 +318,9 @@ class CompanionCore:
             self._target_key = ("follow", id(target))
             return
         key: Any = type(target).__name__
+        if not isinstance(target, (TrackPlatform, Descend)):
+            self._track_yaw_rad = None
+            self._locked = False
         if key != self._target_key:
             self.planner.reset()
             self._descent = None
@@ -340,9 +346,16 @@ class CompanionCore:
         elif isinstance(target, TrackPlatform):
             if not self.platform.initialised:
                 return
-            height = self._tracking_height(target, t_s, state)
-            goal = offset_target(self.platform.predict_many, np.array([0.0, 0.0, -height]))
-            result = self.planner.plan(t_s, p0, v0, a0, goal, floor, GRAVITY_NED, 0.0)
+            locked = self._locked_tracking(target, t_s, state)
+            if locked is not None:
+                self._reference_source = locked
+                return
+            height, durations, predictor, weight = self._tracking_plan(target, t_s, state)
+            goal = offset_target(predictor, np.array([0.0, 0.0, -height]))
+            yaw = self._yaw_hold(state)
+            result = self.planner.plan(t_s, p0, v0, a0, goal, floor, GRAVITY_NED, yaw, durations, weight)
+            if result.best is None:  # nothing feasible that soon: look over the whole horizon
+                result = self.planner.plan(t_s, p0, v0, a0, goal, floor, GRAVITY_NED, yaw, time_weight=weight)
         else:
             return
         self.counters["plans"] += 1
@@ -360,23 +373,60 @@ class CompanionCore:
             )
         self._reference_source = _trajectory_source(result.chosen)
 
-    def _tracking_height(self, target: TrackPlatform, t_s: float, state: VehicleState) -> float:
-        """Height above the deck to track at: the mission's, once the platform estimate is confident.
-
-        Until then the vehicle keeps (at most) its current height, so the platform stays in the
-        camera's wider view while the filter learns its heading and speed."""
+    def _platform_confident(self, t_s: float, slack: float = 1.0) -> bool:
+        """True once the platform filter knows position, heading and speed well enough to predict
+        (``slack`` scales the thresholds: the lock, once taken, is kept with twice the slack)."""
         est = self.platform.estimate(t_s)
-        if est is None:
-            return target.height_above_deck_m
+        if est is None or est.lost:
+            return False
         cov = np.asarray(est.cov)
-        pos_std = math.sqrt(max(cov[0, 0], cov[1, 1])) if cov.shape[0] >= 2 else math.inf
-        speed_std = math.sqrt(cov[4, 4]) if cov.shape[0] >= 5 else math.inf
-        heading_std = math.sqrt(cov[3, 3]) if cov.shape[0] >= 4 else math.inf
-        confident = pos_std < 0.3 and speed_std < 0.4 and heading_std < 0.2
-        if confident:
-            return target.height_above_deck_m
+        if cov.shape[0] < 5:
+            return False
+        pos_std = math.sqrt(max(cov[0, 0], cov[1, 1]))
+        turn_ok = cov.shape[0] < 6 or math.sqrt(cov[5, 5]) < 0.15 * slack
+        return (
+            pos_std < 0.3 * slack
+            and math.sqrt(cov[4, 4]) < 0.4 * slack
+            and math.sqrt(cov[3, 3]) < 0.2 * slack
+            and turn_ok
+        )
+
+    def _tracking_plan(
+        self, target: TrackPlatform, t_s: float, state: VehicleState
+    ) -> tuple[float, np.ndarray, Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]], float | None]:
+        """Height above the deck, candidate durations and the platform predictor for tracking.
+
+        Until the platform estimate is confident the vehicle keeps (at most) its current height, so
+        that the platform stays in the camera's wider view, and aims at where the platform will be
+        within a short horizon on a straight line (a turn rate fitted to a few detections predicts
+        a turning platform worse than no turn at all); once confident it descends to the mission's
+        tracking height and plans over the full horizon with the filter's own model."""
+        cfg = self.cfg.planning
+        n = cfg.n_candidates
+        est = self.platform.estimate(t_s)
+        if est is None or self._platform_confident(t_s):
+            return target.height_above_deck_m, self.planner.durations_s(n), self.platform.predict_many, None
         current = float(est.p_m[2] - state.p_m[2])
-        return max(target.height_above_deck_m, min(current, self.cfg.mission.exploration_height_m))
+        height = max(target.height_above_deck_m, min(current, self.cfg.mission.exploration_height_m))
+        short = (cfg.horizon_min_s, max(cfg.horizon_min_s * 1.01, min(cfg.horizon_max_s, cfg.unsure_horizon_s)))
+        p_est = np.asarray(est.p_m, float)
+        v_est = np.asarray(est.v_m_s, float)
+
+        def straight(times_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            dt = (np.asarray(times_s, float) - est.t_s)[:, None]
+            k = dt.shape[0]
+            return p_est + v_est * dt, np.broadcast_to(v_est, (k, 3)).copy(), np.zeros((k, 3))
+
+        return height, self.planner.durations_s(n, short), straight, cfg.unsure_time_weight
+
+    def _yaw_hold(self, state: VehicleState) -> float:
+        """The heading kept while tracking and landing: the one the vehicle had when tracking began
+        (turning the body under a tracked platform only shakes the camera)."""
+        if self._track_yaw_rad is None:
+            from companion.geometry import euler_from_quat
+
+            self._track_yaw_rad = float(euler_from_quat(state.q_wxyz)[2])
+        return self._track_yaw_rad
 
     def _floor(self, target: Any, z_now_m: float) -> Plane:
         """The plane the plan must stay above: the ground, or a floor above the deck while tracking.
@@ -392,6 +442,74 @@ class CompanionCore:
                 return Plane(np.array([0.0, 0.0, min(floor_z, deck_z - 0.05)]), up)
         return Plane(np.zeros(3), up)
 
+    def _locked_tracking(
+        self, target: TrackPlatform, t_s: float, state: VehicleState
+    ) -> Callable[[float], Reference] | None:
+        """Once the planner has brought the vehicle over the platform, the reference is the platform's
+        own predicted motion at the tracking height (position, velocity and acceleration fed
+        forward): the controller then holds the vehicle on the deck's motion instead of chasing a
+        re-planned intercept. Locks when the vehicle is within ``lock_position_m`` (horizontally) and
+        ``lock_velocity_m_s`` of that reference with a confident estimate; unlocks when the platform
+        is lost or the vehicle falls three times the lock distance behind."""
+        mcfg = self.cfg.mission
+        est = self.platform.estimate(t_s)
+        if est is None or est.lost:
+            return self._unlock(t_s, "platform lost")
+        z_track = float(est.p_m[2]) - target.height_above_deck_m
+        if self._locked and self._lock_z0 is not None:
+            # from the height the lock was taken at, down to the tracking height at a steady rate
+            t0, z0 = self._lock_z0
+            rate = mcfg.lock_descent_m_s
+
+            def z_of_t(t: float) -> float:
+                return min(z_track, z0 + rate * max(0.0, t - t0))
+
+            sample = self._platform_reference(state, z_of_t, rate if z_of_t(t_s) < z_track else 0.0)
+        else:
+            sample = self._platform_reference(state, lambda t: z_track, 0.0)
+        here = sample(t_s)
+        dp = float(np.hypot(*(here.p_m[:2] - state.p_m[:2])))
+        dv = float(np.hypot(*(here.v_m_s[:2] - state.v_m_s[:2])))
+        if self._locked:
+            if dp > 3.0 * mcfg.lock_position_m:
+                return self._unlock(t_s, f"{dp:.1f} m behind the platform")
+            return sample
+        if dp <= mcfg.lock_position_m and dv <= mcfg.lock_velocity_m_s and self._platform_confident(t_s, 2.0):
+            self._locked = True
+            z_ref = self.reference.p_m[2] if self.reference is not None else float(state.p_m[2])
+            self._lock_z0 = (t_s, float(min(z_ref, z_track)))
+            if self.log is not None:
+                self.log.event(t_s, "lock", dp=dp, dv=dv)
+            return sample
+        return None
+
+    def _unlock(self, t_s: float, why: str) -> None:
+        if self._locked and self.log is not None:
+            self.log.event(t_s, "unlock", why=why)
+        self._locked = False
+        return None
+
+    def _platform_reference(
+        self, state: VehicleState, z_of_t: Callable[[float], float], vz_m_s: float
+    ) -> Callable[[float], Reference]:
+        """A reference that follows the platform's predicted horizontal motion, at height z(t)."""
+        platform = self.platform
+        yaw = self._yaw_hold(state)
+        hold_xy = np.asarray(state.p_m, float)
+
+        def sample(t: float) -> Reference:
+            if platform.initialised:
+                p, v, a = platform.predict_many(np.array([t]))
+                pxy, vxy, axy = p[0], v[0], a[0]
+            else:
+                pxy, vxy, axy = hold_xy, np.zeros(3), np.zeros(3)
+            return Reference(
+                t, np.array([pxy[0], pxy[1], z_of_t(t)]), np.array([vxy[0], vxy[1], vz_m_s]),
+                np.array([axy[0], axy[1], 0.0]), np.zeros(3), yaw,
+            )
+
+        return sample
+
     def _landing_reference(self, target: Descend, t_s: float, state: VehicleState) -> Callable[[float], Reference]:
         """Descend at ``descent_m_s`` while matching the platform's horizontal motion (paper II-F 4)."""
         rate = target.descent_m_s
@@ -400,21 +518,7 @@ class CompanionCore:
             z0 = self.reference.p_m[2] if self.reference is not None else float(state.p_m[2])
             self._descent = (t_s, float(z0), rate)
         t0, z0, _ = self._descent
-        platform = self.platform
-
-        def sample(t: float) -> Reference:
-            z = z0 + rate * (t - t0)
-            if platform.initialised:
-                p, v, a = platform.predict_many(np.array([t]))
-                pxy, vxy, axy = p[0], v[0], a[0]
-            else:
-                pxy, vxy, axy = state.p_m, np.zeros(3), np.zeros(3)
-            return Reference(
-                t, np.array([pxy[0], pxy[1], z]), np.array([vxy[0], vxy[1], rate]),
-                np.array([axy[0], axy[1], 0.0]), np.zeros(3), 0.0,
-            )
-
-        return sample
+        return self._platform_reference(state, lambda t: z0 + rate * (t - t0), rate)
 
     def control_tick(self, t_s: float) -> None:
         if self.log is not None:
@@ -432,8 +536,11 @@ class CompanionCore:
                 ref = self._reference_source(t_s)
                 self.reference = ref
                 out = self.controller.update(state, ref, self.hover.hover_thrust)
+                # the hover-thrust filter learns only from unsaturated, moderately tilted flight: at
+                # the thrust limit the commanded thrust is not what the vehicle produces
                 in_air = self.status.landed_state is LandedState.IN_AIR
-                self.hover.update(t_s, out.thrust_norm, state.q_wxyz, state.accel_m_s2, in_air)
+                learn = in_air and 0.05 < out.thrust_norm < 0.95 and tilt_rad(state.q_wxyz) < math.radians(35.0)
+                self.hover.update(t_s, out.thrust_norm, state.q_wxyz, state.accel_m_s2, learn)
                 sp = RateSetpoint(t_s, out.rates_rad_s, out.thrust_norm)
             self.link.send_setpoint(sp)
             self._last_sp = sp

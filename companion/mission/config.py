@@ -13,19 +13,23 @@ class MissionConfig:
     takeoff_time_s: float = bounded(4.0, 0.5, 60.0, "s")
     exploration_height_m: float = bounded(8.0, 1.0, 50.0, "m")
     exploration_speed_m_s: float = bounded(5.0, 0.2, 20.0, "m/s")
-    tracking_height_m: float = bounded(2.0, 0.5, 20.0, "m")  # above the deck
+    tracking_height_m: float = bounded(3.0, 0.5, 20.0, "m")  # above the deck
     landing_descent_m_s: float = bounded(0.6, 0.05, 3.0, "m/s")
     final_approach_height_m: float = bounded(0.6, 0.0, 5.0, "m")  # rangefinder, above the deck
     final_descent_m_s: float = bounded(0.3, 0.05, 3.0, "m/s")
     motor_off_height_m: float = bounded(0.25, 0.05, 2.0, "m")  # rangefinder, above the deck
-    match_position_m: float = bounded(0.3, 0.01, 5.0, "m")
-    match_velocity_m_s: float = bounded(0.3, 0.01, 5.0, "m/s")
-    abort_error_m: float = bounded(0.6, 0.05, 5.0, "m")
+    # tracking locks onto the platform's predicted motion once the intercept reference is this close
+    lock_position_m: float = bounded(1.0, 0.0, 10.0, "m")
+    lock_velocity_m_s: float = bounded(1.0, 0.0, 10.0, "m/s")
+    lock_descent_m_s: float = bounded(1.0, 0.05, 5.0, "m/s")  # from the lock height to the tracking height
+    match_position_m: float = bounded(0.4, 0.01, 5.0, "m")
+    match_velocity_m_s: float = bounded(0.7, 0.01, 5.0, "m/s")
+    abort_error_m: float = bounded(0.8, 0.05, 5.0, "m")
     commit_height_m: float = bounded(0.6, 0.0, 5.0, "m")
     lost_predict_s: float = bounded(2.0, 0.0, 30.0, "s")
     search_time_s: float = bounded(10.0, 0.0, 300.0, "s")
     battery_low_frac: float = bounded(0.2, 0.0, 1.0)
-    area_margin_m: float = bounded(5.0, 0.0, 100.0, "m")
+    area_margin_m: float = bounded(10.0, 0.0, 100.0, "m")
     # --- added with the state machine ---
     takeoff_timeout_s: float = bounded(12.0, 1.0, 120.0, "s")  # TAKEOFF longer than this -> PX4 land
     takeoff_tolerance_m: float = bounded(0.15, 0.01, 2.0, "m")  # takeoff height reached within this

@@ -14,12 +14,16 @@ class PlanningConfig:
     horizon_min_s: float = bounded(0.5, 0.01, 60.0, "s")
     horizon_max_s: float = bounded(4.0, 0.02, 120.0, "s")
     f_min_m_s2: float = bounded(2.0, 0.0, 100.0, "m/s^2")  # mass-normalised thrust limits
-    f_max_m_s2: float = bounded(16.0, 0.0, 100.0, "m/s^2")
-    w_max_rad_s: float = bounded(6.0, 0.01, 100.0, "rad/s")
+    f_max_m_s2: float = bounded(14.0, 0.0, 100.0, "m/s^2")
+    w_max_rad_s: float = bounded(3.0, 0.01, 100.0, "rad/s")
     min_section_s: float = bounded(0.02, 1e-4, 1.0, "s")
     switch_distance_m: float = bounded(0.15, 0.0, 100.0, "m")
     # added to the jerk cost per second of duration when choosing a candidate (0: the paper's rule)
-    time_weight: float = bounded(0.0, 0.0, 1e6, "m^2/s^6")
+    time_weight: float = bounded(5.0, 0.0, 1e6, "m^2/s^6")
+    # while the platform estimate is still uncertain (few detections): the earliest feasible
+    # intercept within this horizon (time weighted heavily), to get over the platform while in view
+    unsure_horizon_s: float = bounded(3.5, 0.05, 60.0, "s")
+    unsure_time_weight: float = bounded(1e3, 0.0, 1e9, "m^2/s^6")
     floor_clearance_m: float = bounded(0.5, 0.0, 20.0, "m")  # above the deck until landing
     # how the n durations cover [horizon_min_s, horizon_max_s]: one uniform draw in each of n equal
     # bins (stratified), the bins' centres (grid), or n independent uniform draws (random)

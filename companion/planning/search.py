@@ -185,8 +185,11 @@ class CandidateSearch:
         gravity: np.ndarray = GRAVITY_NED,
         yaw_rad: float = 0.0,
         durations_s: np.ndarray | None = None,
+        time_weight: float | None = None,
     ) -> SearchResult:
         """One planning cycle from the state at ``t_s`` towards ``target``.
+
+        ``time_weight`` overrides ``cfg.time_weight`` for this cycle (see ``cheapest_feasible``).
 
         ``p0`` (m), ``v0`` (m/s), ``a0`` (m/s^2): the start state, world NED (usually the running
         reference at ``t_s``); ``target(times_s)`` gives the end states at the absolute times
@@ -199,7 +202,7 @@ class CandidateSearch:
         batch = evaluate_candidates(
             t_s, p0, v0, a0, durations, end_p, end_v, end_a, self.limits, floor, gravity
         )
-        return self._select(batch, yaw_rad)
+        return self._select(batch, yaw_rad, self.cfg.time_weight if time_weight is None else time_weight)
 
     def plan_to_waypoint(
         self,
@@ -227,9 +230,9 @@ class CandidateSearch:
 
         return self.plan(t_s, p0, v0, a0, fixed, floor, gravity, yaw_rad, durations_s)
 
-    def _select(self, batch: CandidateBatch, yaw_rad: float) -> SearchResult:
+    def _select(self, batch: CandidateBatch, yaw_rad: float, time_weight: float) -> SearchResult:
         reasons = batch.reasons()
-        best_i = batch.cheapest_feasible(self.cfg.time_weight)
+        best_i = batch.cheapest_feasible(time_weight)
         n_feasible = int(np.count_nonzero(batch.feasible))
         if best_i is None:
             return SearchResult(self._running, False, 0, reasons, float("nan"), None, len(batch.primitives), batch)

@@ -53,9 +53,9 @@ def test_nominal_mission_sequence_times_and_requests() -> None:
     assert f.states() == [S.IDLE, S.PREFLIGHT, S.TAKEOFF, S.EXPLORATION, S.TRACKING, S.LANDING, S.LANDED]
     # the scripted vehicle catches up with the deck, then the dwell starts LANDING
     assert t_land - t_track > f.cfg.match_dwell_s
-    # from 2 m above the deck to 0.25 m at 0.6 m/s
+    # from the tracking height above the deck down to the motor-off height
     c = f.cfg  # the descent, then the slower final approach
-    expected_descent_s = (2.0 - c.final_approach_height_m) / c.landing_descent_m_s + (
+    expected_descent_s = (c.tracking_height_m - c.final_approach_height_m) / c.landing_descent_m_s + (
         c.final_approach_height_m - c.motor_off_height_m
     ) / c.final_descent_m_s
     assert t_landed - t_land == pytest.approx(expected_descent_s, abs=0.1)
@@ -226,7 +226,7 @@ def test_link_lost_and_disarm_in_flight_go_to_pilot() -> None:
 
 
 def test_leaving_the_mission_area_requests_hold() -> None:
-    f = FlightScript(area_m=(-30.0, 30.0, -30.0, 30.0))
+    f = FlightScript(area_m=(-30.0, 30.0, -30.0, 30.0), cfg=replace(MissionConfig(), area_margin_m=5.0))
     _tracking(f)
     # the platform drives north out of the area; tracking follows it until 5 m past the edge
     f.platform_heading_rad = 0.0
@@ -290,7 +290,8 @@ def test_battery_low_during_landing_continues_the_landing() -> None:
 
 
 def test_landing_aborts_above_the_commit_height_and_not_below() -> None:
-    f = FlightScript()
+    # an abort radius inside the pad's half width, so that "off but still over the pad" exists
+    f = FlightScript(cfg=replace(MissionConfig(), abort_error_m=0.6))
     t_land = _landing(f)
     f.advance(0.5)  # still well above the commit height
     f.tracking_offset_m = np.array([0.0, 0.8, 0.0])  # a gust pushes the vehicle off the deck
@@ -380,7 +381,7 @@ def test_without_rangefinder_and_battery_reading_the_mission_still_lands_on_the_
     t_landed = f.run_until(S.LANDED, 20.0)
     # the deck height comes from the platform estimate: 2 m down to 0.25 m at 0.6 m/s
     c = f.cfg  # the descent, then the slower final approach
-    expected_descent_s = (2.0 - c.final_approach_height_m) / c.landing_descent_m_s + (
+    expected_descent_s = (c.tracking_height_m - c.final_approach_height_m) / c.landing_descent_m_s + (
         c.final_approach_height_m - c.motor_off_height_m
     ) / c.final_descent_m_s
     assert t_landed - t_land == pytest.approx(expected_descent_s, abs=0.1)
