@@ -3,22 +3,29 @@
 1. threshold: the frame, halved (INTER_AREA), is thresholded against its local mean (51 px block):
    a pixel is black when clearly darker than its surroundings. Uniform areas, such as the inside of
    the white square even at close range, stay white; the dark pad border, ring and cross turn black.
-2. quadrangle: outer contours of the white components; candidates are convex quadrangles (or
-   components cut by the image border: the tag partly out of view) that are clearly brighter than the
-   rest of the frame and have holes (the tag's pattern). Largest first.
-3. circle: in the candidate, at full resolution (Otsu threshold inside the candidate, which puts the
-   edges at the mid level between white and black), the ring: a dark ellipse holding a white ellipse
-   holding the dark cross. The ring's two boundaries, sampled as polygons, are matched to the circles
-   of radius 0.5 and 0.4 m by alternating PnP and re-assignment of each point to the nearest circle
-   point (the circle's points have no identity), so the position comes from the whole outline.
+2. quadrangle: white regions with holes; candidates are convex quadrangles (or regions cut by the
+   image border: the tag partly out of view) clearly brighter than the pad around them, largest
+   first, those holding a white region inside a hole (the inner disk in the ring) before the others.
+3. circle: in the candidate at full resolution (enlarged twice below 120 px; an Otsu threshold
+   inside the candidate puts the edges at the mid level between white and black; if that fails on a
+   small candidate, a threshold against the local mean), the ring: a dark ellipse holding a white
+   ellipse holding the dark cross (or, blurred, 2 to 4 white pieces that the cross cuts the disk
+   into). The ring's two boundaries, sampled as polygons of 32 corners, are matched to the circles of
+   radius 0.5 and 0.4 m by alternating Gauss-Newton pose steps and re-assignment of each corner to
+   the nearest circle point (a circle's points have no identity), from the two poses that fit the
+   ellipse's axes.
 4. cross: the 12 corners of the cross outline (sub-pixel), its 4 inner corners at (±0.06, ±0.06);
-   used alone when the circle is not whole, and with the circle when both are seen.
-5. quad: the 4 corners of the white square, accepted only with evidence of the pattern inside (the
-   dark fraction of the ring and cross, dark at the centre), so that white decoys are rejected.
-6. pnp: RANSAC homography on the model/image correspondences (geometric verification: a candidate
-   with less than 80 % inliers or a large residual is rejected), then PnP (LM) on the inliers.
-   Covariance of the tag centre in the camera frame: sigma^2 (J^T J)^-1 of the reprojection
-   Jacobian, sigma from the residuals (floored at 0.3 px).
+   used alone when the circle is not whole (then checked against the tag's pattern around it), and
+   with the circle when both are seen.
+5. quad: the 4 corners of the white square, fitted to its edges, accepted only when the gray levels
+   at 25 points of the tag's pattern (light corners and gaps, dark ring and cross) match, so that
+   white decoys are rejected.
+6. pnp: RANSAC homography on all model/image correspondences (geometric verification: a candidate
+   with less than 80 % inliers, a residual above 2.5 px or a tag not facing the camera is rejected),
+   then the pose refined on the inliers. Covariance of the tag centre in the camera frame: the
+   reprojection one, sigma^2 (J^T J)^-1 with sigma from the residuals (at least 0.3 px), plus a
+   range-scaled term (RANGE_SIGMA, lateral and along the line of sight) calibrated on the rendered
+   evaluation set, whose errors come mostly from blur and threshold biases the residuals do not show.
 
 Frames: image pixels, camera optical frame (x right, y down, z along the axis), tag frame {P}
 (CONTRACTS.md). Pure and synchronous: ``detect(image, t_s, seq)`` does no IO and keeps no state
@@ -35,6 +42,7 @@ import cv2
 import numpy as np
 
 from companion.messages import DetectionMethod, TagDetection
+from companion.vision import fitting as fit
 from companion.vision.calibration import CameraCalibration
 from companion.vision.config import VisionConfig
 from companion.vision.tag import TagGeometry
@@ -48,6 +56,7 @@ SIGMA_FLOOR_PX = 0.3
 CIRCLE_POINTS = 32  # per ring boundary
 ICP_ITERATIONS = 3
 MAX_CANDIDATES = 8
+LOCAL_RETRY_MAX_FRAC = 1.0 / 16.0  # retry with a local threshold only for candidates this small
 UPSAMPLE_BELOW_PX = 120  # candidates smaller than this (full-resolution px) are searched at 2x
 # the range-scaled part of the covariance (1 sigma, fraction of the range): lateral, along the line
 # of sight; calibrated on the evaluation set (benchmarks/vision_eval.md), where the errors are
@@ -101,170 +110,6 @@ def _sample(contour: np.ndarray, n: int) -> np.ndarray:
     return pts[idx]
 
 
-def _gauss_newton(
-    model: np.ndarray, img: np.ndarray, k: np.ndarray, r: np.ndarray, t: np.ndarray, iterations: int
-) -> tuple[np.ndarray, np.ndarray, float]:
-    """Gauss-Newton steps of the pinhole reprojection error (undistorted pixels) over the pose
-    (R, t), rotation updated on the left by exp([d]x). Written out because OpenCV's LM costs about
-    0.3 ms a call in set-up alone, and the circle fit calls it once per re-assignment. Returns R, t
-    and the mean squared residual (px^2) before the last step."""
-    fx, fy, cx, cy = k[0, 0], k[1, 1], k[0, 2], k[1, 2]
-    err = math.inf
-    for _ in range(iterations):
-        rx = model @ r.T
-        pc = rx + t
-        z = pc[:, 2]
-        if np.any(z <= 1e-6):
-            break
-        iz = 1.0 / z
-        u = fx * pc[:, 0] * iz + cx
-        v = fy * pc[:, 1] * iz + cy
-        res = np.concatenate([u - img[:, 0], v - img[:, 1]])
-        err = float(np.mean(res[: len(z)] ** 2 + res[len(z) :] ** 2))
-        # d(u, v)/d(pc), then d(pc)/d(rotation) = -[R X]x and d(pc)/d(t) = I, written out
-        n = len(z)
-        ju0, ju2 = fx * iz, -fx * pc[:, 0] * iz * iz
-        jv1, jv2 = fy * iz, -fy * pc[:, 1] * iz * iz
-        a0, a1, a2 = rx[:, 0], rx[:, 1], rx[:, 2]
-        jac = np.zeros((2 * n, 6))
-        jac[:n, 0], jac[:n, 1], jac[:n, 2] = a1 * ju2, a2 * ju0 - a0 * ju2, -a1 * ju0
-        jac[:n, 3], jac[:n, 5] = ju0, ju2
-        jac[n:, 0], jac[n:, 1], jac[n:, 2] = a1 * jv2 - a2 * jv1, -a0 * jv2, a0 * jv1
-        jac[n:, 4], jac[n:, 5] = jv1, jv2
-        h = jac.T @ jac
-        h += 1e-9 * np.trace(h) * np.eye(6)  # the circle alone leaves the yaw free
-        step = -np.linalg.solve(h, jac.T @ res)
-        r = _exp_so3(step[:3]) @ r
-        t = t + step[3:]
-    return r, t, err
-
-
-def _mean_sq_reprojection(model: np.ndarray, img: np.ndarray, k: np.ndarray, r: np.ndarray, t: np.ndarray) -> float:
-    pc = model @ r.T + t
-    z = np.maximum(pc[:, 2], 1e-9)
-    du = k[0, 0] * pc[:, 0] / z + k[0, 2] - img[:, 0]
-    dv = k[1, 1] * pc[:, 1] / z + k[1, 2] - img[:, 1]
-    return float(np.mean(du * du + dv * dv))
-
-
-def _exp_so3(w: np.ndarray) -> np.ndarray:
-    angle = float(np.linalg.norm(w))
-    if angle < 1e-12:
-        return np.eye(3)
-    a = w / angle
-    kx = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
-    return np.eye(3) + math.sin(angle) * kx + (1.0 - math.cos(angle)) * (kx @ kx)
-
-
-def _refine_quad_edges(gray: np.ndarray, poly: np.ndarray) -> np.ndarray | None:
-    """Sub-pixel corners of a bright quadrangle on a dark surround: along each side, the mid-level
-    crossing of the gray profile across the edge (which blur, being symmetric, does not move) at a
-    dozen places, a line through them, and the corners where the lines meet. None when a side has
-    no clear edge."""
-    n_side, half = 12, 0.05  # samples per side; profile half-length as a fraction of the side
-    p = np.asarray(poly, np.float64)
-    centre = p.mean(axis=0)
-    lines = []
-    for i in range(4):
-        a, b = p[i], p[(i + 1) % 4]
-        d = b - a
-        length = float(np.hypot(d[0], d[1]))
-        if length < 8.0:
-            return None
-        u = d / length
-        nrm = np.array([-u[1], u[0]])
-        if np.dot(nrm, centre - a) > 0:
-            nrm = -nrm  # pointing out of the quadrangle
-        r = max(2.0, half * length)
-        steps = np.linspace(-r, r, int(4 * r) + 1)
-        s = np.linspace(0.15, 0.85, n_side)
-        base = a + s[:, None] * d
-        pts = base[:, None, :] + steps[None, :, None] * nrm
-        prof = cv2.remap(
-            gray, pts[..., 0].astype(np.float32), pts[..., 1].astype(np.float32), cv2.INTER_LINEAR,
-            borderMode=cv2.BORDER_REPLICATE,
-        ).astype(np.float64)  # fmt: skip
-        lo, hi = prof.min(axis=1), prof.max(axis=1)
-        mid = 0.5 * (lo + hi)
-        good = (hi - lo) > 20.0
-        found = []
-        for k in np.flatnonzero(good):
-            row = prof[k]
-            above = row >= mid[k]
-            # the last light-to-dark change going outwards: the square's own edge
-            idx = np.flatnonzero(above[:-1] & ~above[1:])
-            if len(idx) == 0:
-                continue
-            j = idx[-1]
-            f = (row[j] - mid[k]) / max(row[j] - row[j + 1], 1e-9)
-            found.append(base[k] + (steps[j] + f * (steps[1] - steps[0])) * nrm)
-        if len(found) < 4:
-            return None
-        q = np.array(found)
-        m = q.mean(axis=0)
-        _, _, vt = np.linalg.svd(q - m)
-        lines.append((m, vt[0]))
-    corners = []
-    for i in range(4):
-        (m1, d1), (m2, d2) = lines[i - 1], lines[i]
-        a_mat = np.column_stack([d1, -d2])
-        if abs(np.linalg.det(a_mat)) < 1e-6:
-            return None
-        t = np.linalg.solve(a_mat, m2 - m1)
-        corners.append(m1 + t[0] * d1)
-    out = np.array(corners)
-    if np.max(np.linalg.norm(out - p, axis=1)) > 0.15 * np.sqrt(abs(cv2.contourArea(p.astype(np.float32)))):
-        return None  # moved too far: the edges found are not this quadrangle's
-    return out
-
-
-class _RoiFrame:
-    """Pixels of a (possibly enlarged) ROI <-> pixels of the full image (pixel centres aligned)."""
-
-    def __init__(self, offset: np.ndarray, scale: int) -> None:
-        self.offset = offset
-        self.scale = scale
-        self._shift = offset + (0.5 / scale - 0.5)
-
-    def to_full(self, pts: np.ndarray) -> np.ndarray:
-        return pts / self.scale + self._shift
-
-    def to_roi(self, pts: np.ndarray) -> np.ndarray:
-        return (pts - self._shift) * self.scale
-
-
-def _ippe_oriented(
-    model: np.ndarray, pts: np.ndarray, k: np.ndarray
-) -> tuple[bool, np.ndarray, np.ndarray, np.ndarray]:
-    """IPPE on a closed outline whose traversal direction in the image is unknown.
-
-    Both orderings (as found, and mirrored about the first point) and both IPPE solutions of each
-    are tried; the tag must face the camera. A small planar target has two poses of nearly equal
-    residual (the normal reflected about the line of sight); when the residuals are within a factor
-    of 2, the pose facing the camera more squarely is taken, as a downward camera sees the deck from
-    above. Returns ok, rvec, tvec and the points in model order.
-    """
-    n = len(pts)
-    mirror = np.r_[1, 0, np.arange(n - 1, 1, -1)] if n == 12 else np.r_[0, np.arange(n - 1, 0, -1)]
-    sols = []
-    for cand in (pts, pts[mirror]):
-        ok, rvecs, tvecs, errs = cv2.solvePnPGeneric(model, cand, k, None, flags=cv2.SOLVEPNP_IPPE)
-        if not ok:
-            continue
-        for rvec, tvec, err in zip(rvecs, tvecs, np.ravel(errs), strict=True):
-            facing = cv2.Rodrigues(rvec)[0][2, 2]
-            if tvec[2, 0] > 0 and facing > 0.0:
-                sols.append((float(err), float(facing), rvec, tvec, cand))
-    if not sols:
-        return False, np.zeros((3, 1)), np.zeros((3, 1)), pts
-    sols.sort(key=lambda x: x[0])
-    best = sols[0]
-    for other in sols[1:]:
-        if other[0] < 2.0 * max(best[0], 0.3) and other[1] > best[1]:
-            best = other
-    return True, best[2], best[3], best[4]
-
-
 class TagDetector:
     """Algorithm 1 on gray frames; ``detect`` returns the tag centre in the camera frame or None."""
 
@@ -272,18 +117,12 @@ class TagDetector:
         self.cfg = vision_cfg
         self.calib = calib
         self.geometry = geometry or TagGeometry.from_config(vision_cfg)
-        self._kernel3 = np.ones((7, 7), np.uint8)
-        self._lm_quick = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 8, 1e-6)
+        self._around_kernel = np.ones((7, 7), np.uint8)  # 3 px of surround on the halved image
         self._calib_for: dict[tuple[int, int], CameraCalibration] = {}
         self.last_stage_ms: dict[str, float] = {}
         g = self.geometry
         self._cross_model = g.cross_corners()
         self._square_model = g.square_corners()
-        self._dark_frac = (
-            math.pi * (g.ring_outer_radius_m**2 - g.ring_inner_radius_m**2)
-            + 2 * g.cross_length_m * g.cross_width_m
-            - g.cross_width_m**2
-        ) / g.square_m**2
         # points of the tag in {P} (x, y) with their colour, for checking a quadrangle's inside
         h = 0.5 * g.square_m
         c_w = 0.5 * (h + g.ring_outer_radius_m)  # between the ring and the square's edge
@@ -383,7 +222,7 @@ class TagDetector:
             xb, yb = min(w, x + bw + m), min(h, y + bh + m)
             mask = np.zeros((yb - ya, xb - xa), np.uint8)
             cv2.drawContours(mask, [c - (xa, ya)], 0, 255, -1)
-            around = cv2.subtract(cv2.dilate(mask, self._kernel3), mask)
+            around = cv2.subtract(cv2.dilate(mask, self._around_kernel), mask)
             if cv2.countNonZero(around) < 8:
                 continue
             patch = small[ya:yb, xa:xb]
@@ -425,7 +264,7 @@ class TagDetector:
         # a small tag is searched in its ROI enlarged twice (bilinear): its thin ring and cross
         # then stay apart in the binary image, and the outlines follow the edges to half a pixel
         scale = 2 if max(bw, bh) < UPSAMPLE_BELOW_PX else 1
-        frame = _RoiFrame(np.array([x0, y0], np.float64), scale)
+        frame = fit.RoiFrame(np.array([x0, y0], np.float64), scale)
         if scale != 1:
             roi = cv2.resize(roi, None, fx=scale, fy=scale, interpolation=cv2.INTER_LINEAR)
         mask: np.ndarray = np.zeros(roi.shape, np.uint8)
@@ -439,7 +278,7 @@ class TagDetector:
         binary = cv2.bitwise_and(binary, mask)
         ms["circle"] += _ms(t0)
         found = self._pattern_pose(gray, binary, frame, calib, ms, cross_alone=True)
-        if found is None and (bw * bh) * DOWNSAMPLE**2 < 0.25 * w * h:
+        if found is None and bw * bh < LOCAL_RETRY_MAX_FRAC * w * h:
             # motion blur and low exposure can join the thin ring to the white around it at one
             # global level; a threshold against the local mean (a block of about a sixth of the tag)
             # still separates it, and its edges stay symmetric about the ring's centre line
@@ -461,7 +300,7 @@ class TagDetector:
         return None
 
     def _pattern_pose(
-        self, gray: np.ndarray, binary: np.ndarray, frame: _RoiFrame, calib: CameraCalibration,
+        self, gray: np.ndarray, binary: np.ndarray, frame: fit.RoiFrame, calib: CameraCalibration,
         ms: dict[str, float], cross_alone: bool,
     ) -> tuple[DetectionMethod, np.ndarray, np.ndarray, np.ndarray] | None:  # fmt: skip
         """The ring (and cross) in one binary image of a candidate, and the pose from them; the cross
@@ -488,7 +327,7 @@ class TagDetector:
         return None
 
     def _pose_pattern_matches(
-        self, rvec: np.ndarray, tvec: np.ndarray, binary: np.ndarray, frame: _RoiFrame, calib: CameraCalibration
+        self, rvec: np.ndarray, tvec: np.ndarray, binary: np.ndarray, frame: fit.RoiFrame, calib: CameraCalibration
     ) -> bool:
         """Whether the template points of the tag that fall inside the binary ROI have the colour
         the tag has there (at least 10 of them, 85 %)."""
@@ -504,7 +343,7 @@ class TagDetector:
 
     # ------------------------------------------------------------------ pattern
     def _find_ring(
-        self, contours: Any, hier: np.ndarray, w: int, h: int, frame: _RoiFrame
+        self, contours: Any, hier: np.ndarray, w: int, h: int, frame: fit.RoiFrame
     ) -> tuple[np.ndarray, np.ndarray | None] | None:
         """The ring's outer and inner boundaries (full-image pixels) when the ring is whole; the inner
         one is None when the cross, blurred, joins the ring."""
@@ -590,7 +429,7 @@ class TagDetector:
         hier: np.ndarray,
         w: int,
         h: int,
-        frame: _RoiFrame,
+        frame: fit.RoiFrame,
         ring: tuple[np.ndarray, np.ndarray | None] | None,
     ) -> np.ndarray | None:
         """The cross outline's 12 corners in model order (full-image pixels, sub-pixel), or None."""
@@ -652,7 +491,7 @@ class TagDetector:
         candidate: np.ndarray,
         w: int,
         h: int,
-        frame: _RoiFrame,
+        frame: fit.RoiFrame,
     ) -> np.ndarray | None:
         """The white square's 4 corners (full-image pixels), if it is whole and shows the tag's
         dark pattern inside. The outline is the largest white region of the full-resolution
@@ -675,7 +514,7 @@ class TagDetector:
                 continue
             if _touches_border(poly, w, h):
                 continue
-            refined = _refine_quad_edges(gray, poly)
+            refined = fit.refine_quad_edges(gray, poly)
             if refined is not None and self._pattern_matches(refined, gray):
                 return refined
         return None
@@ -720,7 +559,7 @@ class TagDetector:
     ) -> tuple[DetectionMethod, np.ndarray, np.ndarray, np.ndarray] | None:
         """PnP on point correspondences with RANSAC verification (more than 4 points)."""
         k = calib.k
-        ok, rvec, tvec, pts = _ippe_oriented(model, self._undistort(img, calib), k)
+        ok, rvec, tvec, pts = fit.ippe_oriented(model, self._undistort(img, calib), k)
         if not ok:
             ms["pnp"] += _ms(t0)
             return None
@@ -763,8 +602,8 @@ class TagDetector:
             model = self._circle_model(ring_pts, radii, rot, t, k)
             if model is None:
                 continue
-            rot, t, _ = _gauss_newton(model, ring_pts, k, rot, t, 1)
-            err = _mean_sq_reprojection(model, ring_pts, k, rot, t)
+            rot, t, _ = fit.gauss_newton(model, ring_pts, k, rot, t, 1)
+            err = fit.mean_sq_reprojection(model, ring_pts, k, rot, t)
             if rot[2, 2] > 0 and (best is None or err < best[0]):
                 best = (err, rot, t, model)
         if best is None:
@@ -776,7 +615,7 @@ class TagDetector:
             if new_model is None:
                 break
             model = new_model
-            rot, t, _ = _gauss_newton(model, ring_pts, k, rot, t, 1)
+            rot, t, _ = fit.gauss_newton(model, ring_pts, k, rot, t, 1)
         all_model, all_img = model, ring_pts
         if cross is not None:
             # the circle fixes the plane; each cross corner takes the nearest model corner in it
@@ -793,7 +632,7 @@ class TagDetector:
             ms["pnp"] += _ms(t0)
             return None
         inl = mask.ravel().astype(bool)
-        rot, t, _ = _gauss_newton(all_model[inl], all_img[inl], k, rot, t, 2)
+        rot, t, _ = fit.gauss_newton(all_model[inl], all_img[inl], k, rot, t, 2)
         rvec, tvec = cv2.Rodrigues(rot)[0], t.reshape(3, 1)
         out = self._finish(DetectionMethod.CIRCLE, all_model[inl], all_img[inl], k, rvec, tvec)
         ms["pnp"] += _ms(t0)
@@ -831,11 +670,12 @@ class TagDetector:
         c = np.array([cx, cy])
         img = np.array([c + 0.5 * a * u, c + 0.5 * b * v, c - 0.5 * a * u, c - 0.5 * b * v])
         model = np.array([[r, 0, 0], [0, r, 0], [-r, 0, 0], [0, -r, 0]], np.float64)
+        # the camera sees the tag's top side, so the image keeps the model's turning sense: the
+        # axis ends in this order are the model points in theirs (the mirrored order would give
+        # poses seen from below)
         out = []
-        for pts in (img, img[[0, 3, 2, 1]]):
-            ok, rvecs, tvecs, _ = cv2.solvePnPGeneric(model, pts, k, None, flags=cv2.SOLVEPNP_IPPE)
-            if not ok:
-                continue
+        ok, rvecs, tvecs, _ = cv2.solvePnPGeneric(model, img, k, None, flags=cv2.SOLVEPNP_IPPE)
+        if ok:
             for rvec, tvec in zip(rvecs, tvecs, strict=True):
                 if tvec[2, 0] > 0 and cv2.Rodrigues(rvec)[0][2, 2] > 0:
                     out.append((rvec, tvec))

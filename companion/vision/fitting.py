@@ -1,0 +1,178 @@
+"""Numerical pieces of the tag detector: the pose fits (IPPE with the planar ambiguity resolved,
+Gauss-Newton on the reprojection error), sub-pixel quadrangle edges, and the ROI <-> image pixel map.
+
+Pixels are undistorted image pixels unless stated; poses map {P} (metres) into the camera frame.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+
+def gauss_newton(
+    model: np.ndarray, img: np.ndarray, k: np.ndarray, r: np.ndarray, t: np.ndarray, iterations: int
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Gauss-Newton steps of the pinhole reprojection error (undistorted pixels) over the pose
+    (R, t), rotation updated on the left by exp([d]x). Written out because OpenCV's LM costs about
+    0.3 ms a call in set-up alone, and the circle fit calls it once per re-assignment. Returns R, t
+    and the mean squared residual (px^2) before the last step."""
+    fx, fy, cx, cy = k[0, 0], k[1, 1], k[0, 2], k[1, 2]
+    err = math.inf
+    for _ in range(iterations):
+        rx = model @ r.T
+        pc = rx + t
+        z = pc[:, 2]
+        if np.any(z <= 1e-6):
+            break
+        iz = 1.0 / z
+        u = fx * pc[:, 0] * iz + cx
+        v = fy * pc[:, 1] * iz + cy
+        res = np.concatenate([u - img[:, 0], v - img[:, 1]])
+        err = float(np.mean(res[: len(z)] ** 2 + res[len(z) :] ** 2))
+        # d(u, v)/d(pc), then d(pc)/d(rotation) = -[R X]x and d(pc)/d(t) = I, written out
+        n = len(z)
+        ju0, ju2 = fx * iz, -fx * pc[:, 0] * iz * iz
+        jv1, jv2 = fy * iz, -fy * pc[:, 1] * iz * iz
+        a0, a1, a2 = rx[:, 0], rx[:, 1], rx[:, 2]
+        jac = np.zeros((2 * n, 6))
+        jac[:n, 0], jac[:n, 1], jac[:n, 2] = a1 * ju2, a2 * ju0 - a0 * ju2, -a1 * ju0
+        jac[:n, 3], jac[:n, 5] = ju0, ju2
+        jac[n:, 0], jac[n:, 1], jac[n:, 2] = a1 * jv2 - a2 * jv1, -a0 * jv2, a0 * jv1
+        jac[n:, 4], jac[n:, 5] = jv1, jv2
+        h = jac.T @ jac
+        h += 1e-9 * np.trace(h) * np.eye(6)  # the circle alone leaves the yaw free
+        step = -np.linalg.solve(h, jac.T @ res)
+        r = exp_so3(step[:3]) @ r
+        t = t + step[3:]
+    return r, t, err
+
+
+def mean_sq_reprojection(model: np.ndarray, img: np.ndarray, k: np.ndarray, r: np.ndarray, t: np.ndarray) -> float:
+    """Mean squared reprojection error (px^2) of model points under the pose (R, t)."""
+    pc = model @ r.T + t
+    z = np.maximum(pc[:, 2], 1e-9)
+    du = k[0, 0] * pc[:, 0] / z + k[0, 2] - img[:, 0]
+    dv = k[1, 1] * pc[:, 1] / z + k[1, 2] - img[:, 1]
+    return float(np.mean(du * du + dv * dv))
+
+
+def exp_so3(w: np.ndarray) -> np.ndarray:
+    """Rotation matrix of the rotation vector ``w`` (Rodrigues' formula)."""
+    angle = float(np.linalg.norm(w))
+    if angle < 1e-12:
+        return np.eye(3)
+    a = w / angle
+    kx = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+    return np.eye(3) + math.sin(angle) * kx + (1.0 - math.cos(angle)) * (kx @ kx)
+
+
+def refine_quad_edges(gray: np.ndarray, poly: np.ndarray) -> np.ndarray | None:
+    """Sub-pixel corners of a bright quadrangle on a dark surround: along each side, the mid-level
+    crossing of the gray profile across the edge (which blur, being symmetric, does not move) at a
+    dozen places, a line through them, and the corners where the lines meet. None when a side has
+    no clear edge."""
+    n_side, half = 12, 0.05  # samples per side; profile half-length as a fraction of the side
+    p = np.asarray(poly, np.float64)
+    centre = p.mean(axis=0)
+    lines = []
+    for i in range(4):
+        a, b = p[i], p[(i + 1) % 4]
+        d = b - a
+        length = float(np.hypot(d[0], d[1]))
+        if length < 8.0:
+            return None
+        u = d / length
+        nrm = np.array([-u[1], u[0]])
+        if np.dot(nrm, centre - a) > 0:
+            nrm = -nrm  # pointing out of the quadrangle
+        r = max(2.0, half * length)
+        steps = np.linspace(-r, r, int(4 * r) + 1)
+        s = np.linspace(0.15, 0.85, n_side)
+        base = a + s[:, None] * d
+        pts = base[:, None, :] + steps[None, :, None] * nrm
+        prof = cv2.remap(
+            gray, pts[..., 0].astype(np.float32), pts[..., 1].astype(np.float32), cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_REPLICATE,
+        ).astype(np.float64)  # fmt: skip
+        lo, hi = prof.min(axis=1), prof.max(axis=1)
+        mid = 0.5 * (lo + hi)
+        good = (hi - lo) > 20.0
+        found = []
+        for k in np.flatnonzero(good):
+            row = prof[k]
+            above = row >= mid[k]
+            # the last light-to-dark change going outwards: the square's own edge
+            idx = np.flatnonzero(above[:-1] & ~above[1:])
+            if len(idx) == 0:
+                continue
+            j = idx[-1]
+            f = (row[j] - mid[k]) / max(row[j] - row[j + 1], 1e-9)
+            found.append(base[k] + (steps[j] + f * (steps[1] - steps[0])) * nrm)
+        if len(found) < 4:
+            return None
+        q = np.array(found)
+        m = q.mean(axis=0)
+        _, _, vt = np.linalg.svd(q - m)
+        lines.append((m, vt[0]))
+    corners = []
+    for i in range(4):
+        (m1, d1), (m2, d2) = lines[i - 1], lines[i]
+        a_mat = np.column_stack([d1, -d2])
+        if abs(np.linalg.det(a_mat)) < 1e-6:
+            return None
+        t = np.linalg.solve(a_mat, m2 - m1)
+        corners.append(m1 + t[0] * d1)
+    out = np.array(corners)
+    if np.max(np.linalg.norm(out - p, axis=1)) > 0.15 * np.sqrt(abs(cv2.contourArea(p.astype(np.float32)))):
+        return None  # moved too far: the edges found are not this quadrangle's
+    return out
+
+
+class RoiFrame:
+    """Pixels of a (possibly enlarged) ROI <-> pixels of the full image (pixel centres aligned)."""
+
+    def __init__(self, offset: np.ndarray, scale: int) -> None:
+        self.offset = offset
+        self.scale = scale
+        self._shift = offset + (0.5 / scale - 0.5)
+
+    def to_full(self, pts: np.ndarray) -> np.ndarray:
+        return pts / self.scale + self._shift
+
+    def to_roi(self, pts: np.ndarray) -> np.ndarray:
+        return (pts - self._shift) * self.scale
+
+
+def ippe_oriented(
+    model: np.ndarray, pts: np.ndarray, k: np.ndarray
+) -> tuple[bool, np.ndarray, np.ndarray, np.ndarray]:
+    """IPPE on a closed outline whose traversal direction in the image is unknown.
+
+    Both orderings (as found, and mirrored about the first point) and both IPPE solutions of each
+    are tried; the tag must face the camera. A small planar target has two poses of nearly equal
+    residual (the normal reflected about the line of sight); when the residuals are within a factor
+    of 2, the pose facing the camera more squarely is taken, as a downward camera sees the deck from
+    above. Returns ok, rvec, tvec and the points in model order.
+    """
+    n = len(pts)
+    mirror = np.r_[1, 0, np.arange(n - 1, 1, -1)] if n == 12 else np.r_[0, np.arange(n - 1, 0, -1)]
+    sols = []
+    for cand in (pts, pts[mirror]):
+        ok, rvecs, tvecs, errs = cv2.solvePnPGeneric(model, cand, k, None, flags=cv2.SOLVEPNP_IPPE)
+        if not ok:
+            continue
+        for rvec, tvec, err in zip(rvecs, tvecs, np.ravel(errs), strict=True):
+            facing = cv2.Rodrigues(rvec)[0][2, 2]
+            if tvec[2, 0] > 0 and facing > 0.0:
+                sols.append((float(err), float(facing), rvec, tvec, cand))
+    if not sols:
+        return False, np.zeros((3, 1)), np.zeros((3, 1)), pts
+    sols.sort(key=lambda x: x[0])
+    best = sols[0]
+    for other in sols[1:]:
+        if other[0] < 2.0 * max(best[0], 0.3) and other[1] > best[1]:
+            best = other
+    return True, best[2], best[3], best[4]
