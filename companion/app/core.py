@@ -550,6 +550,20 @@ class CompanionCore:
         if self.log is not None:
             self.log.maybe_flush(t_s)
 
+    # ------------------------------------------------------------------------------ the app's own
+
+    def send_statustext(self, severity: int, text: str, t_s: float) -> None:
+        """A STATUSTEXT from the app (start, hand-over), logged as an input so a replay sends it too."""
+        if self.log is not None:
+            self.log.event(t_s, "app_text", severity=severity, text=text)
+        self.link.send_statustext(severity, text, t_s)
+
+    def submit(self, request: CommandRequest) -> CommandTicket:
+        """A command from the app (the hand-over on stop), logged as an input for replays."""
+        if self.log is not None:
+            self.log.event(request.t_s, "app_cmd", command=request.kind.value, altitude_m=request.altitude_m)
+        return self.link.submit(request)
+
     def drain(self) -> list[bytes]:
         out = self.link.drain()
         if self.log is not None:

@@ -32,11 +32,13 @@ import numpy as np
 
 from companion.config.companion import CompanionConfig
 from companion.config.schema import from_mapping, merged, to_mapping
-from companion.messages import DetectionMethod, TagDetection
+from companion.messages import CommandKind, CommandRequest, DetectionMethod, TagDetection
 from companion.ops.flightlog import EventLogReader, LogDamage, _jsonable, decode_bytes, encode_bytes, record_time
 
-#: records the core reads (inputs); ``det`` and ``det_dropped`` are also outputs (world position)
-INPUT_KINDS = frozenset({"rx", "det", "det_dropped", "tp", "tc"})
+#: records the core reads (inputs); ``det`` and ``det_dropped`` are also outputs (world position);
+#: ``app_text`` / ``app_cmd`` are the app's own STATUSTEXT and commands (CompanionCore.send_statustext,
+#: CompanionCore.submit: the start message and the hand-over on stop in ``deckland run``)
+INPUT_KINDS = frozenset({"rx", "det", "det_dropped", "tp", "tc", "app_text", "app_cmd"})
 #: records the core writes that a replay must reproduce
 OUTPUT_KINDS = frozenset(
     {"tx", "sp", "tr", "plan", "cmd", "cmd_result", "px4_text", "est", "det", "det_dropped"}
@@ -53,19 +55,21 @@ def replay_meta(
     cfg: CompanionConfig,
     area_m: tuple[float, float, float, float],
     seed: int,
-    spawn: tuple[int, int] = SIM_RNG_SPAWN,
+    spawn: tuple[int, int] | None = SIM_RNG_SPAWN,
     image_width_px: int = 752,
     fx_px: float = 420.0,
     policy: str = "mission",
 ) -> dict[str, Any]:
     """The ``meta`` fields a replay needs to rebuild the core exactly (merge them into the meta).
 
-    ``spawn`` = (n, i): the planner's generator is ``np.random.default_rng(seed).spawn(n)[i]``.
+    ``spawn`` = (n, i): the planner's generator is ``np.random.default_rng(seed).spawn(n)[i]``;
+    None: it is ``np.random.default_rng(seed)`` itself.
     ``policy`` names the mission policy; only the landing state machine ("mission") replays."""
     return {
         "companion_config": to_mapping(cfg),
         "area_m": [float(a) for a in area_m],
-        "rng": {"seed": int(seed), "spawn": int(spawn[0]), "index": int(spawn[1])},
+        "rng": {"seed": int(seed), "spawn": None if spawn is None else int(spawn[0]),
+                "index": None if spawn is None else int(spawn[1])},
         "image_width_px": int(image_width_px),
         "fx_px": float(fx_px),
         "policy": policy,
@@ -79,7 +83,7 @@ class ReplaySetup:
     cfg: CompanionConfig
     area_m: tuple[float, float, float, float]
     seed: int
-    spawn: tuple[int, int]
+    spawn: tuple[int, int] | None
     image_width_px: int
     fx_px: float
     policy: str = "mission"
@@ -104,17 +108,19 @@ class ReplaySetup:
         try:
             area = tuple(float(a) for a in meta["area_m"])
             rng = meta["rng"]
-            seed, spawn = int(rng["seed"]), (int(rng["spawn"]), int(rng["index"]))
+            seed = int(rng["seed"])
+            spawn = None if rng.get("spawn") is None else (int(rng["spawn"]), int(rng["index"]))
             width, fx = int(meta.get("image_width_px", 752)), float(meta.get("fx_px", 420.0))
         except (TypeError, KeyError, ValueError) as exc:
             raise ReplayError(f"the meta record is malformed: {exc!r}") from exc
-        if len(area) != 4 or not 0 <= spawn[1] < spawn[0]:
+        if len(area) != 4 or (spawn is not None and not 0 <= spawn[1] < spawn[0]):
             raise ReplayError("meta.area_m needs 4 numbers and meta.rng.index < meta.rng.spawn")
         return cls(cfg, area, seed, spawn, width, fx, policy)  # type: ignore[arg-type]
 
     def rng(self) -> np.random.Generator:
         """The planner's generator, rebuilt exactly as the run spawned it."""
-        return np.random.default_rng(self.seed).spawn(self.spawn[0])[self.spawn[1]]
+        root = np.random.default_rng(self.seed)
+        return root if self.spawn is None else root.spawn(self.spawn[0])[self.spawn[1]]
 
     def build_core(self, log: Any) -> Any:
         from companion.app.core import CompanionCore
@@ -198,6 +204,10 @@ class Replayer:
             core.control_tick(t)
         elif kind == "tp":
             core.plan_tick(t)
+        elif kind == "app_text":
+            core.send_statustext(int(rec["severity"]), str(rec["text"]), t)
+        elif kind == "app_cmd":
+            core.submit(CommandRequest(t, CommandKind(rec["command"]), altitude_m=float(rec["altitude_m"])))
         elif "t_cam" in rec:
             core.on_detection(detection_from_record(rec), t)
         else:

@@ -281,3 +281,40 @@ def test_a_detection_dropped_for_want_of_a_pose_replays(tmp_path: Path) -> None:
     old = {"t": 0.1, "k": "det_dropped", "capture_t": 0.08, "why": "no pose at capture time"}
     replayer.feed(old, 3)
     assert replayer.unreplayable == [3] and replayer.inputs_fed == 1
+
+
+def test_the_apps_own_statustext_and_commands_replay(tmp_path: Path) -> None:
+    """deckland run sends a STATUSTEXT at start and a hand-over command on stop through the core's
+    send_statustext / submit: logged as inputs, so its log replays; without them it would not."""
+    from companion.app.core import CompanionCore
+    from companion.config.companion import load_companion_config
+    from companion.messages import CommandKind, CommandRequest
+    from companion.ops.replay import _mavlink_fields, replay_meta
+
+    cfg = load_companion_config()
+    area = (-30.0, 30.0, -30.0, 30.0)
+    seed = 1234
+    log = FlightLog(LogConfig(max_total_mb=1e5), tmp_path / "run", meta=replay_meta(cfg, area, seed, spawn=None))
+    core = CompanionCore(cfg, area, np.random.default_rng(seed), log=log)
+    core.send_statustext(6, "deckland: started", 0.001)
+    core.drain()
+    for i in range(1, 60):
+        t = i * 0.01
+        if i % 2 == 0:
+            core.plan_tick(t)
+        core.control_tick(t)
+        core.drain()
+        if i == 30:
+            core.submit(CommandRequest(t, CommandKind.SET_MODE_HOLD))
+            core.drain()
+    log.close()
+    result = replay_log(tmp_path / "run", compare_outputs=True, tolerances=Tolerances(0.0, 0.0, 0.0))
+    assert result.divergence is None, result.divergence.describe()
+    types = [(_mavlink_fields(r["b"]) or {}).get("type") for r in result.replayed if r["k"] == "tx"]
+    assert types[0] == "STATUSTEXT" and types.count("COMMAND_LONG") >= 1
+    # the same log without the app's records: the replay names the first packet it no longer sends
+    lines = (tmp_path / "run" / "events.jsonl").read_bytes().splitlines(keepends=True)
+    stripped = [raw for raw in lines if b'"k":"app_' not in raw]
+    assert len(stripped) == len(lines) - 2
+    bare = replay_log(_write(tmp_path / "bare.jsonl", stripped), compare_outputs=True)
+    assert bare.divergence is not None and bare.divergence.kind == "tx" and bare.divergence.index == 0
