@@ -86,4 +86,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    # run through the imported module so that its UsageError is the one the subcommands raise
+    from companion import cli as _cli
+
+    raise SystemExit(_cli.main())
