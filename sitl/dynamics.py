@@ -9,8 +9,8 @@ What each step applies (all from ``VehicleModelConfig``):
   mean of the lagged thrust over that step.
 - Rotor positions and spins as PX4's quad_x (sitl/models/quad.py); the rotor drag torque about body
   z is ``yaw_moment_coeff_m * thrust``, positive (nose right) for the CCW rotors 1 and 2.
-- Linear drag on the air-relative velocity: JSBSim's aerodynamics with the wind set in its
-  atmosphere.
+- Linear drag on the air-relative velocity (JSBSim's aerodynamics with the wind set in its
+  atmosphere) and the rotors' angular damping ``-angular_drag_nm_s_rad * rate`` per body axis.
 - Contact: four landing feet, each a critically damped spring to the surface below it (ground or
   deck, ``sitl.surface.Surface``) and a stiction spring with Coulomb limit to an anchor that moves
   with that surface, so the vehicle rests on the ground and rides a moving, turning deck. JSBSim's
