@@ -10,7 +10,8 @@ Wiring (one event loop, one thread for everything that touches the core):
   counts them as overruns instead of bursting.
 - Camera: a reader thread takes frames from the configured source and hands them to the detector
   threads (``DetectionWorker``, drop-oldest); each result comes back into the loop with
-  ``loop.call_soon_threadsafe`` and reaches ``core.on_detection(det, t_arrival)``.
+  ``loop.call_soon_threadsafe`` and reaches ``core.on_detection(det, t_arrival)``. The GIL switch
+  interval is lowered while the app runs so a detector thread cannot hold a tick back for long.
 - systemd: READY=1 once link, camera and config are good; WATCHDOG=1 only from healthy control ticks.
 - Stop (SIGINT, SIGTERM, ``--duration``, ``stop()``): the mission is frozen and the vehicle handed to
   PX4 (``hand_over``): in the air in OFFBOARD, Hold (AUTO.LOITER) is requested while the control loop
@@ -26,6 +27,7 @@ import enum
 import logging
 import math
 import signal
+import sys
 import threading
 import time
 from collections.abc import Awaitable, Callable
@@ -36,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from companion.app.core import MAV_SEVERITY_INFO, MAV_SEVERITY_WARNING, CompanionCore, MissionPolicy
+from companion.app.detector_process import DetectorProcess, FrameDetector, ThreadDetector, build_detector
 from companion.clock import Clock
 from companion.config.companion import CompanionConfig
 from companion.config.schema import ConfigError
@@ -53,7 +56,6 @@ from companion.mission.commands import MissionState
 from companion.ops.flightlog import FlightLog
 from companion.ops.sd_notify import Notifier, ServiceWatchdog
 from companion.vision.calibration import calibration_from_config
-from companion.vision.worker import DetectionWorker
 from px4_bridge.transport import Transport, open_transport
 
 log = logging.getLogger(__name__)
@@ -61,6 +63,9 @@ log = logging.getLogger(__name__)
 DEFAULT_AREA_M = (-30.0, 30.0, -30.0, 30.0)  # x_min, x_max, y_min, y_max (world NED), the scenario default
 FAILSAFE_STATES = (MissionState.PX4_LAND, MissionState.PX4_HOLD, MissionState.PILOT)
 END_LINGER_S = 1.0  # after the mission ends on a disarmed vehicle: keep logging PX4 this long
+# The detector's Python stages hold the GIL between OpenCV calls; at CPython's default 5 ms switch
+# interval a detector thread can hold a control tick back by up to 5 ms (benchmarks/control_cycle.md)
+GIL_SWITCH_INTERVAL_S = 0.0005
 
 
 # ---------------------------------------------------------------------------------- timers
@@ -143,22 +148,22 @@ class _StreamStamps:
 
 
 class CameraFeed:
-    """Camera source -> detector threads -> the event loop, never blocking the loop.
+    """Camera source -> detector (a process or threads) -> the event loop, never blocking the loop.
 
     A reader thread polls ``source.read()`` (frames that carry a future capture time, as a replayed
-    image folder does, are released at that time), and submits them to ``DetectionWorker``
-    (drop-oldest). The detector thread posts ``on_result(det | None, frame, t_arrival_s)`` into
-    ``loop`` with ``call_soon_threadsafe``.
+    image folder does, are released at that time) and submits them to the detector that
+    ``make_detector(callback)`` builds (drop-oldest); the detector's result thread calls the callback,
+    which posts ``on_result(det | None, frame, t_arrival_s)`` into ``loop`` with
+    ``call_soon_threadsafe``.
     """
 
     def __init__(
         self,
         source: Any,
-        detect: Callable[[np.ndarray, float, int], TagDetection | None],
+        make_detector: Callable[[Callable[[Frame, TagDetection | None], None]], FrameDetector],
         loop: asyncio.AbstractEventLoop,
         clock: Clock,
         on_result: Callable[[TagDetection | None, Frame, float], None],
-        workers: int = 1,
         restamp: bool = False,
         idle_poll_s: float = 0.002,
     ) -> None:
@@ -171,17 +176,14 @@ class CameraFeed:
         self.results = 0
         self.ended = False
         self._stamps = _StreamStamps() if restamp else None
-        self._detect = detect
-        self._worker = DetectionWorker(self._detect_and_post, workers=workers, max_pending=1)
-        self._frames_by_seq: dict[int, Frame] = {}
-        self._lock = threading.Lock()
+        self.detector = make_detector(self._post)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._read_loop, name="camera-reader", daemon=True)
 
     @property
     def dropped(self) -> int:
         """Frames the detector had no time for (dropped oldest-first)."""
-        return self._worker.dropped
+        return self.detector.dropped
 
     def start(self) -> None:
         self._thread.start()
@@ -190,7 +192,7 @@ class CameraFeed:
         while not self._stop.is_set():
             try:
                 frame = self.source.read()
-            except Exception:  # a failing camera must not take the app down: count and retry
+            except Exception:  # a failing camera must not take the app down: log and retry
                 log.exception("camera read failed")
                 self._stop.wait(0.1)
                 continue
@@ -206,47 +208,24 @@ class CameraFeed:
             elif frame.t_s > now:  # replay: release the frame at its recorded time
                 self._stop.wait(frame.t_s - now)
             self.frames += 1
-            with self._lock:
-                self._frames_by_seq[frame.seq] = frame
-                while len(self._frames_by_seq) > 8:
-                    self._frames_by_seq.pop(next(iter(self._frames_by_seq)))
-            self._worker.submit(frame)
+            self.detector.submit(frame)
 
-    def _detect_and_post(self, image: np.ndarray, t_s: float, seq: int) -> TagDetection | None:
-        det = self._detect(image, t_s, seq)
+    def _post(self, frame: Frame, det: TagDetection | None) -> None:
         t_arrival = self.clock.now()
-        with self._lock:
-            frame = self._frames_by_seq.pop(seq, None)
-        if frame is None:
-            frame = Frame(t_s, seq, image)
         with contextlib.suppress(RuntimeError):  # the loop closed while this frame was in flight
             self.loop.call_soon_threadsafe(self._deliver, det, frame, t_arrival)
-        return det
 
     def _deliver(self, det: TagDetection | None, frame: Frame, t_arrival_s: float) -> None:
-        # results are delivered here; the worker's own result list is emptied so it stays bounded
-        self._worker.poll()
         self.results += 1
         self.on_result(det, frame, t_arrival_s)
 
     def close(self) -> None:
         self._stop.set()
-        self._thread.join(1.0)
-        self._worker.close()
+        if self._thread.ident is not None:
+            self._thread.join(1.0)
+        self.detector.close()
         with contextlib.suppress(Exception):
             self.source.close()
-
-
-def build_detector(cfg: CompanionConfig) -> Any:
-    """The configured tag detector (the paper's, or AprilTag 36h11) for the configured camera."""
-    calib = calibration_from_config(cfg.camera.calibration_file)
-    if cfg.vision.detector == "apriltag":
-        from companion.vision.apriltag import AprilTagDetector
-
-        return AprilTagDetector(cfg.vision, calib)
-    from companion.vision.detector import TagDetector
-
-    return TagDetector(cfg.vision, calib)
 
 
 def open_camera(cfg: CompanionConfig, clock: Clock) -> Any:
@@ -301,7 +280,8 @@ class App:
 
     ``transport``: an unopened px4_bridge Transport (default: from ``cfg.bridge.url``);
     ``camera``: False for none, or a source object with ``read()`` / ``close()`` (default: the one
-    ``cfg.camera`` names); ``detect``: the detector function (default: the configured one);
+    ``cfg.camera`` names); ``detect``: a detector function run on threads (default: the configured
+    detector in a child process, ``detector_backend="process"``, or on threads with "thread");
     ``log_dir``: the folder of run folders (None: no flight log); ``notifier``: systemd's
     (default: from the environment, a no-op outside systemd).
     """
@@ -320,8 +300,12 @@ class App:
         notifier: Notifier | None = None,
         rng: np.random.Generator | None = None,
         handover_timeout_s: float = 3.0,
+        detector_backend: str = "process",
         meta: dict[str, Any] | None = None,
     ) -> None:
+        if detector_backend not in ("process", "thread"):
+            raise ValueError(f"detector_backend must be 'process' or 'thread', not {detector_backend!r}")
+        self.detector_backend = detector_backend
         self.cfg = cfg
         self.clock = clock
         self.handover_timeout_s = handover_timeout_s
@@ -436,6 +420,8 @@ class App:
         if duration_s is not None:
             self._deadline_s = self.clock.now() + duration_s
         installed = self._install_signals(loop)
+        switch_interval = sys.getswitchinterval()
+        sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
         tasks: list[asyncio.Task[None]] = []
         handover = Handover.NONE
         try:
@@ -469,6 +455,7 @@ class App:
                 except Exception as exc:  # raised below, once everything is closed
                     errors.append(exc)
             self._remove_signals(loop, installed)
+            sys.setswitchinterval(switch_interval)
             self.watchdog.stopping()
             if self.camera is not None:
                 self.camera.close()
@@ -484,10 +471,16 @@ class App:
         if self._camera_arg is False:
             return
         source = self._camera_arg if self._camera_arg is not None else open_camera(self.cfg, self.clock)
-        detect = self._detect if self._detect is not None else build_detector(self.cfg).detect
         restamp = self._camera_arg is None and self.cfg.camera.source == "sitl"
-        self.camera = CameraFeed(source, detect, loop, self.clock, self._on_detection,
-                                 workers=self.cfg.vision.workers, restamp=restamp)
+        cfg = self.cfg
+        make: Callable[[Callable[[Frame, TagDetection | None], None]], FrameDetector]
+        if self._detect is not None or self.detector_backend == "thread":
+            detect = self._detect if self._detect is not None else build_detector(cfg).detect
+            make = lambda cb: ThreadDetector(detect, cb, cfg.vision.workers)  # noqa: E731
+        else:
+            build_detector(cfg)  # a bad calibration file stops start-up here, not in the child
+            make = lambda cb: DetectorProcess(cfg, cb)  # noqa: E731
+        self.camera = CameraFeed(source, make, loop, self.clock, self._on_detection, restamp=restamp)
         self.camera.start()
 
     def _install_signals(self, loop: asyncio.AbstractEventLoop) -> list[int]:

@@ -21,11 +21,12 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
+from companion.app.detector_process import DetectorProcess, ThreadDetector
 from companion.app.runner import App, AppResult, CameraFeed, Handover, TickSchedule, run_periodic
 from companion.cli import main as cli_main
 from companion.clock import MonotonicClock, SimClock
 from companion.config.companion import load_companion_config
-from companion.messages import AutoSubMode, Frame, Heartbeat, LocalPosition, MainMode
+from companion.messages import AutoSubMode, Frame, Heartbeat, LocalPosition, MainMode, TagDetection
 from companion.mission.check_flight import CheckFlight, CheckPhase
 from companion.mission.commands import Idle, MissionCommand, MissionInputs, MissionState
 from companion.ops.flightlog import EventLogReader, decode_bytes
@@ -259,7 +260,7 @@ def test_camera_feed_detects_off_the_loop_and_delivers_on_it() -> None:
     async def scenario() -> tuple[list[tuple[int, int]], CameraFeed]:
         loop = asyncio.get_running_loop()
         got: list[tuple[int, int]] = []
-        feed = CameraFeed(source, slow_detect, loop, MonotonicClock(),
+        feed = CameraFeed(source, lambda cb: ThreadDetector(slow_detect, cb), loop, MonotonicClock(),
                           lambda det, frame, t: got.append((frame.seq, threading.get_ident())))
         feed.start()
         await _when(lambda: feed.frames == 30 and feed.results + feed.dropped >= 30, 3.0)
@@ -277,6 +278,40 @@ def test_camera_feed_detects_off_the_loop_and_delivers_on_it() -> None:
     seqs = [s for s, _ in got]
     assert seqs == sorted(seqs) and seqs[-1] == 29  # the newest frame is never the one dropped
     assert source.closed
+
+
+def test_detector_process_finds_the_tag_in_rendered_frames_and_delivers_on_the_loop() -> None:
+    from tests.companion.vision.conftest import make_platform, make_renderer, make_truth
+
+    renderer = make_renderer(decoys=5)
+    frames = [Frame(0.05 * i, i, renderer.render(make_truth((0.1 * i, 0.0, -3.5)), make_platform(), 0.05 * i))
+              for i in range(6)]
+    cfg = load_companion_config()
+
+    async def scenario() -> tuple[list[tuple[int, object, int]], CameraFeed]:
+        loop = asyncio.get_running_loop()
+        got: list[tuple[int, object, int]] = []
+        feed = CameraFeed(ListSource([]), lambda cb: DetectorProcess(cfg, cb), loop, MonotonicClock(),
+                          lambda det, frame, t: got.append((frame.seq, det, threading.get_ident())))
+        proc = feed.detector
+        assert isinstance(proc, DetectorProcess)
+        assert await _when(proc.ready.is_set, 20.0)  # spawn + imports in the child
+        for f in frames:  # one at a time: each waits for the one before, nothing is dropped
+            proc.submit(f)
+            await _when(lambda n=f.seq: len(got) > n, 5.0)
+        feed.close()
+        return got, feed
+
+    got, feed = asyncio.run(scenario())
+    assert [seq for seq, _, _ in got] == list(range(6))
+    assert all(tid == threading.get_ident() for _, _, tid in got)
+    found = [det for _, det, _ in got if det is not None]
+    assert len(found) == 6
+    for det, f in zip(found, frames, strict=True):
+        assert isinstance(det, TagDetection) and det.seq == f.seq and det.t_s == f.t_s
+        # the tag centre 3.5 m below a level camera looking down (the pad top is 0.5 m up: 3.0 m away)
+        assert abs(det.t_cam_m[2] - 3.0) < 0.1
+    assert feed.dropped == 0 and not feed.detector.failed.is_set()  # type: ignore[attr-defined]
 
 
 # ------------------------------------------------------------------------------------- CLI
