@@ -298,7 +298,8 @@ def test_detector_process_finds_the_tag_in_rendered_frames_and_delivers_on_the_l
         assert await _when(proc.ready.is_set, 20.0)  # spawn + imports in the child
         for f in frames:  # one at a time: each waits for the one before, nothing is dropped
             proc.submit(f)
-            await _when(lambda n=f.seq: len(got) > n, 5.0)
+            count = f.seq + 1
+            await _when(lambda: len(got) >= count, 5.0)  # noqa: B023 (awaited before count changes)
         feed.close()
         return got, feed
 
