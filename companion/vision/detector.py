@@ -54,10 +54,11 @@ MIN_INLIER_FRAC = 0.8
 MAX_RMS_PX = 2.5
 SIGMA_FLOOR_PX = 0.3
 CIRCLE_POINTS = 32  # per ring boundary
-ICP_ITERATIONS = 3
+ICP_ITERATIONS = 2
 MAX_CANDIDATES = 8
 LOCAL_RETRY_MAX_FRAC = 1.0 / 16.0  # retry with a local threshold only for candidates this small
 UPSAMPLE_BELOW_PX = 120  # candidates smaller than this (full-resolution px) are searched at 2x
+HALVE_ABOVE_PX = 400  # and larger than this at half resolution
 # the range-scaled part of the covariance (1 sigma, fraction of the range): lateral, along the line
 # of sight; calibrated on the evaluation set (benchmarks/vision_eval.md), where the errors are
 # dominated by blur and threshold biases that the reprojection residuals do not show
@@ -149,7 +150,7 @@ class TagDetector:
         calib = self._calibration(w, h)
 
         t0 = time.perf_counter()
-        small = cv2.resize(gray, (w // DOWNSAMPLE, h // DOWNSAMPLE), interpolation=cv2.INTER_AREA)
+        small = cv2.pyrDown(gray, dstsize=(w // DOWNSAMPLE, h // DOWNSAMPLE))
         binary = cv2.adaptiveThreshold(
             small, 255, cv2.ADAPTIVE_THRESH_MEAN_C, cv2.THRESH_BINARY, BLOCK_PX, DARK_MARGIN
         )
@@ -263,10 +264,14 @@ class TagDetector:
         roi = gray[y0:y1, x0:x1]
         # a small tag is searched in its ROI enlarged twice (bilinear): its thin ring and cross
         # then stay apart in the binary image, and the outlines follow the edges to half a pixel
-        scale = 2 if max(bw, bh) < UPSAMPLE_BELOW_PX else 1
+        # and a large one at half resolution, where its ring is still 5 px wide or more
+        size = max(bw, bh)
+        scale = 2.0 if size < UPSAMPLE_BELOW_PX else (0.5 if size > HALVE_ABOVE_PX else 1.0)
         frame = fit.RoiFrame(np.array([x0, y0], np.float64), scale)
-        if scale != 1:
+        if scale > 1.0:
             roi = cv2.resize(roi, None, fx=scale, fy=scale, interpolation=cv2.INTER_LINEAR)
+        elif scale < 1.0:
+            roi = cv2.resize(roi, (roi.shape[1] // 2, roi.shape[0] // 2), interpolation=cv2.INTER_AREA)
         mask: np.ndarray = np.zeros(roi.shape, np.uint8)
         cv2.drawContours(mask, [np.round(frame.to_roi(contour)).astype(np.int32)], 0, 255, -1)
         mask = cv2.dilate(mask, np.ones((5, 5), np.uint8))
@@ -632,7 +637,7 @@ class TagDetector:
             ms["pnp"] += _ms(t0)
             return None
         inl = mask.ravel().astype(bool)
-        rot, t, _ = fit.gauss_newton(all_model[inl], all_img[inl], k, rot, t, 2)
+        rot, t, _ = fit.gauss_newton(all_model[inl], all_img[inl], k, rot, t, 1)
         rvec, tvec = cv2.Rodrigues(rot)[0], t.reshape(3, 1)
         out = self._finish(DetectionMethod.CIRCLE, all_model[inl], all_img[inl], k, rvec, tvec)
         ms["pnp"] += _ms(t0)

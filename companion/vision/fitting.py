@@ -134,7 +134,7 @@ def refine_quad_edges(gray: np.ndarray, poly: np.ndarray) -> np.ndarray | None:
 class RoiFrame:
     """Pixels of a (possibly enlarged) ROI <-> pixels of the full image (pixel centres aligned)."""
 
-    def __init__(self, offset: np.ndarray, scale: int) -> None:
+    def __init__(self, offset: np.ndarray, scale: float) -> None:
         self.offset = offset
         self.scale = scale
         self._shift = offset + (0.5 / scale - 0.5)
