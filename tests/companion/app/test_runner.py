@@ -6,6 +6,7 @@ check flight arms, goes OFFBOARD and climbs to 2 m, and the stop leaves PX4 in H
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import os
 import signal
@@ -30,6 +31,7 @@ from companion.messages import AutoSubMode, Frame, Heartbeat, LocalPosition, Mai
 from companion.mission.check_flight import CheckFlight, CheckPhase
 from companion.mission.commands import Idle, MissionCommand, MissionInputs, MissionState
 from companion.ops.flightlog import EventLogReader, decode_bytes
+from companion.ops.sd_notify import Notifier
 from px4_bridge.codec import MavlinkCodec
 from px4_bridge.transport import DataCallback, Transport
 from tests.px4_bridge.fake_autopilot import AUTO_LOITER, OFFBOARD, POSCTL, FakeAutopilot
@@ -97,13 +99,15 @@ def test_schedule_rejects_a_non_positive_period() -> None:
 
 class FakePx4Transport(Transport):
     """A px4_bridge Transport that talks to ``FakeAutopilot`` in memory; the fake streams heartbeat,
-    EXTENDED_SYS_STATE and HIGHRES_IMU at 50 Hz while open."""
+    EXTENDED_SYS_STATE and HIGHRES_IMU at 50 Hz while open (with ``estimate``, PX4's estimate too:
+    LOCAL_POSITION_NED and ATTITUDE_QUATERNION of a vehicle at rest)."""
 
-    def __init__(self, ap: FakeAutopilot, clock: MonotonicClock, landed_state: int) -> None:
+    def __init__(self, ap: FakeAutopilot, clock: MonotonicClock, landed_state: int, estimate: bool = False) -> None:
         super().__init__()
         self.ap = ap
         self.clock = clock
         self.landed_state = landed_state
+        self.estimate = estimate
         self.sent: list[mavlink.MAVLink_message] = []
         self._parser = mavlink.MAVLink(None)
         self._parser.robust_parsing = True
@@ -120,6 +124,10 @@ class FakePx4Transport(Transport):
             self._deliver(self.ap.heartbeat())
             self._deliver(self.ap.pack(self.ap.mav.extended_sys_state_encode(0, self.landed_state)))
             self._deliver(self.ap.imu(t))
+            if self.estimate:
+                ms = int(t * 1e3)
+                self._deliver(self.ap.pack(self.ap.mav.local_position_ned_encode(ms, 0, 0, 0, 0, 0, 0)))
+                self._deliver(self.ap.pack(self.ap.mav.attitude_quaternion_encode(ms, 1, 0, 0, 0, 0, 0, 0)))
             await asyncio.sleep(0.02)
 
     def send(self, data: bytes) -> None:
@@ -147,17 +155,17 @@ class StreamIdle:
         return MissionCommand(inp.t_s, MissionState.PREFLIGHT, Idle(), (), None, True)
 
 
-def _fake_app(tmp: Path, armed: bool, mode: int, landed_state: int,
-              refuse: dict[int, int] | None = None) -> tuple[App, FakePx4Transport, FakeAutopilot]:
+def _fake_app(tmp: Path, armed: bool, mode: int, landed_state: int, refuse: dict[int, int] | None = None,
+              estimate: bool = False, notifier: Notifier | None = None) -> tuple[App, FakePx4Transport, FakeAutopilot]:
     ap = FakeAutopilot()
     ap.armed = armed
     ap.custom_mode = mode
     ap.refuse.update(refuse or {})
     clock = MonotonicClock()
-    transport = FakePx4Transport(ap, clock, landed_state)
+    transport = FakePx4Transport(ap, clock, landed_state, estimate)
     cfg = load_companion_config(overrides={"estimation": {"vehicle": {"source": "px4"}}})
     app = App(cfg, clock, policy=StreamIdle(), transport=transport, camera=False, log_dir=tmp,
-              handover_timeout_s=1.0)
+              handover_timeout_s=1.0, notifier=notifier)
     return app, transport, ap
 
 
@@ -231,6 +239,62 @@ def test_a_vehicle_px4_flies_itself_is_left_alone(tmp_path: Path) -> None:
     assert result.handover is Handover.LEFT_TO_PX4
     assert not [c for c in transport.commands() if c[0] in (mavlink.MAV_CMD_DO_SET_MODE,
                                                            mavlink.MAV_CMD_COMPONENT_ARM_DISARM)]
+
+
+@pytest.mark.parametrize("estimate", [True, False])
+def test_systemd_ready_once_the_link_is_up_and_watchdog_only_while_healthy(tmp_path: Path, estimate: bool) -> None:
+    sock_path = tmp_path / "notify.sock"
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind(str(sock_path))
+    sock.setblocking(False)
+    # WatchdogSec=0.2 s: a ping every 0.1 s while the control loop is healthy
+    notifier = Notifier(env={"NOTIFY_SOCKET": str(sock_path), "WATCHDOG_USEC": "200000"})
+    app, _, _ = _fake_app(tmp_path / "logs", armed=False, mode=POSCTL, landed_state=mavlink.MAV_LANDED_STATE_ON_GROUND,
+                          estimate=estimate, notifier=notifier)
+
+    messages: list[str] = []
+
+    def take() -> None:  # read as systemd does: an AF_UNIX queue holds only a few datagrams
+        with contextlib.suppress(BlockingIOError):
+            while True:
+                messages.append(sock.recv(4096).decode())
+
+    async def scenario() -> AppResult:
+        loop = asyncio.get_running_loop()
+        loop.add_reader(sock.fileno(), take)
+        result = await asyncio.wait_for(app.run(duration_s=1.5), 5.0)
+        take()
+        loop.remove_reader(sock.fileno())
+        return result
+
+    result = asyncio.run(scenario())
+    sock.close()
+    assert result.reason == "duration reached" and result.handover is Handover.NONE
+    ready = [m for m in messages if "READY=1" in m]
+    pings = [m for m in messages if m == "WATCHDOG=1"]
+    assert len(ready) == 1 and messages[-1] == "STOPPING=1"
+    if estimate:  # healthy for about 1.5 s: one ping every 0.1 s
+        assert 10 <= len(pings) <= 16, messages
+    else:  # no position from PX4: the estimate is invalid, the loop unhealthy, the watchdog not fed
+        assert pings == [], messages
+
+
+def test_deckland_run_without_an_autopilot_stops_after_its_duration(tmp_path: Path) -> None:
+    port = _free_port_pair(40)
+    res = subprocess.run(
+        [sys.executable, "-c", "import sys; from companion.cli import main; sys.exit(main())", "run", "--no-camera",
+         "--check-flight", "--duration", "1", "--url", f"udp://{port}@127.0.0.1:{port + 40}",
+         "--log", str(tmp_path / "logs")], cwd=REPO, capture_output=True, text=True, timeout=30,
+    )
+    assert res.returncode == 0, res.stderr
+    assert "duration reached; hand-over none" in res.stderr
+    runs = list((tmp_path / "logs").iterdir())
+    assert len(runs) == 1
+    records = list(EventLogReader(runs[0]))
+    assert records[0]["k"] == "meta" and records[0]["check_flight"] is True
+    end = records[-1]
+    assert end["k"] == "end" and end["reason"] == "duration reached"
+    assert 90 <= end["control_ticks"] <= 101  # 100 Hz for 1 s
 
 
 # ------------------------------------------------------------------------------------- camera
