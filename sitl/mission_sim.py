@@ -145,7 +145,11 @@ def simulate(
         if td is not None:
             handed = core.command is not None and core.command.state in HANDOVER_STATES
             if td.kind == "deck":
-                return classify_touchdown(td.offset_m, td.rel_speed_m_s, td.tilt_deg, td.on_pad)
+                # run on until the motors are off (or 1 s): the touchdown is judged at first contact
+                done = core.command is not None and core.command.state is MissionState.LANDED
+                if done or t - td.t_s >= 1.0:
+                    return classify_touchdown(td.offset_m, td.rel_speed_m_s, td.tilt_deg, td.on_pad)
+                return None
             if td.rel_speed_m_s >= 2.5 or td.tilt_deg >= 45.0:
                 state["reason"] = f"hit the ground at {td.rel_speed_m_s:.1f} m/s, tilt {td.tilt_deg:.0f} deg"
                 return "crashed"

@@ -16,8 +16,8 @@ class MissionConfig:
     tracking_height_m: float = bounded(3.0, 0.5, 20.0, "m")  # above the deck
     landing_descent_m_s: float = bounded(0.6, 0.05, 3.0, "m/s")
     final_approach_height_m: float = bounded(0.6, 0.0, 5.0, "m")  # rangefinder, above the deck
-    final_descent_m_s: float = bounded(0.3, 0.05, 3.0, "m/s")
-    motor_off_height_m: float = bounded(0.25, 0.05, 2.0, "m")  # rangefinder, above the deck
+    final_descent_m_s: float = bounded(0.25, 0.05, 3.0, "m/s")
+    motor_off_height_m: float = bounded(0.235, 0.05, 2.0, "m")  # rangefinder, above the deck
     # tracking locks onto the platform's predicted motion once the intercept reference is this close
     lock_position_m: float = bounded(1.0, 0.0, 10.0, "m")
     lock_velocity_m_s: float = bounded(1.0, 0.0, 10.0, "m/s")
