@@ -531,7 +531,10 @@ class App:
             if ticket.done and ticket.status is not CommandStatus.ACCEPTED:
                 break  # refused or never answered: no point waiting for the heartbeat
             await asyncio.sleep(0.01)
-        why = ticket.describe() if ticket.done else "no confirmation in time"
+        if self._signals != signals_at_start:
+            why = "cut short by a second stop request"
+        else:
+            why = ticket.describe() if ticket.done else "no confirmation in time"
         if kind is CommandKind.DISARM:
             return self._handover_done(Handover.DISARM_FAILED, f"disarm failed: {why}", MAV_SEVERITY_WARNING)
         return self._handover_done(Handover.HOLD_FAILED, f"Hold failed ({why}); PX4's offboard-loss failsafe acts",

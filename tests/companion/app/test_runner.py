@@ -142,7 +142,12 @@ class FakePx4Transport(Transport):
             self._task.cancel()
 
     def texts(self) -> list[str]:
-        return [m.text for m in self.sent if m.get_type() == "STATUSTEXT"]
+        """The STATUSTEXTs sent, long ones put together from their chunks (same id, by chunk_seq)."""
+        chunks: dict[object, list[tuple[int, str]]] = {}
+        for i, m in enumerate(self.sent):
+            if m.get_type() == "STATUSTEXT":  # id 0: a text of one message
+                chunks.setdefault(m.id or f"single {i}", []).append((m.chunk_seq, m.text))
+        return ["".join(text for _, text in sorted(parts)) for parts in chunks.values()]
 
     def commands(self) -> list[tuple[int, float, float, float]]:
         return [(m.command, m.param1, m.param2, m.param3) for m in self.sent if m.get_type() == "COMMAND_LONG"]
@@ -224,6 +229,23 @@ def test_hold_refused_in_the_air_is_reported_and_the_app_ends(tmp_path: Path) ->
     assert modes and modes[0][2:] == (4.0, 3.0)  # AUTO.LOITER asked for
     assert ap.armed and ap.custom_mode == OFFBOARD
     assert any(t.startswith("deckland: stopped: Hold failed") for t in transport.texts())
+
+
+def test_a_second_stop_request_cuts_the_hold_wait_short(tmp_path: Path) -> None:
+    app, transport, ap = _fake_app(tmp_path, armed=True, mode=OFFBOARD, landed_state=mavlink.MAV_LANDED_STATE_IN_AIR)
+    ap.silent.add(mavlink.MAV_CMD_DO_SET_MODE)  # PX4 never answers the Hold request
+
+    async def scenario() -> AppResult:
+        run = asyncio.get_running_loop().create_task(app.run())
+        assert await _when(lambda: app.core.status.heartbeat is not None, 2.0)
+        app.stop("SIGINT")
+        await asyncio.sleep(0.2)
+        app.stop("SIGINT again")
+        return await asyncio.wait_for(run, 5.0)
+
+    result = asyncio.run(scenario())
+    assert result.reason == "SIGINT" and result.handover is Handover.HOLD_FAILED
+    assert any("cut short by a second stop request" in t for t in transport.texts())
 
 
 def test_a_vehicle_px4_flies_itself_is_left_alone(tmp_path: Path) -> None:
