@@ -141,8 +141,8 @@ def summarise(rows: list[dict[str, Any]]) -> str:
         lines += ["", "## Failures", "", "| run | seed | path | speed | outcome | reason |"]
         lines.append("| --- | --- | --- | --- | --- | --- |")
         for r in failures:
-            cells = (r["index"], r["seed"], r["path"], f"{r['speed_m_s']:.2f}", r["outcome"], r.get("reason", ""))
-            lines.append("| " + " | ".join(str(c) for c in cells) + " |")
+            row = (r["index"], r["seed"], r["path"], f"{r['speed_m_s']:.2f}", r["outcome"], r.get("reason", ""))
+            lines.append("| " + " | ".join(str(c) for c in row) + " |")
     return "\n".join(lines) + "\n"
 
 

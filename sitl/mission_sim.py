@@ -153,7 +153,7 @@ def simulate(
             if td.rel_speed_m_s >= 2.5 or td.tilt_deg >= 45.0:
                 state["reason"] = f"hit the ground at {td.rel_speed_m_s:.1f} m/s, tilt {td.tilt_deg:.0f} deg"
                 return "crashed"
-            if handed:
+            if handed and core.command is not None:
                 state["reason"] = f"handed to PX4 ({core.command.state.value}) and landed on the ground"
                 return "aborted"
             if policy is not None:

@@ -454,7 +454,8 @@ class CompanionCore:
         mcfg = self.cfg.mission
         est = self.platform.estimate(t_s)
         if est is None or est.lost:
-            return self._unlock(t_s, "platform lost")
+            self._unlock(t_s, "platform lost")
+            return None
         z_track = float(est.p_m[2]) - target.height_above_deck_m
         if self._locked and self._lock_z0 is not None:
             # from the height the lock was taken at, down to the tracking height at a steady rate
@@ -472,7 +473,8 @@ class CompanionCore:
         dv = float(np.hypot(*(here.v_m_s[:2] - state.v_m_s[:2])))
         if self._locked:
             if dp > 3.0 * mcfg.lock_position_m:
-                return self._unlock(t_s, f"{dp:.1f} m behind the platform")
+                self._unlock(t_s, f"{dp:.1f} m behind the platform")
+                return None
             return sample
         if dp <= mcfg.lock_position_m and dv <= mcfg.lock_velocity_m_s and self._platform_confident(t_s, 2.0):
             self._locked = True
@@ -487,7 +489,6 @@ class CompanionCore:
         if self._locked and self.log is not None:
             self.log.event(t_s, "unlock", why=why)
         self._locked = False
-        return None
 
     def _platform_reference(
         self, state: VehicleState, z_of_t: Callable[[float], float], vz_m_s: float

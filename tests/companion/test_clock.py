@@ -20,4 +20,4 @@ def test_sim_clock_advances_only_forward() -> None:
 def test_monotonic_clock_never_decreases() -> None:
     clock = MonotonicClock()
     samples = [clock.now() for _ in range(1000)]
-    assert all(b >= a for a, b in zip(samples, samples[1:]))
+    assert all(b >= a for a, b in zip(samples, samples[1:], strict=False))
