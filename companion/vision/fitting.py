@@ -30,10 +30,10 @@ def gauss_newton(
         iz = 1.0 / z
         u = fx * pc[:, 0] * iz + cx
         v = fy * pc[:, 1] * iz + cy
-        res = np.concatenate([u - img[:, 0], v - img[:, 1]])
-        err = float(np.mean(res[: len(z)] ** 2 + res[len(z) :] ** 2))
-        # d(u, v)/d(pc), then d(pc)/d(rotation) = -[R X]x and d(pc)/d(t) = I, written out
         n = len(z)
+        res = np.concatenate([u - img[:, 0], v - img[:, 1]])
+        err = float(res @ res) / n
+        # d(u, v)/d(pc), then d(pc)/d(rotation) = -[R X]x and d(pc)/d(t) = I, written out
         ju0, ju2 = fx * iz, -fx * pc[:, 0] * iz * iz
         jv1, jv2 = fy * iz, -fy * pc[:, 1] * iz * iz
         a0, a1, a2 = rx[:, 0], rx[:, 1], rx[:, 2]
@@ -43,9 +43,12 @@ def gauss_newton(
         jac[n:, 0], jac[n:, 1], jac[n:, 2] = a1 * jv2 - a2 * jv1, -a0 * jv2, a0 * jv1
         jac[n:, 4], jac[n:, 5] = jv1, jv2
         h = jac.T @ jac
-        h += 1e-9 * np.trace(h) * np.eye(6)  # the circle alone leaves the yaw free
-        step = -np.linalg.solve(h, jac.T @ res)
-        r = exp_so3(step[:3]) @ r
+        h.flat[::7] += 1e-9 * h.trace()  # the circle alone leaves the yaw free
+        ok, step = cv2.solve(h, -(jac.T @ res).reshape(6, 1), flags=cv2.DECOMP_CHOLESKY)
+        if not ok:
+            break
+        step = step.ravel()
+        r = cv2.Rodrigues(step[:3])[0] @ r
         t = t + step[3:]
     return r, t, err
 
