@@ -249,7 +249,8 @@ class Px4Emulator:
             hover_thrust_estimate_valid=self._t_s - self._last_position_control_s < 1.0,
         ))
         self._check_onboard_computer()
-        self.endpoint.emit(self._telemetry())
+        if self.endpoint.due(self._t_s):
+            self.endpoint.emit(self._telemetry())
         if self._t_s + 1e-9 >= self._next_record_s:
             self._record()
 

@@ -210,8 +210,9 @@ class Px4Endpoint:
             "setpoints_rejected": 0, "truncated": 0, "bytes": 0,
         }
         self.ignored_types: dict[str, int] = {}  # decoded messages the emulator does not act on, by type
-        self.last_telemetry: Telemetry | None = None
+        self.last_telemetry: Telemetry | None = None  # the last one ``emit`` was given
         self._warned_setpoint = False
+        self._next_emit_s = -math.inf  # no emit before this can send anything (see ``due``)
 
     def mav(self, link: str) -> mavlink.MAVLink:
         """The autopilot's pymavlink object on ``link`` (sequence numbers, signing)."""
@@ -232,6 +233,7 @@ class Px4Endpoint:
         lk = self.links[link]
         got = Received()
         self.stats["bytes"] += len(data)
+        self._next_emit_s = -math.inf  # a stream command may change the schedule
         # a MAVLink frame never spans UDP datagrams: a partial frame left from the previous one is
         # dropped here, so that it cannot swallow the start of this datagram's first frame
         if lk.mav.buf_len() > 0:
@@ -381,10 +383,12 @@ class Px4Endpoint:
                 return True
             self._ack(lk, cmd, ACCEPTED)
             lk.one_shot.append(msg_id)
+            self._next_emit_s = -math.inf
             return True
         if cmd.command == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             self._ack(lk, cmd, ACCEPTED)
             lk.one_shot.append(M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+            self._next_emit_s = -math.inf
             return True
         return False
 
@@ -419,6 +423,26 @@ class Px4Endpoint:
         )
         lk.send(msg, vio=True)
 
+    def due(self, t_s: float) -> bool:
+        """Whether ``emit`` at ``t_s`` may send anything; when False it would send nothing, so the
+        caller need not build the ``Telemetry`` (most physics steps fall between the streams)."""
+        return t_s >= self._next_emit_s
+
+    def _earliest_emit_s(self) -> float:
+        earliest = math.inf
+        for lk in self.links.values():
+            if lk.one_shot:
+                return -math.inf
+            earliest = min(earliest, lk.next_heartbeat_s)
+            for msg_id, rate in lk.rates.items():
+                if rate > 0.0:
+                    due = lk.next_due.get(msg_id)
+                    if due is None:
+                        return -math.inf
+                    # emit's test is t + 1e-9 >= due: a wider margin keeps the gate conservative
+                    earliest = min(earliest, due - 2e-9)
+        return earliest
+
     def emit(self, telemetry: Telemetry) -> None:
         """Queue the heartbeat, the streams that are due and the one-shot answers at ``telemetry.t_s``."""
         self.last_telemetry = telemetry
@@ -438,6 +462,7 @@ class Px4Endpoint:
                     lk.send(self._encode(lk, msg_id, telemetry))
                     interval = 1.0 / rate
                     lk.next_due[msg_id] = due + interval if t - due < interval else t + interval
+        self._next_emit_s = self._earliest_emit_s()
 
     # ----------------------------------------------------------------------------- encoding
     def _heartbeat(self, lk: _Link, tm: Telemetry) -> mavlink.MAVLink_message:
