@@ -22,7 +22,9 @@ VIO_COMPONENT = 197
 
 def _is_vio(pkt: bytes) -> bool:
     # MAVLink 2 header: magic, len, incompat, compat, seq, sysid, compid, msgid (3 bytes, LE)
-    return len(pkt) > 10 and pkt[0] == 0xFD and pkt[6] == VIO_COMPONENT and int.from_bytes(pkt[7:10], "little") == ODOMETRY_ID
+    if len(pkt) <= 10 or pkt[0] != 0xFD:
+        return False
+    return pkt[6] == VIO_COMPONENT and int.from_bytes(pkt[7:10], "little") == ODOMETRY_ID
 
 
 def _fly(gap: tuple[float, float] | None) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
