@@ -64,7 +64,8 @@ def main(args: argparse.Namespace) -> int:
               log_dir=log_dir, meta={"config": args.config, "check_flight": bool(args.check_flight)})
     result = asyncio.run(app.run(args.duration))
     print(f"deckland run: {result.reason}; hand-over {result.handover.value}; final state {result.final_state}; "
-          f"control {result.control_ticks} ticks, {result.control_overruns} overruns; log {result.run_dir}",
+          f"control {result.control_ticks} ticks, {result.control_overruns} overruns, cycle p99 "
+          f"{result.cycle_p99_ms:.2f} ms; log {result.run_dir}",
           file=sys.stderr)
     if result.mission_failed or result.handover in (Handover.HOLD_FAILED, Handover.DISARM_FAILED):
         return 1

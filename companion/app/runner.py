@@ -39,7 +39,7 @@ import numpy as np
 
 from companion.app.core import MAV_SEVERITY_INFO, MAV_SEVERITY_WARNING, CompanionCore, MissionPolicy
 from companion.app.detector_process import DetectorProcess, FrameDetector, ThreadDetector, build_detector
-from companion.clock import Clock
+from companion.clock import Clock, wall_time
 from companion.config.companion import CompanionConfig
 from companion.config.schema import ConfigError
 from companion.messages import (
@@ -128,6 +128,29 @@ async def run_periodic(
         tick(now, late)
         if late >= 0.0 and schedule.delay_s(clock.now()) == 0.0:
             await sleep(0)  # never starve the loop's IO when the tick itself overran
+
+
+class CycleStats:
+    """How long control cycles took (wall seconds), in a fixed histogram: bounded memory over any
+    flight. Percentiles are the upper edge of the bin holding them (``bin_s`` resolution)."""
+
+    def __init__(self, bin_s: float = 1e-5, top_s: float = 0.05) -> None:
+        self.bin_s = bin_s
+        self.counts = np.zeros(int(round(top_s / bin_s)) + 1, np.int64)  # the last bin: top_s and over
+        self.count = 0
+        self.max_s = 0.0
+
+    def add(self, duration_s: float) -> None:
+        self.counts[min(int(duration_s / self.bin_s), self.counts.size - 1)] += 1
+        self.count += 1
+        self.max_s = max(self.max_s, duration_s)
+
+    def percentile_s(self, q: float) -> float:
+        """The ``q``-th percentile (0..100); NaN before the first cycle."""
+        if self.count == 0:
+            return math.nan
+        k = int(np.searchsorted(np.cumsum(self.counts), math.ceil(q / 100.0 * self.count)))
+        return min((k + 1) * self.bin_s, self.max_s)
 
 
 # ---------------------------------------------------------------------------------- camera
@@ -269,6 +292,9 @@ class AppResult:
     control_max_late_s: float
     plan_ticks: int
     plan_overruns: int
+    cycle_p50_ms: float = math.nan  # control cycle: control_tick + drain + send, wall clock
+    cycle_p99_ms: float = math.nan
+    cycle_max_ms: float = math.nan
     frames: int = 0
     detections: int = 0
     run_dir: Path | None = None
@@ -330,6 +356,7 @@ class App:
         self.watchdog = ServiceWatchdog(notifier if notifier is not None else Notifier(), clock=clock)
         self.control = TickSchedule(1.0 / cfg.control.rate_hz, clock.now())
         self.plan = TickSchedule(1.0 / cfg.planning.rate_hz, clock.now())
+        self.cycle = CycleStats()  # state in to setpoint out: control_tick + drain + send
         self.detections = 0
         self._stop_event: asyncio.Event | None = None
         self._tick_stop: asyncio.Event | None = None
@@ -371,8 +398,10 @@ class App:
         self._send()
 
     def _control_tick(self, t_s: float, late_s: float) -> None:
+        t0 = wall_time()
         self.core.control_tick(t_s)
         self._send()
+        self.cycle.add(wall_time() - t0)
         state = self.core.estimator.state(t_s)
         on_time = late_s < self.control.period_s
         self._service_tick(t_s, on_time and not state.estimate_invalid)
@@ -561,6 +590,9 @@ class App:
             control_max_late_s=self.control.max_late_s,
             plan_ticks=self.plan.ticks,
             plan_overruns=self.plan.overruns,
+            cycle_p50_ms=1e3 * self.cycle.percentile_s(50),
+            cycle_p99_ms=1e3 * self.cycle.percentile_s(99),
+            cycle_max_ms=1e3 * self.cycle.max_s,
             frames=self.camera.frames if self.camera is not None else 0,
             detections=self.detections,
             run_dir=self.flight_log.run_dir if self.flight_log is not None else None,
@@ -575,6 +607,8 @@ class App:
             fields.update(handover=result.handover.value, final_state=result.final_state,
                           control_ticks=result.control_ticks, control_overruns=result.control_overruns,
                           plan_ticks=result.plan_ticks, plan_overruns=result.plan_overruns,
+                          cycle_p50_ms=result.cycle_p50_ms, cycle_p99_ms=result.cycle_p99_ms,
+                          cycle_max_ms=result.cycle_max_ms, frames=result.frames, detections=result.detections,
                           link=dict(self.core.link.stats), transport=dict(self.transport.stats))
         self.flight_log.event(self.clock.now(), "end", **fields)
         self.flight_log.close()

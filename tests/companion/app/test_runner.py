@@ -23,7 +23,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from companion.app.detector_process import DetectorProcess, ThreadDetector
-from companion.app.runner import App, AppResult, CameraFeed, Handover, TickSchedule, run_periodic
+from companion.app.runner import App, AppResult, CameraFeed, CycleStats, Handover, TickSchedule, run_periodic
 from companion.cli import main as cli_main
 from companion.clock import MonotonicClock, SimClock
 from companion.config.companion import load_companion_config
@@ -92,6 +92,20 @@ def test_a_tick_late_by_more_than_a_period_skips_the_missed_slots_and_counts_the
 def test_schedule_rejects_a_non_positive_period() -> None:
     with pytest.raises(ValueError):
         TickSchedule(0.0, 0.0)
+
+
+def test_cycle_stats_percentiles_from_the_histogram() -> None:
+    stats = CycleStats(bin_s=1e-5, top_s=0.05)
+    assert math.isnan(stats.percentile_s(50))
+    for _ in range(98):
+        stats.add(0.000105)  # 0.105 ms: the bin [0.10, 0.11) ms
+    stats.add(0.00315)
+    stats.add(0.2)  # beyond the top: the last bin, the maximum kept exactly
+    assert stats.count == 100
+    assert stats.percentile_s(50) == pytest.approx(0.00011)
+    assert stats.percentile_s(98) == pytest.approx(0.00011)
+    assert stats.percentile_s(99) == pytest.approx(0.00316)
+    assert stats.percentile_s(100) == pytest.approx(0.2) and stats.max_s == 0.2
 
 
 # ------------------------------------------------------------------------------------- fake PX4
@@ -510,3 +524,4 @@ def test_check_flight_against_deckland_sitl_climbs_in_offboard_and_stops_in_hold
     assert "deckland: stopping (test)" in sent_texts
     assert "deckland: check flight: takeoff" in sent_texts  # the mission's transitions go out as STATUSTEXT
     assert result.control_ticks > 500
+    assert result.cycle_p50_ms <= result.cycle_p99_ms <= result.cycle_max_ms
