@@ -150,6 +150,8 @@ class CycleStats:
         if self.count == 0:
             return math.nan
         k = int(np.searchsorted(np.cumsum(self.counts), math.ceil(q / 100.0 * self.count)))
+        if k == self.counts.size - 1:  # in the open top bin: only the maximum is known
+            return self.max_s
         return min((k + 1) * self.bin_s, self.max_s)
 
 
