@@ -19,8 +19,14 @@ ODOMETRY (component ``vio_component_id``) is stamped with the exposure time on t
 clock; it is converted with the autopilot's offset (not with its own, which would absorb the VIO
 latency) and ``VisualPose.t_received_s`` keeps the arrival.
 
-Encoding. One ``pymavlink`` MAVLink object owns the sequence number (and, later, signing); the
+Encoding. One ``pymavlink`` MAVLink object owns the sequence number and the signing state; the
 encoders return packed bytes and the caller (``AutopilotLink``) queues them in order.
+
+Signing (px4_bridge/signing.py). ``enable_signing`` puts a key on that one object: every packet
+sent is signed, with timestamps from the caller's clock (``advance_signing(t_s)``); every frame
+received is checked, and unsigned, wrongly signed or replayed frames are dropped and counted
+(``signing_unsigned_rejected``, ``signing_bad_signature``, ``signing_replayed``) except PX4's
+unsigned exceptions. Without a key nothing is checked and nothing is signed.
 """
 
 from __future__ import annotations
@@ -53,6 +59,7 @@ from companion.messages import (
     SystemStatus,
     VisualPose,
 )
+from px4_bridge.signing import LinkSigning, rejection_reason
 from px4_bridge.timesync import AutopilotClockOffset
 
 log = logging.getLogger(__name__)
@@ -176,11 +183,32 @@ class MavlinkCodec:
         }
         self._timesync_sent: deque[int] = deque(maxlen=16)  # ts1 (ns) of our recent requests
         self.timesync_to_answer: list[int] = []  # ts1 (ns) of the autopilot's requests to answer
+        self.signing: LinkSigning | None = None
 
     @property
     def mav(self) -> mavlink.MAVLink:
-        """The one pymavlink object that numbers (and would sign) every outgoing packet."""
+        """The one pymavlink object that numbers (and signs) every outgoing packet."""
         return self._mav
+
+    # ----------------------------------------------------------------------------------------
+    # signing
+    # ----------------------------------------------------------------------------------------
+
+    def enable_signing(self, secret_key: bytes, timestamp: int, require_signed: bool = True,
+                       link_id: int = 0) -> LinkSigning:
+        """Sign everything sent from now on, check everything received (see signing.py)."""
+        self.signing = LinkSigning(self._mav, secret_key, timestamp, link_id=link_id, require_signed=require_signed)
+        return self.signing
+
+    def disable_signing(self) -> None:
+        if self.signing is not None:
+            self.signing.disable()
+        self.signing = None
+
+    def advance_signing(self, t_s: float) -> None:
+        """Outgoing signing timestamps follow the caller's clock ``t_s`` (never backwards)."""
+        if self.signing is not None:
+            self.signing.advance(t_s)
 
     # ----------------------------------------------------------------------------------------
     # decoding
@@ -247,9 +275,12 @@ class MavlinkCodec:
                 reason = (
                     "bad_crc" if "CRC" in text else "bad_signature" if "signature" in text else "malformed"
                 )
+                if reason == "bad_signature" and self.signing is not None:
+                    reason = "signing_" + rejection_reason(frame, self.signing.secret_key)
                 stats[reason] += 1
                 log.debug("dropped frame (%s): %s", reason, text)
-                i = j + 1
+                # the CRC held, so the framing is right: skip the whole refused frame
+                i = j + length if reason.startswith("signing_") else j + 1
                 continue
             except Exception as exc:  # pymavlink raising something else on absurd input
                 stats["malformed"] += 1
@@ -592,6 +623,13 @@ class MavlinkCodec:
     def encode_timesync_reply(self, ts1: int, t_s: float) -> bytes:
         """TIMESYNC answer to the autopilot's request: our time (ns) and its ts1."""
         return self._pack(self._mav.timesync_encode(int(round(t_s * 1e9)), ts1))
+
+    def encode_setup_signing(self, secret_key: bytes, initial_timestamp: int, target_system: int,
+                             target_component: int) -> bytes:
+        """SETUP_SIGNING (256): the 32-byte key and the timestamp the autopilot starts from."""
+        return self._pack(
+            self._mav.setup_signing_encode(target_system, target_component, list(secret_key), initial_timestamp)
+        )
 
     def encode_statustext(self, severity: int, text: str, chunk_id: int = 1) -> list[bytes]:
         """STATUSTEXT, split into 50-character chunks (MAVLink 2) when longer.

@@ -41,3 +41,7 @@ class BridgeConfig:
     timesync_rate_hz: float = bounded(1.0, 0.0, 50.0, "Hz")  # two-way TIMESYNC requests; 0 = off
     tcp_reconnect_s: float = bounded(1.0, 0.05, 60.0, "s")
     service_rate_hz: float = bounded(20.0, 1.0, 200.0, "Hz")  # Bridge: command retries / stream requests
+    # MAVLink 2 signing (px4_bridge/signing.py): the 0600 key file shared with the autopilot; "" = off.
+    # require_signed: with a key, drop unsigned packets from the autopilot (PX4's exceptions pass).
+    signing_key_file: str = ""
+    require_signed: bool = True

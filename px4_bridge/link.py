@@ -16,6 +16,12 @@ an ACTIVE heartbeat goes out immediately.
 Also done here: SET_MESSAGE_INTERVAL requests (streams.py) after the first heartbeat, a reboot or a
 heartbeat loss; TIMESYNC requests at ``timesync_rate_hz`` while the autopilot is heard, and answers
 to the autopilot's own TIMESYNC requests.
+
+Signing: with ``cfg.signing_key_file`` the key is loaded at construction (a file readable by others
+is refused), every packet is signed with timestamps following the times passed to this object
+(so lockstep runs stay deterministic), and unsigned / wrongly signed / replayed packets from the
+autopilot are dropped and counted (``signing_*`` in ``stats``). Saving the timestamp back is IO,
+left to the edge (``Bridge``) through ``signing_store`` and ``signing_timestamp``.
 """
 
 from __future__ import annotations
@@ -29,6 +35,7 @@ from companion.messages import CommandAck, CommandRequest, Heartbeat, RateSetpoi
 from px4_bridge.codec import MAV_STATE_ACTIVE, MAV_STATE_CRITICAL, MavlinkCodec
 from px4_bridge.commands import CommandSender, CommandTicket
 from px4_bridge.config import BridgeConfig
+from px4_bridge.signing import SigningKeyStore, startup_timestamp
 from px4_bridge.streams import StreamRequester, configured_rates
 
 log = logging.getLogger(__name__)
@@ -44,7 +51,10 @@ def is_datagram_url(url: str) -> bool:
 class AutopilotLink:
     """Bytes and time in, typed messages and packets out. See the module docstring."""
 
-    def __init__(self, cfg: BridgeConfig, *, datagrams: bool | None = None) -> None:
+    def __init__(self, cfg: BridgeConfig, *, datagrams: bool | None = None,
+                 wall_unix_s: float | None = None) -> None:
+        """``wall_unix_s``: the wall clock at start, from an asyncio edge, for the signing
+        timestamps (lockstep passes none and starts from the key file's timestamp)."""
         self.cfg = cfg
         self.codec = MavlinkCodec(
             cfg.system_id,
@@ -72,11 +82,19 @@ class AutopilotLink:
         self._sp_last_s = -math.inf
         self._statustext_id = 0
         self._t_next_timesync_s = -math.inf
+        self.signing_store: SigningKeyStore | None = None
+        if cfg.signing_key_file:
+            self.signing_store = SigningKeyStore(cfg.signing_key_file)
+            stored = self.signing_store.load()
+            if stored.enabled:
+                self.codec.enable_signing(stored.secret_key, startup_timestamp(stored.timestamp, wall_unix_s),
+                                          cfg.require_signed)
 
     # --- in -------------------------------------------------------------------------------
 
     def receive(self, data: bytes, t_s: float) -> list[Any]:
         """Decode bytes received at ``t_s``; handle acks, heartbeats and reboots; return messages."""
+        self.codec.advance_signing(t_s)
         msgs = self.codec.decode(data, t_s)
         rerequest = False
         for m in msgs:
@@ -109,6 +127,7 @@ class AutopilotLink:
 
     def tick(self, t_s: float, healthy: bool) -> None:
         """The control loop's tick: heartbeat by health, then ``service``."""
+        self.codec.advance_signing(t_s)
         if healthy:
             if not self._was_healthy or t_s >= self._t_next_hb_s:
                 self._queue(self.codec.encode_heartbeat(MAV_STATE_ACTIVE))
@@ -128,6 +147,7 @@ class AutopilotLink:
 
     def service(self, t_s: float) -> None:
         """Command retries and timeouts, stream-rate requests: what is due at ``t_s``."""
+        self.codec.advance_signing(t_s)
         self.commands.tick(t_s)
         if self.autopilot_connected(t_s):
             for spec in self.streams.due(t_s):
@@ -147,12 +167,14 @@ class AutopilotLink:
         """
         armed = self._last_heartbeat.armed if self._last_heartbeat is not None else False
         t = req.t_s if t_s is None else t_s
+        self.codec.advance_signing(t)
         ticket = self.commands.submit(req, t, armed=armed, home_amsl_m=self.codec.home_amsl_m)
         self._flush_commands()
         return ticket
 
     def send_setpoint(self, sp: RateSetpoint) -> bool:
         """Queue SET_ATTITUDE_TARGET (body rates, thrust); False when not finite (not sent)."""
+        self.codec.advance_signing(sp.t_s)
         buf = self.codec.encode_rate_setpoint(sp, self.cfg.target_system, self.cfg.target_component)
         if buf is None:
             return False
@@ -165,10 +187,23 @@ class AutopilotLink:
 
     def send_statustext(self, severity: int, text: str, t_s: float = math.nan) -> None:
         """Queue STATUSTEXT (chunked when longer than 50 characters)."""
+        self.codec.advance_signing(t_s)
         self._statustext_id = self._statustext_id % 65535 + 1
         for buf in self.codec.encode_statustext(severity, text, self._statustext_id):
             self._queue(buf)
         self._stats["statustexts_sent"] += 1
+
+    def queue_setup_signing(self, secret_key: bytes, initial_timestamp: int, t_s: float) -> None:
+        """Queue SETUP_SIGNING to the autopilot (signing.provision is the one caller)."""
+        self.codec.advance_signing(t_s)
+        self._queue(self.codec.encode_setup_signing(secret_key, initial_timestamp, self.cfg.target_system,
+                                                    self.cfg.target_component))
+        self._stats["setup_signing_sent"] += 1
+
+    @property
+    def signing_timestamp(self) -> int | None:
+        """The next outgoing signing timestamp (None when not signing)."""
+        return None if self.codec.signing is None else self.codec.signing.timestamp
 
     def drain(self) -> list[bytes]:
         """Every packet queued since the last call, in encoding order."""
