@@ -20,6 +20,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -28,7 +29,7 @@ from sitl.battery import Battery
 from sitl.config import SitlConfig
 from sitl.dynamics import Multirotor, Touchdown
 from sitl.mixer import mix
-from sitl.platform import PlatformTruth
+from sitl.platform import PlatformPath, PlatformTruth
 from sitl.px4.commander import (
     UNSUPPORTED,
     Commander,
@@ -147,6 +148,8 @@ class Px4Emulator:
         self._obc_lost = False
         self.unsupported_commands: dict[int, int] = {}  # MAV_CMD id -> times answered UNSUPPORTED
         self.recorder: list[TruthSample] = []
+        # fault injection (sitl/faults.py FaultInjector): None in a run without faults
+        self.faults: Any = None
         self.output: CommanderOutput = self.commander.update(0.0, CommanderInputs())
         self._est = self._estimate.sample(self._dyn.truth, 0.0)
 
@@ -168,6 +171,21 @@ class Px4Emulator:
     @property
     def platform_truth(self) -> PlatformTruth:
         return self._platform.state(self._t_s)
+
+    @property
+    def platform_path(self) -> PlatformPath:
+        """The platform's path (a fault may have replaced the scenario's)."""
+        return self._platform
+
+    def set_platform_path(self, path: PlatformPath) -> None:
+        """Replace the platform's path from now on (fault injection: braking, a hard turn); the new
+        path must agree with the old one up to now so that the deck does not jump."""
+        self._platform = path
+        self._surface.platform = path
+
+    @property
+    def imu(self) -> Imu:
+        return self._imu
 
     @property
     def surface(self) -> Surface:
@@ -209,9 +227,15 @@ class Px4Emulator:
         if imu is not None:
             self._imu_last = imu
         rng_reading = self._range.poll(truth, t, self._surface)
+        if rng_reading is not None and self.faults is not None:
+            rng_reading = self.faults.range_reading(rng_reading, t)
         if rng_reading is not None:
             self._range_last = rng_reading
         for vio in self._vio.poll(truth, t):
+            if self.faults is not None:
+                vio = self.faults.vio_reading(vio, t)
+                if vio is None:
+                    continue
             self.endpoint.send_vio(VioMeasurement(
                 vio.t_s, vio.p_m, vio.q_wxyz, np.full(3, np.nan), np.full(3, np.nan),
                 math.sqrt(float(vio.pos_var_m2[0])), math.sqrt(float(vio.att_var_rad2[0])),
@@ -229,12 +253,16 @@ class Px4Emulator:
             mixed = mix(thrust, torque)
             self._rate_ctl.set_saturation(mixed.saturation_positive, mixed.saturation_negative)
             motors = mixed.motors
+            if self.faults is not None:
+                motors = self.faults.motors(motors, t)
         else:
             self._rate_ctl.reset()
             motors = np.zeros(4)
             thrust = 0.0
         self._thrust = thrust
         wind = self._wind.at(t) + np.array([self.params["SIM_WIND_N"], self.params["SIM_WIND_E"], 0.0])
+        if self.faults is not None:
+            wind = wind + self.faults.wind(t)
         self._dyn.step(dt_s, motors, wind, self._surface, t)
         self._battery.step(dt_s, float(np.mean(motors)))
         self._t_s = t + dt_s

@@ -116,6 +116,9 @@ class Lockstep:
         self.detections = 0
         self.t_first_detection_s: float | None = None
         self.on_frame: Callable[[Frame], None] | None = None
+        # fault injection (sitl/faults.py FaultInjector): link faults on the byte path, camera faults
+        # on the rendered frame, and its edge-triggered faults once per step; None without faults
+        self.faults: Any = None
 
     @property
     def step_count(self) -> int:
@@ -125,14 +128,31 @@ class Lockstep:
         self._order += 1
         heapq.heappush(self._pending, (due_s, self._order, kind, payload))
 
+    def _faulty_link(self, direction: str, kind: str, pkt: bytes, t: float) -> None:
+        """One packet through the link faults: lost, or delivered after the latency."""
+        extra = self.faults.link(direction, t)
+        if extra is None:
+            return
+        delay = self.rates.link_latency_s + extra
+        if delay > 0.0:
+            self._schedule(t + delay, kind, pkt)
+        elif kind == "rx":
+            self.companion.receive(pkt, t)
+        else:
+            self.emulator.receive(pkt, t, "api")
+
     def step(self) -> float:
         """Advance one physics step; returns the new time."""
+        if self.faults is not None:
+            self.faults.before_step(self._step * self.dt_s)
         self.emulator.step(self.dt_s)
         self._step += 1
         t = self._step * self.dt_s
         self.clock.set(t)
         for pkt in self.emulator.drain("api"):
-            if self.rates.link_latency_s > 0.0:
+            if self.faults is not None:
+                self._faulty_link("down", "rx", pkt, t)
+            elif self.rates.link_latency_s > 0.0:
                 self._schedule(t + self.rates.link_latency_s, "rx", pkt)
             else:
                 self.companion.receive(pkt, t)
@@ -151,7 +171,9 @@ class Lockstep:
         if self._step % self._every_control == 0:
             self.companion.control_tick(t)
         for pkt in self.companion.drain():
-            if self.rates.link_latency_s > 0.0:
+            if self.faults is not None:
+                self._faulty_link("up", "tx", pkt, t)
+            elif self.rates.link_latency_s > 0.0:
                 self._schedule(t + self.rates.link_latency_s, "tx", pkt)
             else:
                 self.emulator.receive(pkt, t, "api")
@@ -161,6 +183,12 @@ class Lockstep:
         assert self.render is not None
         image = self.render(self.emulator.truth, self.emulator.platform_truth, t)
         self.frames_rendered += 1
+        if self.faults is not None:
+            faulty = self.faults.frame(image, t, self.emulator.truth, self.emulator.platform_truth)
+            if faulty is None:
+                self.frames_lost += 1
+                return
+            image = faulty
         frame = Frame(t_s=t, seq=self.frames_rendered, image=image)
         if self.on_frame is not None:
             self.on_frame(frame)

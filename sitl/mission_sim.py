@@ -27,6 +27,7 @@ from companion.vision.calibration import calibration_from_config
 from companion.vision.tag import TagGeometry
 from sitl.config import SitlConfig, load_sitl_config
 from sitl.emulator import Px4Emulator
+from sitl.faults import FaultInjector, FaultSpec
 from sitl.lockstep import Lockstep, LockstepRates, SimResult, classify_touchdown
 from sitl.scenario import Scenario
 
@@ -42,6 +43,7 @@ class SimRun:
     core: CompanionCore
     lockstep: Lockstep
     references: list[tuple[float, np.ndarray]] = field(default_factory=list)
+    faults: FaultInjector | None = None
 
 
 def build_detector(cfg: CompanionConfig) -> Any:
@@ -93,11 +95,15 @@ def simulate(
     policy: MissionPolicy | None = None,
     camera: bool = True,
     record_references: bool = False,
+    faults: FaultInjector | None = None,
 ) -> SimRun:
     sitl_cfg = sitl_cfg or load_sitl_config()
     cfg = cfg or load_companion_config()
     root = np.random.default_rng(scenario.seed)
     r_emu, r_cam, r_lock, r_core = root.spawn(4)
+    if faults is None and scenario.faults:
+        # a fifth child: the four above (and so a run without faults) are unchanged
+        faults = FaultInjector(FaultSpec.parse(scenario.faults, scenario.source or "scenario"), root.spawn(1)[0])
     emulator = Px4Emulator(sitl_cfg, scenario, r_emu)
     area = (scenario.area_m.x[0], scenario.area_m.x[1], scenario.area_m.y[0], scenario.area_m.y[1])
     calib = calibration_from_config(cfg.camera.calibration_file)
@@ -119,7 +125,7 @@ def simulate(
             },
         )
     core = CompanionCore(cfg, area, r_core, policy=policy, log=log, image_width_px=calib.width, fx_px=calib.fx)
-    render = detect = None
+    render = detect = renderer = None
     if camera:
         renderer = build_renderer(sitl_cfg, cfg, scenario, r_cam)
         detector = build_detector(cfg)
@@ -130,7 +136,10 @@ def simulate(
         emulator, core, scenario, rates, r_lock, render=render, detect=detect,
         physics_rate_hz=sitl_cfg.vehicle.physics_rate_hz,
     )
-    run = SimRun(SimResult("timeout", None, None, None, None, None, 0.0, 0.0), emulator, core, lock)
+    if faults is not None:
+        faults.attach(emulator, renderer)
+        lock.faults = faults
+    run = SimRun(SimResult("timeout", None, None, None, None, None, 0.0, 0.0), emulator, core, lock, faults=faults)
     state: dict[str, Any] = {"touchdown": None, "settle_until": None, "reason": ""}
     margin = cfg.mission.area_margin_m + 10.0
 
@@ -200,4 +209,33 @@ def simulate(
             "final_state": core.command.state.value if core.command is not None else None,
         },
     )
+    history = getattr(core.policy, "history", [])
+    # the check flight's history holds (t, phase) pairs, not transitions
+    aborts = [(getattr(tr, "from_state", None), getattr(tr, "to_state", None)) for tr in history]
+    run.result.extra["landing_aborts"] = aborts.count((MissionState.LANDING, MissionState.TRACKING))
+    run.result.extra["safe_outcome"] = safe_outcome(outcome, core.command.state if core.command else None)
+    if faults is not None:
+        run.result.extra["faults"] = list(dict.fromkeys(f.kind for f in faults.faults))
+        run.result.extra["fault_counts"] = dict(faults.counts)
     return run
+
+
+SAFE_OUTCOMES = ("landed", "safe_abort", "handed_to_px4", "landed_off", "crash")
+
+
+def safe_outcome(outcome: str, final_state: MissionState | None) -> str:
+    """The issue's finer class of a run (``SimResult.extra["safe_outcome"]``), one of
+    ``SAFE_OUTCOMES``: ``landed`` on the platform; ``crash`` (hit the ground hard, upside down, or
+    a fly-away out of the mission area); ``handed_to_px4`` (the mission ended in PX4_LAND,
+    PX4_HOLD or PILOT, whether PX4 had put it on the ground or still held it at the time limit);
+    ``landed_off`` (the companion put it down gently off the platform); ``safe_abort`` (still
+    flying its mission, or back on the ground, at the time limit: aborted and retrying)."""
+    if outcome == "landed_on_platform":
+        return "landed"
+    if outcome == "crashed":
+        return "crash"
+    if final_state in HANDOVER_STATES:
+        return "handed_to_px4"
+    if outcome == "landed_off_platform":
+        return "landed_off"
+    return "safe_abort"

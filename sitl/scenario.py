@@ -118,4 +118,8 @@ def load_scenario(name_or_path: str | Path, overrides: dict[str, Any] | None = N
 
         data = merged(data, overrides)
     data["source"] = str(path)
-    return from_mapping(Scenario, data, str(path))
+    scenario = from_mapping(Scenario, data, str(path))
+    from sitl.faults import FaultSpec  # validates faults.<kind>.<key> like the rest of the file
+
+    FaultSpec.parse(scenario.faults, str(path))
+    return scenario
