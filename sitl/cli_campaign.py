@@ -108,8 +108,25 @@ def speed_band(speed: float) -> str:
     return f"{lo}-{lo + 1}"
 
 
-def summarise(rows: list[dict[str, Any]]) -> str:
-    lines = ["# Campaign summary", ""]
+def _provenance() -> str:
+    import datetime
+    import platform
+    import subprocess
+
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=5, check=False
+        ).stdout.strip() or "unknown"
+    except OSError:
+        commit = "unknown"
+    return (
+        f"Written by `deckland campaign` at commit {commit} on {datetime.date.today().isoformat()}, "
+        f"{platform.machine()}, {os.cpu_count()} CPUs."
+    )
+
+
+def summarise(rows: list[dict[str, Any]], command: str = "") -> str:
+    lines = ["# Campaign summary", "", _provenance() + (f" Command: `{command}`." if command else ""), ""]
     n = len(rows)
     landed = [r for r in rows if r["outcome"] == "landed_on_platform"]
     lines.append(f"{len(landed)} of {n} runs landed on the platform ({100.0 * len(landed) / max(n, 1):.1f}%).")
@@ -198,7 +215,7 @@ def main(args: argparse.Namespace) -> int:
         writer.writeheader()
         writer.writerows(rows)
     (args.out / "runs.json").write_text(json.dumps(rows, indent=1))
-    summary = summarise(rows)
+    summary = summarise(rows, "deckland campaign " + " ".join(sys.argv[2:]))
     (args.out / "summary.md").write_text(summary)
     if not args.json:
         print(summary)
