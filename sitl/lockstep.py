@@ -5,7 +5,10 @@ bytes, to the companion's bridge, and the companion's packets back to the emulat
 control loop runs at its configured rate, the planner at its rate, the camera at its rate. A frame
 is rendered from the true pose at its capture time, dropped with the scenario's ``frame_loss``, and
 otherwise handed to the detector; the detection reaches the companion ``detector_latency_s`` later
-(a fixed latency keeps a seeded run deterministic; the real app measures it instead).
+(a fixed latency keeps a seeded run deterministic; the real app measures it instead). With a
+``camera_worker`` (sitl/camera_worker.py) the frame is rendered and detected in a child process
+while the physics runs on, and the scheduler waits for the detection only when it is due: the same
+frames, draws and detections at the same simulated times as in process.
 
 The run ends at touchdown (motors stopped after contact with the deck or the ground), on a crash,
 when the mission ends, or at the scenario's time limit; ``SimResult`` is the CONTRACTS.md summary.
@@ -24,6 +27,7 @@ import numpy as np
 from companion.clock import SimClock, wall_time
 from companion.geometry import tilt_rad
 from companion.messages import Frame, TagDetection
+from sitl.camera_worker import CameraWorker
 from sitl.scenario import Scenario
 
 
@@ -95,6 +99,7 @@ class Lockstep:
         render: Callable[[Any, Any, float], np.ndarray] | None = None,
         detect: Callable[[np.ndarray, float, int], TagDetection | None] | None = None,
         physics_rate_hz: float = 400.0,
+        camera_worker: CameraWorker | None = None,
     ) -> None:
         self.emulator = emulator
         self.companion = companion
@@ -103,6 +108,7 @@ class Lockstep:
         self.rng = rng
         self.render = render
         self.detect = detect
+        self.camera_worker = camera_worker
         self.clock = SimClock()
         self.dt_s = 1.0 / physics_rate_hz
         self._step = 0
@@ -156,14 +162,21 @@ class Lockstep:
                 self._schedule(t + self.rates.link_latency_s, "rx", pkt)
             else:
                 self.companion.receive(pkt, t)
-        if self.render is not None and self._step % self._every_camera == 0:
-            self._camera(t)
+        if self._step % self._every_camera == 0:
+            if self.camera_worker is not None:
+                self._camera_job(t)
+            elif self.render is not None:
+                self._camera(t)
         while self._pending and self._pending[0][0] <= t + 1e-12:
             _, _, kind, payload = heapq.heappop(self._pending)
             if kind == "rx":
                 self.companion.receive(payload, t)
             elif kind == "det":
                 self.companion.on_detection(payload, t)
+            elif kind == "job":
+                det = self._collect(payload)
+                if det is not None:
+                    self.companion.on_detection(det, t)
             elif kind == "tx":
                 self.emulator.receive(payload, t, "api")
         if self._step % self._every_plan == 0:
@@ -205,16 +218,59 @@ class Lockstep:
             self.t_first_detection_s = t
         self._schedule(t + self.rates.detector_latency_s, "det", det)
 
+    def _camera_job(self, t: float) -> None:
+        """The worker path of ``_camera``: the same counters and draws, the detection collected when due."""
+        assert self.camera_worker is not None
+        if self.on_frame is not None:
+            raise RuntimeError("on_frame needs the image in this process: run the camera without a worker")
+        self.frames_rendered += 1
+        seq = self.frames_rendered
+        lost = self.rng.random() < self.scenario.camera.frame_loss
+        if lost:
+            self.frames_lost += 1
+        self.camera_worker.submit(self.emulator.truth, self.emulator.platform_truth, t, seq, detect=not lost)
+        if not lost:
+            # every detect job is scheduled; one without a detection delivers nothing (the in-process
+            # path schedules only real detections, the order among the delivered ones is the same)
+            self._schedule(t + self.rates.detector_latency_s, "job", t)
+
+    def _collect(self, t_capture_s: float) -> TagDetection | None:
+        assert self.camera_worker is not None
+        det = self.camera_worker.result()
+        if det is not None:
+            self.detections += 1
+            if self.t_first_detection_s is None:
+                self.t_first_detection_s = t_capture_s
+        return det
+
+    def finish(self) -> None:
+        """Count the detections still in flight (the in-process path counts them at capture) and
+        stop the camera worker. ``run`` calls it; a caller stepping by hand should too."""
+        if self.camera_worker is None:
+            return
+        jobs = sorted((order, t_cap) for _, order, kind, t_cap in self._pending if kind == "job")
+        self._pending = [e for e in self._pending if e[2] != "job"]
+        heapq.heapify(self._pending)
+        for _, t_cap in jobs:
+            self._collect(t_cap)
+        self.camera_worker.close()
+
     def run(self, until: Callable[[float], str | None], time_limit_s: float) -> tuple[str, float, float]:
         """Step until ``until(t)`` returns an outcome or the time limit; (outcome, sim s, wall s)."""
         start = wall_time()
         t = self.clock.now()
         outcome: str | None = None
-        while t < time_limit_s:
-            t = self.step()
-            outcome = until(t)
-            if outcome is not None:
-                break
+        try:
+            while t < time_limit_s:
+                t = self.step()
+                outcome = until(t)
+                if outcome is not None:
+                    break
+        except BaseException:
+            if self.camera_worker is not None:
+                self.camera_worker.close()
+            raise
+        self.finish()
         return outcome or "timeout", t, wall_time() - start
 
 

@@ -25,6 +25,8 @@ from companion.ops.flightlog import FlightLog
 from companion.ops.replay import replay_meta
 from companion.vision.calibration import calibration_from_config
 from companion.vision.tag import TagGeometry
+from sitl.camera_worker import CameraWorker
+from sitl.camera_worker import available as camera_worker_available
 from sitl.config import SitlConfig, load_sitl_config
 from sitl.emulator import Px4Emulator
 from sitl.faults import FaultInjector, FaultSpec
@@ -83,8 +85,10 @@ def run_mission(
     policy: MissionPolicy | None = None,
     camera: bool = True,
     record_references: bool = False,
+    camera_process: bool = True,
 ) -> SimResult:
-    return simulate(scenario, sitl_cfg, cfg, log_dir, policy, camera, record_references).result
+    return simulate(scenario, sitl_cfg, cfg, log_dir, policy, camera, record_references,
+                    camera_process=camera_process).result
 
 
 def simulate(
@@ -96,7 +100,11 @@ def simulate(
     camera: bool = True,
     record_references: bool = False,
     faults: FaultInjector | None = None,
+    camera_process: bool = True,
 ) -> SimRun:
+    """One run (see the module docstring). ``camera_process``: render and detect in a forked worker
+    beside the physics (sitl/camera_worker.py: the same result as in process, which is used without
+    fork, with faults, or when False is given)."""
     sitl_cfg = sitl_cfg or load_sitl_config()
     cfg = cfg or load_companion_config()
     root = np.random.default_rng(scenario.seed)
@@ -104,6 +112,14 @@ def simulate(
     if faults is None and scenario.faults:
         # a fifth child: the four above (and so a run without faults) are unchanged
         faults = FaultInjector(FaultSpec.parse(scenario.faults, scenario.source or "scenario"), root.spawn(1)[0])
+    worker = None
+    if camera and camera_process and faults is None and camera_worker_available():
+        # forked first: the child builds the renderer (its ground texture) while this process builds
+        # the emulator and the core
+        def make_camera() -> tuple[Any, Any]:
+            return build_renderer(sitl_cfg, cfg, scenario, r_cam).render, build_detector(cfg).detect
+
+        worker = CameraWorker(make_camera)
     emulator = Px4Emulator(sitl_cfg, scenario, r_emu)
     area = (scenario.area_m.x[0], scenario.area_m.x[1], scenario.area_m.y[0], scenario.area_m.y[1])
     calib = calibration_from_config(cfg.camera.calibration_file)
@@ -126,7 +142,7 @@ def simulate(
         )
     core = CompanionCore(cfg, area, r_core, policy=policy, log=log, image_width_px=calib.width, fx_px=calib.fx)
     render = detect = renderer = None
-    if camera:
+    if camera and worker is None:
         renderer = build_renderer(sitl_cfg, cfg, scenario, r_cam)
         detector = build_detector(cfg)
         render = renderer.render
@@ -134,7 +150,7 @@ def simulate(
     rates = LockstepRates(control_hz=cfg.control.rate_hz, plan_hz=cfg.planning.rate_hz, camera_hz=cfg.camera.rate_hz)
     lock = Lockstep(
         emulator, core, scenario, rates, r_lock, render=render, detect=detect,
-        physics_rate_hz=sitl_cfg.vehicle.physics_rate_hz,
+        physics_rate_hz=sitl_cfg.vehicle.physics_rate_hz, camera_worker=worker,
     )
     if faults is not None:
         faults.attach(emulator, renderer)

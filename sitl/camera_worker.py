@@ -1,0 +1,112 @@
+"""The lockstep camera in a forked worker process: render and detect beside the physics.
+
+A frame is rendered from the truth at its capture time and its detection is due
+``detector_latency_s`` later on the simulated clock; between the two the main process keeps
+stepping the emulator and the companion. ``CameraWorker`` runs the renderer and the detector in a
+child process (``fork``: the child starts with copies of their random generators and state, and
+builds the renderer itself, so its ground texture is made beside the main process's set-up).
+Jobs are served strictly in submission order and every frame is rendered, lost or not, so the
+renderer's draws are the ones the in-process path makes: a seeded run gives the same frames and the
+same detections either way. ``result`` blocks until the oldest outstanding detection is ready.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+from collections import deque
+from collections.abc import Callable
+from multiprocessing.connection import Connection
+from typing import Any
+
+import numpy as np
+
+from companion.messages import TagDetection
+
+Render = Callable[[Any, Any, float], np.ndarray]
+Detect = Callable[[np.ndarray, float, int], TagDetection | None]
+Factory = Callable[[], tuple[Render, Detect | None]]
+
+
+def available() -> bool:
+    """Whether this platform can fork (the worker needs the parent's objects without pickling)."""
+    return "fork" in multiprocessing.get_all_start_methods()
+
+
+def _serve(conn: Connection, factory: Factory) -> None:
+    """The child: (truth, platform, t_s, seq, detect?) jobs in, one detection (or None) per
+    detect job out; None ends it. An exception goes back to the parent as the job's result."""
+    try:
+        render, detect = factory()
+    except Exception as exc:  # reported at the first result instead of a silent hang
+        conn.send(("error", f"camera worker set-up failed: {exc!r}"))
+        return
+    while True:
+        job = conn.recv()
+        if job is None:
+            return
+        truth, platform, t_s, seq, want = job
+        try:
+            image = render(truth, platform, t_s)
+            if want:
+                det = detect(image, t_s, seq) if detect is not None else None
+                conn.send(("ok", det))
+        except Exception as exc:
+            conn.send(("error", f"camera worker failed at t={t_s:.3f} s: {exc!r}"))
+            return
+
+
+class CameraWorker:
+    """Render (and detect) in a forked child process; see the module docstring.
+
+    ``factory`` runs in the child and returns ``(render, detect)`` with the signatures of
+    ``CameraRenderer.render`` and ``TagDetector.detect`` (``detect`` None: frames are only rendered).
+    """
+
+    def __init__(self, factory: Factory) -> None:
+        if not available():
+            raise RuntimeError("the camera worker needs the fork start method")
+        ctx = multiprocessing.get_context("fork")
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(target=_serve, args=(child, factory), name="deckland-camera", daemon=True)
+        self._proc.start()
+        child.close()
+        self._outstanding: deque[int] = deque()  # seq of the detect jobs not yet collected
+        self._closed = False
+
+    def submit(self, truth: Any, platform: Any, t_s: float, seq: int, detect: bool) -> None:
+        """Queue the frame captured at ``t_s`` (``detect`` False: render only, no result)."""
+        self._conn.send((truth, platform, t_s, seq, detect))
+        if detect:
+            self._outstanding.append(seq)
+
+    @property
+    def outstanding(self) -> int:
+        return len(self._outstanding)
+
+    def result(self) -> TagDetection | None:
+        """The detection of the oldest outstanding detect job (blocks until the child has it)."""
+        if not self._outstanding:
+            raise RuntimeError("no detection outstanding")
+        self._outstanding.popleft()
+        try:
+            status, payload = self._conn.recv()
+        except EOFError as exc:
+            raise RuntimeError(f"camera worker exited (code {self._proc.exitcode})") from exc
+        if status != "ok":
+            raise RuntimeError(payload)
+        return payload  # type: ignore[no-any-return]
+
+    def close(self) -> None:
+        """Stop the child (outstanding results are discarded)."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._conn.send(None)
+        except (BrokenPipeError, OSError):
+            pass
+        self._proc.join(timeout=5.0)
+        if self._proc.is_alive():
+            self._proc.kill()
+            self._proc.join()
+        self._conn.close()
