@@ -15,29 +15,39 @@ camera at all. Acceptance (the issue): the 99th percentile under 2 ms.
 from __future__ import annotations
 
 import argparse
+import asyncio
 import datetime
 import os
 import platform
+import signal
+import socket
+import subprocess
 import sys
+import tempfile
 import time
 from collections import defaultdict, deque
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from companion.app.core import CompanionCore
 from companion.app.detector_process import DetectorProcess, FrameDetector, ThreadDetector, build_detector
-from companion.app.runner import GIL_SWITCH_INTERVAL_S
+from companion.app.runner import GIL_SWITCH_INTERVAL_S, App, AppResult
+from companion.clock import MonotonicClock
 from companion.config.companion import load_companion_config
 from companion.messages import Frame, TagDetection
+from companion.mission.check_flight import CheckFlight
 from companion.mission.state_machine import FINAL_STATES
 from companion.vision.calibration import calibration_from_config
 from sitl.config import load_sitl_config
 from sitl.emulator import Px4Emulator
 from sitl.lockstep import Lockstep, LockstepRates
 from sitl.mission_sim import build_renderer
+from sitl.platform import PlatformTruth
 from sitl.scenario import load_scenario
+from sitl.truth import VehicleTruth
 
 OUT = Path(__file__).resolve().parents[1] / "benchmarks" / "control_cycle.md"
 ACCEPT_P99_MS = 2.0
@@ -156,6 +166,83 @@ def run(seed: int, time_limit_s: float, backend: str | None, switch_interval_s: 
                detector.dropped if detector else 0, where)
 
 
+class RenderedCamera:
+    """Rendered frames of the tag about 3 m below a level camera, at ``rate_hz`` on the app's clock:
+    the detector's real workload for the real-time run (``deckland sitl`` streams no camera)."""
+
+    def __init__(self, images: list[np.ndarray], clock: MonotonicClock, rate_hz: float) -> None:
+        self.images = images
+        self.clock = clock
+        self.period_s = 1.0 / rate_hz
+        self.seq = 0
+        self._next_s = clock.now()
+
+    def read(self) -> Frame | None:
+        now = self.clock.now()
+        if now < self._next_s:
+            return None
+        self._next_s = max(self._next_s + self.period_s, now)
+        self.seq += 1
+        return Frame(now, self.seq, self.images[self.seq % len(self.images)])
+
+    def close(self) -> None:
+        self.images = []
+
+
+def _free_udp_port_pair(offset: int) -> int:
+    for _ in range(50):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as a:
+            a.bind(("127.0.0.1", 0))
+            port = int(a.getsockname()[1])
+        if port + offset > 65535:
+            continue
+        try:
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as b:
+                b.bind(("0.0.0.0", port + offset))
+        except OSError:
+            continue
+        return port
+    raise RuntimeError("no free UDP port pair")
+
+
+def realtime(duration_s: float, backend: str | None, tmp: Path) -> AppResult:
+    """``App`` (the check flight) for ``duration_s`` against ``deckland sitl`` run as a process."""
+    api, gcs = _free_udp_port_pair(40), _free_udp_port_pair(4020)
+    sitl_yaml = tmp / f"sitl-{api}.yaml"
+    sitl_yaml.write_text(f"link:\n  api_port: {api}\n  gcs_port: {gcs}\n")
+    proc = subprocess.Popen([sys.executable, "-c", "import sys; from companion.cli import main; sys.exit(main())",
+                             "sitl", "--config", str(sitl_yaml)], cwd=Path(__file__).resolve().parents[1],
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        assert proc.stdout is not None
+        ready = proc.stdout.readline()
+        if not ready.startswith("deckland sitl: ready"):
+            raise RuntimeError(f"deckland sitl did not start: {ready!r}")
+        cfg = load_companion_config(overrides={"bridge": {"url": f"udp://{api}@127.0.0.1:{api + 40}"}})
+        clock = MonotonicClock()
+        camera: Any = False
+        if backend is not None:
+            scenario = load_scenario("default")
+            renderer = build_renderer(load_sitl_config(), cfg, scenario, np.random.default_rng(1))
+            z3 = np.zeros(3)
+            images = []
+            for i in range(20):
+                truth = VehicleTruth(0.0, np.array([0.05 * i, 0.0, -3.5]), z3, np.array([1.0, 0, 0, 0]), z3, z3, z3,
+                                     np.zeros(4), False)
+                deck = PlatformTruth(0.0, np.array([0.0, 0.0, -0.5]), z3, z3, 0.3, 0.0, 0.0)
+                images.append(renderer.render(truth, deck, 0.05 * i))
+            camera = RenderedCamera(images, clock, cfg.camera.rate_hz)
+        app = App(cfg, clock, policy=CheckFlight(), camera=camera, detector_backend=backend or "process")
+        return asyncio.run(app.run(duration_s))
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
 def _row(name: str, wall_s: list[float], cpu_s: list[float]) -> str:
     w = np.asarray(wall_s) * 1e3
     c = np.asarray(cpu_s) * 1e3
@@ -169,6 +256,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--time-limit", type=float, default=60.0, help="simulated seconds at most per mission")
     parser.add_argument("--seeds", type=int, nargs="+", default=[7, 8, 9], help="scenario seeds, one mission each")
+    parser.add_argument("--realtime", type=float, default=20.0,
+                        help="seconds of each real-time run of the app against deckland sitl (0: none)")
     args = parser.parse_args(argv)
     default_interval = sys.getswitchinterval()
     app_si = f"{GIL_SWITCH_INTERVAL_S * 1e3:g} ms"
@@ -183,6 +272,12 @@ def main(argv: list[str] | None = None) -> int:
     for seed in args.seeds:
         for backend, interval, name in configs:
             runs[name].append(run(seed, args.time_limit, backend, interval))
+    rt: list[tuple[str, AppResult]] = []
+    if args.realtime > 0:
+        with tempfile.TemporaryDirectory() as tmp:
+            for backend, name in (("process", "detector process (the app)"), ("thread", "detector thread"),
+                                  (None, "no camera")):
+                rt.append((name, realtime(args.realtime, backend, Path(tmp))))
     load1 = os.getloadavg()[0]
     now = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     lines = [
@@ -226,10 +321,26 @@ def main(argv: list[str] | None = None) -> int:
         for seed, r in zip(args.seeds, runs[name], strict=True):
             lines.append(f"| {name} | {seed} | {r.sim_s:.1f} | {r.wall_s:.1f} | {r.frames} | {r.detected} | "
                          f"{r.dropped} | {r.touchdown} | {r.timed.core.counters['detections_fused']} |")
+    if rt:
+        lines += ["", "Real time: `App` (the check flight: arm, OFFBOARD, climb to 2 m, hover) for "
+                  f"{args.realtime:g} s "
+                  "against `deckland sitl` run as a process, the camera a stand-in that renders the tag 3 m below at "
+                  "20 Hz; the cycle as the app measures it (control_tick + drain + send, 10 us bins). Here the "
+                  "control loop sleeps between ticks, as in flight.", "",
+                  "| run | cycles | p50 ms | p99 ms | max ms | overruns | max late ms | frames | detections |",
+                  "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+        for name, res in rt:
+            lines.append(f"| {name} | {res.control_ticks} | {res.cycle_p50_ms:.3f} | **{res.cycle_p99_ms:.3f}** | "
+                         f"{res.cycle_max_ms:.3f} | {res.control_overruns} | {1e3 * res.control_max_late_s:.1f} | "
+                         f"{res.frames} | {res.detections} |")
     p99 = float(np.percentile(np.array([c for r in app_runs for c in r.timed.cycle_s]) * 1e3, 99))
     verdict = "meets" if p99 < ACCEPT_P99_MS else "does NOT meet"
-    lines += ["", f"99th percentile (wall) as the app runs it (detector process): {p99:.3f} ms: {verdict} the "
-              f"acceptance (under {ACCEPT_P99_MS:g} ms)."]
+    lines += ["", f"99th percentile (wall) in lockstep with the detector process, as the app runs it: {p99:.3f} ms: "
+              f"{verdict} the acceptance (under {ACCEPT_P99_MS:g} ms)."]
+    if rt:
+        rt99 = rt[0][1].cycle_p99_ms
+        rt_verdict = "meets" if rt99 < ACCEPT_P99_MS else "does NOT meet"
+        lines.append(f"In real time, the app with its detector process: p99 {rt99:.3f} ms: {rt_verdict} it.")
     text = "\n".join(lines) + "\n"
     OUT.write_text(text)
     sys.stdout.write(text)

@@ -9,7 +9,8 @@ and one waiting: a newer frame replaces the waiting one (drop-oldest, counted in
 
 Both call ``on_result(frame, detection or None)`` from a thread of their own; the app posts it into
 its event loop. The child ignores SIGINT and SIGTERM (systemd signals the whole control group; the
-parent hands the vehicle over first, then closes the child) and exits when the pipe closes.
+parent hands the vehicle over first, then closes the child) and exits when the pipe closes; it runs
+at a lower scheduling priority (``DETECTOR_NICE``) so that the control loop wins a busy CPU.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import multiprocessing
+import os
 import signal
 import threading
 from collections.abc import Callable
@@ -29,6 +31,8 @@ from companion.messages import Frame, TagDetection
 from companion.vision.worker import DetectionWorker
 
 log = logging.getLogger(__name__)
+
+DETECTOR_NICE = 5  # the child's scheduling niceness above the app's
 
 ResultCallback = Callable[[Frame, "TagDetection | None"], None]
 DetectFn = Callable[[np.ndarray, float, int], "TagDetection | None"]
@@ -66,6 +70,9 @@ def _serve(conn: Any, cfg: CompanionConfig) -> None:
     """The child: detect every frame received until the pipe closes or a None arrives."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    with contextlib.suppress(OSError):
+        # when the CPU is short, the control loop goes first: a late detection costs less than a late setpoint
+        os.nice(DETECTOR_NICE)
     detect = build_detector(cfg).detect
     conn.send(("ready", None))
     while True:
