@@ -295,11 +295,15 @@ def provision(link: AutopilotLink, secret_key: bytes, t_s: float, initial_timest
 
     The SETUP_SIGNING packet goes out under the link's current state (unsigned before the first
     key, signed with the old key when changing it, as PX4 requires). ``initial_timestamp``
-    defaults to the link's current timestamp (its clock at ``t_s``). PX4 refuses SETUP_SIGNING
-    while armed; the caller checks ``link.last_heartbeat`` first. Returns the initial timestamp.
+    defaults to the link's current timestamp (its clock at ``t_s``). PX4 sends no answer, and it
+    refuses SETUP_SIGNING while armed (with a STATUSTEXT only); since this side switches keys at
+    once, a vehicle last heard armed is refused here (SigningError) rather than leaving the two
+    ends with different keys. Returns the initial timestamp.
     """
     if len(secret_key) != KEY_LENGTH:
         raise SigningError(f"a signing key has {KEY_LENGTH} bytes, not {len(secret_key)}")
+    if link.last_heartbeat is not None and link.last_heartbeat.armed:
+        raise SigningError("SETUP_SIGNING not sent: the vehicle is armed (PX4 refuses it then)")
     codec = link.codec
     current = codec.signing
     if initial_timestamp is None:

@@ -97,6 +97,14 @@ class RenderConfig:
 
 
 @dataclass(frozen=True)
+class SigningConfig:
+    # PX4's MAVLink 2 signing key storage (sitl/px4/signing.py): a 0600 file of 32 key bytes and a
+    # uint64 timestamp, read at start and written by SETUP_SIGNING; "" = none (signing off until a
+    # SETUP_SIGNING, whose key is then kept in memory only).
+    key_file: str = ""
+
+
+@dataclass(frozen=True)
 class SitlConfig:
     vehicle: VehicleModelConfig = section(VehicleModelConfig)
     sensors: SensorConfig = section(SensorConfig)
@@ -104,6 +112,7 @@ class SitlConfig:
     origin: OriginConfig = section(OriginConfig)
     link: LinkConfig = section(LinkConfig)
     render: RenderConfig = section(RenderConfig)
+    signing: SigningConfig = section(SigningConfig)
     # PX4 parameters the emulator implements, by PX4 name (values as PX4 stores them)
     params: dict[str, float] = dataclasses.field(default_factory=dict)
 

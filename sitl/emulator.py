@@ -126,6 +126,8 @@ class Px4Emulator:
         self._battery = Battery(cfg.battery)
         self.endpoint = Px4Endpoint(cfg.link, cfg.origin, self.params)
         self.commander = Commander(self.params)
+        self.endpoint.signing.attach_store(cfg.signing.key_file)  # MAVLink signing (sitl/px4/signing.py)
+        self.endpoint.is_armed = lambda: self.commander.armed  # SETUP_SIGNING is refused while armed
         self.land_detector = LandDetector(self.params)
         self._pos_ctl = PositionControl(self.params)
         self._auto = AutoSetpoints(self.params)

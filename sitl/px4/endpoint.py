@@ -11,6 +11,11 @@ streams at PX4-like default rates (``DEFAULT_RATES_HZ``, PX4's "onboard" mode on
 AUTOPILOT_VERSION for MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, COMMAND_ACK, PARAM_VALUE, STATUSTEXT,
 TIMESYNC replies, and the VIO component's ODOMETRY whenever a measurement is delivered.
 
+Signing (sitl/px4/signing.py, PX4's MavlinkSignControl): with a key every packet sent is signed and
+unsigned (but for PX4's exceptions), wrongly signed and replayed packets are dropped and counted
+(``signing_rejected`` and ``signing_<reason>`` in ``stats``); SETUP_SIGNING sets the key, refused
+while ``is_armed()``.
+
 Received: HEARTBEAT (peers are recorded), COMMAND_LONG / COMMAND_INT, SET_ATTITUDE_TARGET,
 PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET, TIMESYNC, PING. Bytes are parsed with pymavlink's
 robust parsing: bad CRC, bad prefix, truncated or unknown messages are counted in ``stats``, logged
@@ -23,7 +28,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -39,6 +44,7 @@ from sitl.px4.commander import (
     VehicleCommand,
 )
 from sitl.px4.params import ParamProtocol, ParamStore
+from sitl.px4.signing import Px4Signing
 
 log = logging.getLogger(__name__)
 
@@ -212,6 +218,11 @@ class Px4Endpoint:
         self.ignored_types: dict[str, int] = {}  # decoded messages the emulator does not act on, by type
         self.last_telemetry: Telemetry | None = None  # the last one ``emit`` was given
         self._warned_setpoint = False
+        # MAVLink 2 signing (sitl/px4/signing.py); the emulator attaches the key file and the
+        # armed state (SETUP_SIGNING is refused while armed)
+        self.signing = Px4Signing(self.links)
+        self.is_armed: Callable[[], bool] = lambda: bool(self.last_telemetry and self.last_telemetry.armed)
+        self.stats.update({"signing_rejected": 0, "setup_signing_refused": 0})
         self._next_emit_s = -math.inf  # no emit before this can send anything (see ``due``)
 
     def mav(self, link: str) -> mavlink.MAVLink:
@@ -233,6 +244,7 @@ class Px4Endpoint:
         lk = self.links[link]
         got = Received()
         self.stats["bytes"] += len(data)
+        self.signing.advance(t_s)
         self._next_emit_s = -math.inf  # a stream command may change the schedule
         # a MAVLink frame never spans UDP datagrams: a partial frame left from the previous one is
         # dropped here, so that it cannot swallow the start of this datagram's first frame
@@ -262,6 +274,12 @@ class Px4Endpoint:
         kind = msg.get_type()
         if kind == "BAD_DATA":
             reason = str(getattr(msg, "reason", ""))
+            if "signature" in reason and self.signing.enabled:  # unsigned, wrong key or replayed
+                why = "signing_" + self.signing.rejected(bytes(msg.data))
+                self.stats["signing_rejected"] += 1
+                self.stats[why] = self.stats.get(why, 0) + 1
+                log.debug("link %s: %s", lk.name, why)
+                return
             if "CRC" in reason or "crc" in reason:
                 self.stats["bad_crc"] += 1
             elif "Unknown" in reason or "unknown" in reason:
@@ -294,6 +312,14 @@ class Px4Endpoint:
         elif kind in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
             for name, value, ptype, count, index in self.param_protocol.handle(msg):
                 lk.send(lk.mav.param_value_encode(name.encode("ascii"), value, ptype, count, index))
+        elif kind == "SETUP_SIGNING":
+            if not self._for_us(msg):
+                self.stats["not_for_us"] += 1
+                return
+            refusal = self.signing.setup_signing(msg, self.is_armed())
+            if refusal:
+                self.stats["setup_signing_refused"] += 1
+                lk.send(lk.mav.statustext_encode(4, refusal.encode("ascii")))  # MAV_SEVERITY_WARNING
         elif kind == "PING":
             # PX4 answers a ping addressed to everyone, to the sender (MAVSDK measures latency so)
             if int(msg.target_system) == 0 and int(msg.target_component) == 0:
@@ -447,6 +473,7 @@ class Px4Endpoint:
         """Queue the heartbeat, the streams that are due and the one-shot answers at ``telemetry.t_s``."""
         self.last_telemetry = telemetry
         t = telemetry.t_s
+        self.signing.advance(t)
         for lk in self.links.values():
             if t >= lk.next_heartbeat_s:
                 lk.send(self._heartbeat(lk, telemetry))
