@@ -6,6 +6,10 @@ to the subscribers. A small service task (``service_rate_hz``) runs command retr
 stream-rate requests so that ``await command(...)`` ends even while the control loop is not
 ticking; it never sends heartbeats. Everything runs on the event loop's thread, and every packet
 leaves through ``AutopilotLink.drain()`` in order: one sender.
+
+Signing: with ``signing_key_file`` the link starts its timestamps from the wall clock (or past the
+stored one) and the service task writes the timestamp back every 10 s and on ``stop``, so that a
+restarted companion never repeats a timestamp PX4 has seen.
 """
 
 from __future__ import annotations
@@ -14,6 +18,7 @@ import asyncio
 import contextlib
 import logging
 import math
+import time
 from collections import Counter
 from collections.abc import Callable
 from typing import Any
@@ -30,6 +35,7 @@ from companion.messages import (
 from px4_bridge.commands import CommandTicket, describe
 from px4_bridge.config import BridgeConfig
 from px4_bridge.link import AutopilotLink
+from px4_bridge.signing import TimestampSaver
 from px4_bridge.transport import Transport, open_transport
 
 log = logging.getLogger(__name__)
@@ -56,7 +62,9 @@ class Bridge:
         self.cfg = cfg
         self.clock = clock
         self._transport = transport if transport is not None else open_transport(cfg.url, cfg.tcp_reconnect_s)
-        self.link = AutopilotLink(cfg, datagrams=self._transport.datagrams)
+        self.link = AutopilotLink(cfg, datagrams=self._transport.datagrams, wall_unix_s=time.time())
+        store = self.link.signing_store
+        self._timestamp_saver = TimestampSaver(store) if store is not None and self.link.codec.signing else None
         self._subscribers: list[MessageCallback] = []
         self._waiting: list[tuple[CommandTicket, asyncio.Future[CommandResult]]] = []
         self._service_task: asyncio.Task[None] | None = None
@@ -91,6 +99,8 @@ class Bridge:
             with contextlib.suppress(asyncio.CancelledError):
                 await self._service_task
             self._service_task = None
+        if self._timestamp_saver is not None:
+            self._timestamp_saver.maybe_save(self.link.signing_timestamp, self.clock.now(), force=True)
         for ticket, fut in self._waiting:
             if not fut.done():
                 fut.set_exception(RuntimeError(f"bridge stopped while waiting for {ticket.describe()}"))
@@ -170,6 +180,8 @@ class Bridge:
             await asyncio.sleep(period)
             self.link.service(self.clock.now())
             self._after()
+            if self._timestamp_saver is not None:
+                self._timestamp_saver.maybe_save(self.link.signing_timestamp, self.clock.now())
 
     def _after(self) -> None:
         self._resolve()

@@ -33,6 +33,8 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import logging
+import math
 import os
 import secrets
 import stat
@@ -47,6 +49,8 @@ from companion.config.schema import ConfigError
 
 if TYPE_CHECKING:
     from px4_bridge.link import AutopilotLink
+
+log = logging.getLogger(__name__)
 
 KEY_LENGTH = 32
 FILE_LENGTH = KEY_LENGTH + 8
@@ -277,6 +281,30 @@ class LinkSigning:
             return True
         self.stats["unsigned_rejected"] += 1
         return False
+
+
+class TimestampSaver:
+    """Writes a link's signing timestamp back to its key file every ``interval_s`` (IO: for the
+    asyncio edges, never for lockstep, whose runs must not change their input file)."""
+
+    def __init__(self, store: SigningKeyStore, interval_s: float = TIMESTAMP_SAVE_INTERVAL_S) -> None:
+        self.store = store
+        self.interval_s = interval_s
+        self._next_s = -math.inf
+        self.saves = 0
+
+    def maybe_save(self, timestamp: int | None, t_s: float, force: bool = False) -> bool:
+        """Save ``timestamp`` when the interval has passed (or ``force``); True when written."""
+        if timestamp is None or not (force or t_s >= self._next_s):
+            return False
+        self._next_s = t_s + self.interval_s
+        try:
+            written = self.store.save_timestamp(timestamp)
+        except (OSError, SigningError) as exc:  # a full disk must not stop the link; the margin covers it
+            log.warning("signing timestamp not saved: %s", exc)
+            return False
+        self.saves += int(written)
+        return written
 
 
 def rejection_reason(frame: bytes | bytearray, secret_key: bytes) -> str:

@@ -248,3 +248,52 @@ def test_provision_sends_setup_signing_then_signs_with_the_new_key(tmp_path: Pat
     assert link.signing_timestamp is None and not link.drain()[-1][2] & 1
     with pytest.raises(SigningError):
         provision(link, b"x", 8.0)
+
+
+def test_timestamp_saver_writes_at_its_interval_and_only_forward(tmp_path: Path) -> None:
+    from px4_bridge.signing import TimestampSaver
+
+    p = key_file(tmp_path, ts=100)
+    saver = TimestampSaver(SigningKeyStore(p), interval_s=10.0)
+    assert saver.maybe_save(200, 0.0) and SigningKeyStore(p).load().timestamp == 200
+    assert not saver.maybe_save(300, 5.0)  # within the interval
+    assert saver.maybe_save(300, 10.0) and not saver.maybe_save(250, 30.0)  # never backwards
+    assert saver.maybe_save(400, 11.0, force=True) and saver.saves == 3
+    assert SigningKeyStore(p).load().timestamp == 400
+    assert not saver.maybe_save(None, 50.0)
+
+
+def test_bridge_signs_from_the_wall_clock_and_saves_the_timestamp_on_stop(tmp_path: Path) -> None:
+    import asyncio
+    import time
+
+    from companion.clock import MonotonicClock
+    from px4_bridge.bridge import Bridge
+
+    p = key_file(tmp_path, ts=1000)
+
+    async def go() -> int:
+        bridge = Bridge(BridgeConfig(url="udpout://127.0.0.1:9", signing_key_file=str(p)), MonotonicClock())
+        await bridge.start()
+        bridge.tick(True)
+        sent = bridge.link.signing_timestamp or 0
+        await bridge.stop()
+        return sent
+
+    now_ts = timestamp_of_unix(time.time())
+    sent = asyncio.run(go())
+    assert sent >= now_ts  # the wall clock beats the stored 1000
+    assert SigningKeyStore(p).load().timestamp == sent
+
+
+def test_provision_is_not_sent_to_an_armed_vehicle() -> None:
+    link = AutopilotLink(BridgeConfig(), datagrams=True)
+    px4 = autopilot(None)
+    px4.advance_signing(0.0)
+    armed_hb = px4._pack(px4.mav.heartbeat_encode(2, 12, 0x81 | mavlink.MAV_MODE_FLAG_SAFETY_ARMED, 0, 4))
+    link.receive(armed_hb, 0.0)
+    assert link.last_heartbeat is not None and link.last_heartbeat.armed
+    link.drain()
+    with pytest.raises(SigningError, match="armed"):
+        provision(link, KEY, 0.1)
+    assert link.drain() == [] and link.codec.signing is None
