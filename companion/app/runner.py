@@ -455,6 +455,7 @@ class App:
         sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
         tasks: list[asyncio.Task[None]] = []
         handover = Handover.NONE
+        failure: BaseException | None = None
         try:
             await self.transport.open(self._on_data)
             self._start_camera(loop)
@@ -473,6 +474,9 @@ class App:
                 if task is not stopper and task.exception() is not None:
                     self.stop(f"internal error: {task.exception()!r}")
             handover = await self.hand_over(self._stop_reason or "stopped")
+        except BaseException as exc:  # start-up failed (transport, camera): recorded, then raised
+            failure = exc
+            raise
         finally:
             self._tick_stop.set()
             for task in tasks:
@@ -493,7 +497,11 @@ class App:
             self._send()
             await self.transport.close()
             result = self._result(handover)
-            self._close_log(result.reason if not errors else f"internal error: {errors[0]!r}", result)
+            if errors:
+                result.reason = f"internal error: {errors[0]!r}"
+            elif failure is not None:
+                result.reason = f"failed: {failure}"
+            self._close_log(result.reason, result)
         if errors:
             raise errors[0]
         return result
@@ -612,6 +620,7 @@ class App:
                           cycle_p50_ms=result.cycle_p50_ms, cycle_p99_ms=result.cycle_p99_ms,
                           cycle_max_ms=result.cycle_max_ms, frames=result.frames, detections=result.detections,
                           link=dict(self.core.link.stats), transport=dict(self.transport.stats))
+        fields = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in fields.items()}
         self.flight_log.event(self.clock.now(), "end", **fields)
         self.flight_log.close()
         self.flight_log = None

@@ -430,6 +430,25 @@ def test_bad_input_exits_2_without_a_log(argv: list[str], tmp_path: Path, capsys
     assert not (tmp_path / "logs").exists()
 
 
+def test_an_unreachable_camera_stops_start_up_with_exit_2_and_a_logged_reason(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with socket.socket() as s:  # a TCP port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        stream_port = s.getsockname()[1]
+    udp = _free_port_pair(40)
+    cfg = tmp_path / "companion.yaml"
+    cfg.write_text(f"camera:\n  source: sitl\n  stream_port: {stream_port}\n")
+    code = cli_main(["run", "--config", str(cfg), "--url", f"udp://{udp}@127.0.0.1:{udp + 40}",
+                     "--log", str(tmp_path / "logs")])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "camera.source" in err and f"127.0.0.1:{stream_port}" in err and "--no-camera" in err
+    (run_dir,) = (tmp_path / "logs").iterdir()
+    end = list(EventLogReader(run_dir))[-1]
+    assert end["k"] == "end" and end["reason"].startswith("failed: ") and end["control_ticks"] == 0
+
+
 # ------------------------------------------------------------------------------------- end to end
 
 
