@@ -22,6 +22,9 @@ class MissionConfig:
     lock_position_m: float = bounded(1.0, 0.0, 10.0, "m")
     lock_velocity_m_s: float = bounded(1.0, 0.0, 10.0, "m/s")
     lock_descent_m_s: float = bounded(1.0, 0.05, 5.0, "m/s")  # from the lock height to the tracking height
+    # started with the vehicle already flying (a companion restart): resume the mission when PX4 holds
+    # or lands it after the offboard loss, or leave the landing to PX4; a pilot's mode is never taken
+    in_air_at_start: str = choice("resume", ("resume", "land"))
     match_position_m: float = bounded(0.4, 0.01, 5.0, "m")
     match_velocity_m_s: float = bounded(0.7, 0.01, 5.0, "m/s")
     abort_error_m: float = bounded(0.8, 0.05, 5.0, "m")

@@ -28,6 +28,7 @@ from companion.geometry import euler_from_quat
 from companion.messages import AutoSubMode, CommandKind, LandedState, MainMode, PlatformEstimate
 from companion.mission.commands import (
     Descend,
+    HoldPoint,
     Idle,
     MissionCommand,
     MissionInputs,
@@ -105,6 +106,7 @@ class MissionStateMachine:
         self._lost_t_s = math.nan
         self._last_platform: PlatformEstimate | None = None
         self._handover_confirmed = False
+        self._resume_p_m: np.ndarray | None = None
 
     # ------------------------------------------------------------------ tick and transitions
 
@@ -203,7 +205,16 @@ class MissionStateMachine:
             if _battery_low(inp, cfg):
                 return S.IDLE, f"battery low ({inp.battery_frac:.0%})"
             if inp.armed and inp.landed_state is LandedState.IN_AIR:
-                return S.PILOT, "vehicle already flying: not taking over"
+                # a companion (re)started with the vehicle in the air: PX4 holds or lands it after the
+                # offboard loss; resume from there when configured to, never take it from a pilot
+                in_px4_auto = inp.main_mode is MainMode.AUTO and inp.sub_mode in (
+                    AutoSubMode.LOITER, AutoSubMode.LAND
+                )
+                if cfg.in_air_at_start == "resume" and (in_px4_auto or inp.main_mode is MainMode.OFFBOARD):
+                    return None
+                if cfg.in_air_at_start == "land" and in_px4_auto:
+                    return S.PX4_LAND, "vehicle already flying: landing it"
+                return S.PILOT, "vehicle already flying under the pilot: not taking over"
             return None
         if s not in OFFBOARD_STATES:
             return None
@@ -236,6 +247,8 @@ class MissionStateMachine:
 
     def _preflight(self, inp: MissionInputs) -> tuple[Target, bool]:
         estimate_ok = not _estimate_lost(inp)
+        if inp.armed and inp.landed_state is LandedState.IN_AIR:
+            return self._resume_in_air(inp, estimate_ok)
         if inp.t_s - self.entered_t_s > self.cfg.preflight_timeout_s:
             self._transition(S.IDLE, inp.t_s, "ARM / OFFBOARD not achieved in time")
         elif inp.armed and inp.main_mode is MainMode.OFFBOARD:
@@ -244,6 +257,21 @@ class MissionStateMachine:
             self._request(CommandKind.SET_MODE_OFFBOARD if inp.armed else CommandKind.ARM, inp.t_s)
         # PX4 accepts OFFBOARD only after setpoints have streamed for a while: stream from the start
         return Idle(), estimate_ok
+
+    def _resume_in_air(self, inp: MissionInputs, estimate_ok: bool) -> tuple[Target, bool]:
+        """Resume a mission after a companion restart in flight: hold where the vehicle is while the
+        setpoint stream warms up, take OFFBOARD back, then explore again (the takeoff is done)."""
+        if self._resume_p_m is None:
+            self._resume_p_m = np.asarray(inp.vehicle.p_m, dtype=float).copy()
+            self._yaw_rad = euler_from_quat(inp.vehicle.q_wxyz)[2]
+            self._ground_z_m = 0.0  # the world frame's origin is where PX4 booted, on the ground
+        if inp.t_s - self.entered_t_s > self.cfg.preflight_timeout_s:
+            self._transition(S.PX4_LAND, inp.t_s, "could not take OFFBOARD back in flight")
+        elif inp.main_mode is MainMode.OFFBOARD:
+            self._transition(S.EXPLORATION, inp.t_s, "resumed in the air")
+        elif estimate_ok and inp.setpoint_stream_ready:
+            self._request(CommandKind.SET_MODE_OFFBOARD, inp.t_s)
+        return HoldPoint(self._resume_p_m, self._yaw_rad), estimate_ok
 
     def _takeoff(self, inp: MissionInputs) -> tuple[Target, bool]:
         cfg = self.cfg
