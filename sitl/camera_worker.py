@@ -28,8 +28,9 @@ Factory = Callable[[], tuple[Render, Detect | None]]
 
 
 def available() -> bool:
-    """Whether this platform can fork (the worker needs the parent's objects without pickling)."""
-    return "fork" in multiprocessing.get_all_start_methods()
+    """Whether this platform can fork (the worker needs the parent's objects without pickling), and
+    this process may have children (a campaign's pool workers are daemonic and may not)."""
+    return "fork" in multiprocessing.get_all_start_methods() and not multiprocessing.current_process().daemon
 
 
 def _serve(conn: Connection, factory: Factory) -> None:
