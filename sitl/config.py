@@ -81,6 +81,9 @@ class LinkConfig:
     vio_component_id: int = bounded(197, 1, 255)  # MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY
     api_port: int = bounded(14540, 1, 65535)  # offboard / API link
     gcs_port: int = bounded(14550, 1, 65535)  # ground station
+    # the rendered camera's TCP stream (sitl/camera_publisher.py; the companion's camera.stream_port);
+    # 0: any free port, printed in the ready line
+    camera_port: int = bounded(5600, 0, 65535)
     host: str = "127.0.0.1"
 
 

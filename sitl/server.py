@@ -9,6 +9,13 @@ answers there for good (a peer that restarts from another port is not heard back
 Physics runs at ``vehicle.physics_rate_hz`` on the monotonic clock: every wake-up steps the emulator
 as many times as real time asks for, then sends what it queued. Received datagrams are handed to the
 emulator at its current simulated time. Stops on SIGINT / SIGTERM.
+
+The downward camera (``camera``, a ``sitl.camera_publisher.StreamCamera``): at every camera slot
+of simulated time the loop hands the true pose and the platform to the camera's own process, which
+renders and publishes the frame on its TCP stream stamped with the capture time on the emulator's
+clock; the physics never waits for it. Each new touchdown (``Px4Emulator.touchdowns``) is reported
+as one line through ``print_event``: the surface, the offset from the pad centre, the vertical speed
+relative to the surface and the tilt.
 """
 
 from __future__ import annotations
@@ -20,7 +27,9 @@ import signal
 import socket
 import time
 from collections.abc import Callable
+from typing import Any
 
+from sitl.dynamics import Touchdown
 from sitl.emulator import Px4Emulator
 
 log = logging.getLogger(__name__)
@@ -46,12 +55,28 @@ class _LinkProtocol(asyncio.DatagramProtocol):
         log.debug("link %s: %s", self.link, exc)
 
 
+def touchdown_line(td: Touchdown) -> str:
+    """The server's stdout line for one touchdown (offset in m from the pad centre, NaN without a
+    platform; relative speed in m/s, positive descending; tilt in deg)."""
+    where = "on the deck" + (" (on the pad)" if td.on_pad else " (off the pad)") if td.kind == "deck" else \
+        "on the ground"
+    return (f"deckland sitl: touchdown at t = {td.t_s:.2f} s {where}, offset {td.offset_m:.2f} m, "
+            f"relative speed {td.rel_speed_m_s:.2f} m/s, tilt {td.tilt_deg:.1f} deg")
+
+
 class RealtimeServer:
-    """Runs ``emulator`` in real time over UDP until ``stop()`` (or a signal)."""
+    """Runs ``emulator`` in real time over UDP until ``stop()`` (or a signal).
+
+    ``camera``: a ``StreamCamera`` (or None: no camera) fed at its rate from the physics loop;
+    ``print_ready`` gets the ready line, ``print_event`` one line per touchdown."""
 
     def __init__(self, emulator: Px4Emulator, host: str, remote_ports: dict[str, int],
-                 physics_rate_hz: float, print_ready: Callable[[str], None] | None = None) -> None:
+                 physics_rate_hz: float, print_ready: Callable[[str], None] | None = None,
+                 camera: Any = None, print_event: Callable[[str], None] | None = None) -> None:
         self.emulator = emulator
+        self.camera = camera
+        self.print_event = print_event
+        self._touchdowns_reported = 0
         self.host = host
         self.remote_ports = dict(remote_ports)
         self.dt_s = 1.0 / physics_rate_hz
@@ -111,8 +136,10 @@ class RealtimeServer:
         if self.print_ready is not None:
             parts = [f"{link} udp {self.host}:{self.remote_ports[link]} (local {self.local_ports[link]})"
                      for link in self.remote_ports]
+            cam = "camera off" if self.camera is None else \
+                f"camera tcp {self.camera.host}:{self.camera.port} at {1.0 / self.camera.period_s:g} Hz"
             self.print_ready("deckland sitl: ready, " + ", ".join(parts)
-                             + f", physics {1.0 / self.dt_s:.0f} Hz")
+                             + f", {cam}, physics {1.0 / self.dt_s:.0f} Hz")
         start = time.monotonic()
         sim_origin = self.emulator.t_s
         while not self._stop.is_set():
@@ -123,10 +150,16 @@ class RealtimeServer:
                 start += skipped * self.dt_s  # fall back in real time rather than jump the physics
                 self.late_steps_dropped += skipped
                 target = time.monotonic() - start + sim_origin
+            camera = self.camera
             while self.emulator.t_s + 0.5 * self.dt_s <= target:
                 self.emulator.step(self.dt_s)
                 self.steps += 1
                 self._flush()
+                if camera is not None and camera.due(self.emulator.t_s):
+                    # the monotonic instant of this simulated time: the delivery latency counts from it
+                    t_wall = start + self.emulator.t_s - sim_origin
+                    camera.capture(self.emulator.truth, self.emulator.platform_truth, self.emulator.t_s, t_wall)
+            self._report_touchdowns()
             wait = self.emulator.t_s + self.dt_s - (time.monotonic() - start + sim_origin)
             try:
                 await asyncio.wait_for(self._stop.wait(), timeout=max(wait, 0.0005))
@@ -135,3 +168,10 @@ class RealtimeServer:
         for proto in self._protocols.values():
             if proto.transport is not None:
                 proto.transport.close()
+
+    def _report_touchdowns(self) -> None:
+        tds = self.emulator.touchdowns
+        for td in tds[self._touchdowns_reported:]:
+            if self.print_event is not None:
+                self.print_event(touchdown_line(td))
+        self._touchdowns_reported = len(tds)

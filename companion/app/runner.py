@@ -161,15 +161,23 @@ class CycleStats:
 class _StreamStamps:
     """Capture times of the SITL stream (the emulator's simulated clock) onto the companion clock.
 
-    The offset is the running minimum of arrival - capture: the lower bound of the delivery
-    latency, like the bridge's autopilot clock offset."""
+    The stream stamps frames on the emulator's clock, which is the autopilot's boot time of its
+    MAVLink timestamps: ``autopilot_offset()`` (the bridge's ``AutopilotClockOffset`` estimate,
+    companion - autopilot, NaN before it has a sample) maps them exactly as the telemetry is mapped,
+    so the pose looked up at a frame's capture time is the pose the camera had. Before that, the
+    fallback is the running minimum of arrival - capture, which is late by the shortest delivery
+    latency (render + the camera's latency). A capture time is never later than its arrival."""
 
-    def __init__(self) -> None:
-        self.offset_s = math.inf
+    def __init__(self, autopilot_offset: Callable[[], float] | None = None) -> None:
+        self.autopilot_offset = autopilot_offset
+        self.offset_s = math.inf  # the fallback: running minimum of arrival - capture
 
     def to_companion(self, t_stream_s: float, t_arrival_s: float) -> float:
         self.offset_s = min(self.offset_s, t_arrival_s - t_stream_s)
-        return t_stream_s + self.offset_s
+        offset = self.autopilot_offset() if self.autopilot_offset is not None else math.nan
+        if not math.isfinite(offset):
+            offset = self.offset_s
+        return min(t_stream_s + offset, t_arrival_s)
 
 
 class CameraFeed:
@@ -179,7 +187,8 @@ class CameraFeed:
     image folder does, are released at that time) and submits them to the detector that
     ``make_detector(callback)`` builds (drop-oldest); the detector's result thread calls the callback,
     which posts ``on_result(det | None, frame, t_arrival_s)`` into ``loop`` with
-    ``call_soon_threadsafe``.
+    ``call_soon_threadsafe``. ``restamp``: the source stamps on the SITL's clock (``_StreamStamps``,
+    with ``autopilot_offset`` the bridge's current clock offset, read from this thread).
     """
 
     def __init__(
@@ -191,6 +200,7 @@ class CameraFeed:
         on_result: Callable[[TagDetection | None, Frame, float], None],
         restamp: bool = False,
         idle_poll_s: float = 0.002,
+        autopilot_offset: Callable[[], float] | None = None,
     ) -> None:
         self.source = source
         self.loop = loop
@@ -200,7 +210,7 @@ class CameraFeed:
         self.frames = 0
         self.results = 0
         self.ended = False
-        self._stamps = _StreamStamps() if restamp else None
+        self._stamps = _StreamStamps(autopilot_offset) if restamp else None
         self.detector = make_detector(self._post)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._read_loop, name="camera-reader", daemon=True)
@@ -360,6 +370,9 @@ class App:
         self.plan = TickSchedule(1.0 / cfg.planning.rate_hz, clock.now())
         self.cycle = CycleStats()  # state in to setpoint out: control_tick + drain + send
         self.detections = 0
+        # companion - autopilot clock (s), copied from the bridge on the loop thread after every
+        # datagram; the camera reader thread reads this float (SITL frames carry autopilot time)
+        self._autopilot_offset_s = math.nan
         self._stop_event: asyncio.Event | None = None
         self._tick_stop: asyncio.Event | None = None
         self._stop_reason: str | None = None
@@ -390,6 +403,7 @@ class App:
 
     def _on_data(self, data: bytes) -> None:
         self.core.receive(data, self.clock.now())
+        self._autopilot_offset_s = self.core.link.codec.clock.offset_s
         self._send()
 
     def _on_detection(self, det: TagDetection | None, frame: Frame, t_arrival_s: float) -> None:
@@ -519,7 +533,8 @@ class App:
         else:
             build_detector(cfg)  # a bad calibration file stops start-up here, not in the child
             make = lambda cb: DetectorProcess(cfg, cb)  # noqa: E731
-        self.camera = CameraFeed(source, make, loop, self.clock, self._on_detection, restamp=restamp)
+        self.camera = CameraFeed(source, make, loop, self.clock, self._on_detection, restamp=restamp,
+                                 autopilot_offset=lambda: self._autopilot_offset_s)
         self.camera.start()
 
     def _install_signals(self, loop: asyncio.AbstractEventLoop) -> list[int]:

@@ -98,6 +98,7 @@ class CameraObservation:
     height: int | None = None
     detections: int = 0
     tag_distance_m: float = math.nan  # median distance to the tag when seen
+    lost: int = 0  # numbered frames that never reached the check (the SITL stream's sequence gaps)
 
 
 @dataclass(frozen=True)

@@ -243,6 +243,8 @@ def _camera_items(cam: CameraObservation | None, calib: CalibrationObservation |
         return items
     want = cfg.camera.rate_hz
     text = f"{cam.source}: {cam.width}x{cam.height}, {cam.rate_hz:.1f} Hz over {cam.frames} frames"
+    if cam.lost:
+        text += f" ({cam.lost} more numbered frames lost on the way)"
     status = Status.PASS
     if calib is not None and calib.ok and (cam.width, cam.height) != (calib.width, calib.height):
         status = Status.WARN

@@ -331,7 +331,7 @@ def _open_source(cfg: CompanionConfig, clock: Clock) -> Any:
         if not Path(cam.files).is_file():
             raise OSError(f"camera.files {cam.files!r} does not exist")
         return sources.OpenCvSource(cam.files, clock, cam.rate_hz)
-    return sources.SitlStreamSource(clock, rate_hz=cam.rate_hz)
+    return sources.SitlStreamSource(clock, cam.stream_host, cam.stream_port, rate_hz=cam.rate_hz)
 
 
 def _camera_work(cfg: CompanionConfig, window_s: float, clock: Clock, out: dict[str, CameraObservation]) -> None:
@@ -339,7 +339,8 @@ def _camera_work(cfg: CompanionConfig, window_s: float, clock: Clock, out: dict[
     from companion.vision.calibration import CameraCalibration, calibration_from_config
 
     cam = cfg.camera
-    label = cam.device if cam.source == "device" else cam.files if cam.source == "files" else "stream 127.0.0.1:5600"
+    label = cam.device if cam.source == "device" else cam.files if cam.source == "files" else \
+        f"stream {cam.stream_host}:{cam.stream_port}"
     label = f"{cam.source} {label}"
     try:
         src = _open_source(cfg, clock)
@@ -358,6 +359,7 @@ def _camera_work(cfg: CompanionConfig, window_s: float, clock: Clock, out: dict[
         calib = CameraCalibration()  # the calibration item reports it; the detector still runs
     detector: Any = make_detector(cfg.vision, calib)
     times: list[float] = []
+    seqs: list[int] = []
     distances: list[float] = []
     size: tuple[int, int] | None = None
     end = time.monotonic() + window_s
@@ -371,6 +373,7 @@ def _camera_work(cfg: CompanionConfig, window_s: float, clock: Clock, out: dict[
                 time.sleep(0.005)
                 continue
             times.append(frame.t_s)
+            seqs.append(frame.seq)
             size = (int(frame.image.shape[1]), int(frame.image.shape[0]))
             det = detector.detect(frame.image, frame.t_s, frame.seq)
             if det is not None:
@@ -379,10 +382,15 @@ def _camera_work(cfg: CompanionConfig, window_s: float, clock: Clock, out: dict[
         close = getattr(src, "close", None)  # ImageFolderSource has nothing to close
         if close is not None:
             close()
-    rate = (len(times) - 1) / (times[-1] - times[0]) if len(times) >= 2 and times[-1] > times[0] else math.nan
+    # the SITL stream numbers its frames at capture: the camera's rate counts every captured frame,
+    # and those lost on the way (or superseded while the detector here was busy) are counted apart;
+    # the other sources number what they deliver, so there the two agree
+    span = seqs[-1] - seqs[0] if len(seqs) >= 2 and cam.source == "sitl" else len(times) - 1
+    rate = span / (times[-1] - times[0]) if len(times) >= 2 and times[-1] > times[0] else math.nan
     out["camera"] = CameraObservation(
         True, "", label, len(times), rate, size[0] if size else None, size[1] if size else None,
-        len(distances), float(np.median(distances)) if distances else math.nan)
+        len(distances), float(np.median(distances)) if distances else math.nan,
+        lost=max(0, span + 1 - len(times)) if times else 0)
 
 
 def probe_camera(cfg: CompanionConfig, timing: ProbeTiming, clock: Clock | None = None) -> CameraObservation:

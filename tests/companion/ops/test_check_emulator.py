@@ -2,7 +2,9 @@
 
 Each emulator runs on free ports (its config overrides link.api_port / gcs_port); the check binds the
 API port the emulator sends to and sends to the emulator's local port (api_port + 40, as PX4 SITL).
-A good vehicle passes; a wrong failsafe parameter and a visual odometry that arrives from the wrong
+The emulator serves its rendered camera on a free TCP port (``link.camera_port: 0``, read from the
+ready line), and the good vehicle's check reads it as ``camera.source: sitl``. A good vehicle passes;
+a wrong failsafe parameter and a visual odometry that arrives from the wrong
 component (so the companion never sees a visual pose) fail with those reasons; a camera device that
 does not exist fails the camera item; no autopilot at all fails the link.
 """
@@ -11,6 +13,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -45,17 +48,21 @@ def _free_port_pair(offset: int) -> int:
 
 
 class Emulator:
-    def __init__(self, tmp: Path, extra_yaml: str = "") -> None:
+    def __init__(self, tmp: Path, extra_yaml: str = "", camera: bool = True) -> None:
         self.api_port = _free_port_pair(40)
         gcs_port = _free_port_pair(4020)
         cfg = tmp / "sitl.yaml"
-        cfg.write_text(f"link:\n  api_port: {self.api_port}\n  gcs_port: {gcs_port}\n" + extra_yaml)
-        self.proc = subprocess.Popen([*DECKLAND, "sitl", "--config", str(cfg)], cwd=REPO,
-                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        cfg.write_text(f"link:\n  api_port: {self.api_port}\n  gcs_port: {gcs_port}\n  camera_port: 0\n"
+                       + extra_yaml)
+        self.proc = subprocess.Popen([*DECKLAND, "sitl", "--config", str(cfg), *([] if camera else ["--no-camera"])],
+                                     cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         assert self.proc.stdout is not None
         ready = self.proc.stdout.readline()
         assert ready.startswith("deckland sitl: ready"), ready + (self.proc.stderr.read() if self.proc.stderr else "")
         assert f"(local {self.api_port + 40})" in ready, ready
+        found = re.search(r"camera tcp 127\.0\.0\.1:(\d+) at 20 Hz", ready)
+        assert (found is not None) == camera, ready
+        self.camera_port = int(found.group(1)) if found else None
 
     @property
     def url(self) -> str:
@@ -100,9 +107,13 @@ def good_emulator(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Emulator
     emu.stop()
 
 
-def test_check_passes_against_the_emulator(good_emulator: Emulator, tag_frames: Path, tmp_path: Path) -> None:
+def test_check_passes_against_the_emulator(good_emulator: Emulator, tmp_path: Path) -> None:
+    # the camera is the emulator's own stream; the vehicle stands on the ground at (0, 0) and the
+    # platform is 10.8 m away, so no tag can be in view: the tag item asks the operator, and --yes
+    # continues without it (WARN), as in the field with the pad on the platform
     cfg = tmp_path / "companion.yaml"
-    cfg.write_text(f"camera:\n  source: files\n  files: {tag_frames}\nlog:\n  directory: {tmp_path / 'logs'}\n")
+    cfg.write_text(f"camera:\n  source: sitl\n  stream_port: {good_emulator.camera_port}\n"
+                   f"log:\n  directory: {tmp_path / 'logs'}\n")
     report = tmp_path / "report.json"
     rc, items, err = run_check(good_emulator.url, cfg, "--yes", "--report", str(report))
     st = statuses(items)
@@ -117,10 +128,29 @@ def test_check_passes_against_the_emulator(good_emulator: Emulator, tag_frames: 
     assert 100.0 <= float(by["rate.imu"]["value"]) <= 230.0  # requested 200 Hz (real time on a shared machine)
     assert 20.0 <= float(by["rate.vio"]["value"]) <= 46.0  # the emulator's VIO: 40 Hz
     assert by["estimator"]["status"] == "PASS" and by["signing"]["value"] == "unsigned"
-    assert by["tag"]["status"] == "PASS" and by["camera"]["status"] == "PASS"
+    assert by["camera"]["status"] == "PASS", by["camera"]
+    # frames numbered at 20 Hz of emulator time: the capture rate, whatever the scenario loses
+    assert 16.0 <= float(by["camera"]["value"]) <= 22.0, by["camera"]
+    assert str(by["camera"]["reason"]).startswith(f"sitl stream 127.0.0.1:{good_emulator.camera_port}: 752x480, ")
+    assert by["tag"]["status"] == "WARN" and by["tag"]["value"] == 0, by["tag"]
+    assert str(by["tag"]["reason"]).endswith("frames; continued by the operator"), by["tag"]
+    assert {k for k, v in st.items() if v == "WARN"} <= {"tag", "signing"}, st
     data = json.loads(report.read_text())
     assert data["summary"]["FAIL"] == 0 and len(data["items"]) == len(items)
     assert report.with_suffix(".txt").read_text().splitlines()[-1].startswith("READY")
+
+
+def test_check_tag_passes_with_the_tag_under_the_camera(good_emulator: Emulator, tag_frames: Path,
+                                                       tmp_path: Path) -> None:
+    # frames of the tag 3.5 m under the camera (rendered, replayed as a folder): what the operator
+    # shows the camera when holding the vehicle over the pad
+    cfg = tmp_path / "companion.yaml"
+    cfg.write_text(f"camera:\n  source: files\n  files: {tag_frames}\nlog:\n  directory: {tmp_path / 'logs'}\n")
+    rc, items, err = run_check(good_emulator.url, cfg, "--yes")
+    by = {i["item"]: i for i in items}
+    assert rc == 0, (err, [i for i in items if i["status"] == "FAIL"])
+    assert by["tag"]["status"] == "PASS" and by["tag"]["value"] == 6, by["tag"]
+    assert by["camera"]["status"] == "PASS"
 
 
 def test_check_fails_when_the_camera_cannot_be_opened(good_emulator: Emulator, tmp_path: Path) -> None:
@@ -159,7 +189,7 @@ def test_check_without_yes_fails_the_manual_items(good_emulator: Emulator, tmp_p
 
 def test_check_names_a_wrong_parameter_and_a_missing_visual_pose(tmp_path: Path) -> None:
     # COM_OBL_RC_ACT 0 (Position) needs RC; the VIO driver publishes as component 198, not 197
-    emu = Emulator(tmp_path, "  vio_component_id: 198\nparams:\n  COM_OBL_RC_ACT: 0\n")
+    emu = Emulator(tmp_path, "  vio_component_id: 198\nparams:\n  COM_OBL_RC_ACT: 0\n", camera=False)
     try:
         cfg = tmp_path / "companion.yaml"
         cfg.write_text(f"log:\n  directory: {tmp_path}\n")
