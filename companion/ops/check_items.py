@@ -58,6 +58,10 @@ class LinkObservation:
     bad_frames: dict[str, int] = field(default_factory=dict)  # bad_crc, malformed, ... counts
     stream_requests: dict[str, str] = field(default_factory=dict)  # message -> confirmed | denied | ...
     statustexts: tuple[tuple[int, str], ...] = ()  # (MAV_SEVERITY, text) from the autopilot
+    # MAVLink signing on the companion's side (px4_bridge/signing.py)
+    companion_signs: bool = False  # the bridge has a key (bridge.signing_key_file) and signs
+    key_file_mode: int | None = None  # permission bits of the key file (0o600 wanted)
+    signing_rejected: dict[str, int] = field(default_factory=dict)  # refused by the bridge, by reason
 
 
 @dataclass(frozen=True)

@@ -148,19 +148,39 @@ def _link_items(link: LinkObservation, exp: Expectations) -> list[CheckItem]:
     if warnings:
         items.append(CheckItem("autopilot_messages", "autopilot warnings", Status.WARN,
                                "; ".join(text for _, text in warnings[:5]), value=[t for _, t in warnings]))
-    total = link.signed_packets + link.unsigned_packets
-    if link.signed_packets == 0:
-        sig = CheckItem("signing", "MAVLink signing", Status.PASS,
-                        f"unsigned ({total} packets; signing is not configured yet)", value="unsigned")
-    elif link.unsigned_packets == 0:
-        sig = CheckItem("signing", "MAVLink signing", Status.FAIL,
-                        f"the autopilot signs ({total} packets) but the companion has no key: PX4 rejects its "
-                        f"unsigned commands and setpoints", value="signed")
-    else:
-        sig = CheckItem("signing", "MAVLink signing", Status.WARN,
-                        f"mixed: {link.signed_packets} signed, {link.unsigned_packets} unsigned packets", value="mixed")
+    sig = _signing_item(link)
     items.append(sig)
     return items
+
+
+def _signing_item(link: LinkObservation) -> CheckItem:
+    """PASS when both ends sign with a 0600 key file; WARN when signing is off or mixed."""
+    title = "MAVLink signing"
+    total = link.signed_packets + link.unsigned_packets
+    refused = {k: v for k, v in link.signing_rejected.items() if v}
+    if not link.companion_signs:
+        if link.signed_packets == 0:
+            return CheckItem("signing", title, Status.WARN,
+                             f"off: neither end signs ({total} packets unsigned), so anyone on the link can "
+                             f"command the vehicle; see docs/signing.md", value="unsigned")
+        if link.unsigned_packets == 0:
+            return CheckItem("signing", title, Status.FAIL,
+                             f"the autopilot signs ({total} packets) but the companion has no key: PX4 rejects "
+                             f"its unsigned commands and setpoints (set bridge.signing_key_file)", value="signed")
+        return CheckItem("signing", title, Status.WARN,
+                         f"mixed: {link.signed_packets} signed, {link.unsigned_packets} unsigned packets",
+                         value="mixed")
+    mode = link.key_file_mode
+    if mode is not None and mode & 0o077:
+        return CheckItem("signing", title, Status.FAIL, f"key file mode {mode:04o}: it must be 0600", value="signed")
+    if link.unsigned_packets or refused:
+        what = ", ".join(f"{k} {v}" for k, v in sorted(refused.items()))
+        return CheckItem("signing", title, Status.WARN,
+                         f"the companion signs, but the autopilot sent {link.unsigned_packets} unsigned packets"
+                         + (f"; refused: {what}" if what else ""), value="mixed")
+    return CheckItem("signing", title, Status.PASS,
+                     f"both ends sign ({link.signed_packets} packets from the autopilot, all signed and "
+                     f"accepted); key file mode {mode or 0o600:04o}", value="signed")
 
 
 def _param_items(params: dict[str, float | None], cfg: CompanionConfig, link_ok: bool) -> list[CheckItem]:

@@ -16,6 +16,7 @@ import asyncio
 import math
 import os
 import shutil
+import stat
 import struct
 import threading
 import time
@@ -57,6 +58,7 @@ from companion.ops.checklist import (
 from px4_bridge.codec import MavlinkCodec
 from px4_bridge.commands import CommandSpec, CommandTicket
 from px4_bridge.link import AutopilotLink
+from px4_bridge.signing import SigningError, TimestampSaver
 from px4_bridge.transport import open_transport
 
 TICK_S = 0.02  # the probe's own "control loop": heartbeats and command retries
@@ -101,7 +103,9 @@ class _AutopilotSession:
         self.url = url
         self.clock = clock
         self.transport = open_transport(url, b.tcp_reconnect_s)
-        self.link = AutopilotLink(replace(b, url=url), datagrams=self.transport.datagrams)
+        self.link = AutopilotLink(replace(b, url=url), datagrams=self.transport.datagrams, wall_unix_s=time.time())
+        store = self.link.signing_store
+        self._timestamp_saver = TimestampSaver(store) if store is not None and self.link.codec.signing else None
         self._framer = MavlinkCodec(b.system_id, b.component_id, b.vio_component_id, target_system=b.target_system,
                                     datagrams=self.transport.datagrams)
         self.heartbeat_event = asyncio.Event()
@@ -127,6 +131,8 @@ class _AutopilotSession:
 
     async def close(self) -> None:
         await self.transport.close()
+        if self._timestamp_saver is not None:  # the next user of the key starts past what was sent here
+            self._timestamp_saver.maybe_save(self.link.signing_timestamp, self.clock.now(), force=True)
 
     def _in_window(self, t: float) -> bool:
         return self.measuring_from <= t <= self.measuring_to
@@ -238,6 +244,8 @@ async def probe_autopilot(cfg: CompanionConfig, url: str, param_names: list[str]
     try:
         session = _AutopilotSession(cfg, url, clock)
         await session.open()
+    except SigningError as exc:  # bridge.signing_key_file missing, malformed or readable by others
+        return AutopilotResult(LinkObservation(url, False, f"signing key: {exc}"))
     except (OSError, UsageError) as exc:  # the URL was checked before: this is the port or the device
         hint = " (is `deckland run` or the deckland service using it? stop it first)" if "in use" in str(exc) else ""
         return AutopilotResult(LinkObservation(url, False, f"cannot open the link: {exc}{hint}"))
@@ -270,6 +278,15 @@ async def probe_autopilot(cfg: CompanionConfig, url: str, param_names: list[str]
     return _result(session, cfg, url, param_names, timing, exp, t_end)
 
 
+def _key_file_mode(link: AutopilotLink) -> int | None:
+    if link.signing_store is None:
+        return None
+    try:
+        return stat.S_IMODE(link.signing_store.path.stat().st_mode)
+    except OSError:
+        return None
+
+
 def _result(s: _AutopilotSession, cfg: CompanionConfig, url: str, names: list[str], timing: ProbeTiming,
             exp: Expectations, t_end: float) -> AutopilotResult:
     hb = s.last_heartbeat
@@ -284,6 +301,8 @@ def _result(s: _AutopilotSession, cfg: CompanionConfig, url: str, names: list[st
         system_status=hb.system_status if hb else None, flight_sw_version=s.autopilot_version,
         signed_packets=s.signed, unsigned_packets=s.unsigned,
         bad_frames={k: int(stats.get(k, 0)) for k in _BAD_FRAME_KEYS},
+        companion_signs=s.link.codec.signing is not None, key_file_mode=_key_file_mode(s.link),
+        signing_rejected={k[len("signing_"):]: int(v) for k, v in stats.items() if k.startswith("signing_") and v},
         stream_requests=s.link.streams.status(), statustexts=tuple(s.texts),
     )
     b = cfg.bridge

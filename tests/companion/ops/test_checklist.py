@@ -47,8 +47,8 @@ PX4_1_15_4 = (1 << 24) | (15 << 16) | (4 << 8) | 255
 def good() -> Observations:
     link = LinkObservation("udp://14540@127.0.0.1:14580", True, window_s=3.0, heartbeats=3, heartbeat_hz=1.0,
                            autopilot=12, vehicle_type=2, system_id=1, system_status=3,
-                           flight_sw_version=PX4_1_15_4, unsigned_packets=2000,
-                           stream_requests={"HIGHRES_IMU": "confirmed"})
+                           flight_sw_version=PX4_1_15_4, signed_packets=2000, companion_signs=True,
+                           key_file_mode=0o600, stream_requests={"HIGHRES_IMU": "confirmed"})
     streams = {
         "imu": StreamObservation("HIGHRES_IMU", 600, 3.0, 200.0, 200.0),
         "vio": StreamObservation("visual pose ODOMETRY", 120, 3.0, 0.0, 40.0),
@@ -159,12 +159,22 @@ def test_heartbeat_rate() -> None:
 
 
 def test_signing_states() -> None:
-    signed = replace(good().link, signed_packets=100, unsigned_packets=0)
-    item = by_key(replace(good(), link=signed))["signing"]
-    assert item.status is Status.FAIL and "no key" in item.reason
-    mixed = replace(good().link, signed_packets=100, unsigned_packets=3)
-    assert by_key(replace(good(), link=mixed))["signing"].status is Status.WARN
-    assert by_key(good())["signing"].value == "unsigned"
+    def item(**kw: object) -> object:
+        return by_key(replace(good(), link=replace(good().link, **kw)))["signing"]
+
+    both = item()
+    assert both.status is Status.PASS and both.value == "signed" and "0600" in both.reason  # type: ignore[attr-defined]
+    off = item(companion_signs=False, key_file_mode=None, signed_packets=0, unsigned_packets=2000)
+    assert off.status is Status.WARN and off.value == "unsigned" and "2000 packets" in off.reason  # type: ignore[attr-defined]
+    no_key = item(companion_signs=False, key_file_mode=None)
+    assert no_key.status is Status.FAIL and "no key" in no_key.reason  # type: ignore[attr-defined]
+    mixed = item(companion_signs=False, key_file_mode=None, signed_packets=100, unsigned_packets=3)
+    assert mixed.status is Status.WARN  # type: ignore[attr-defined]
+    wide = item(key_file_mode=0o644)
+    assert wide.status is Status.FAIL and "0644" in wide.reason  # type: ignore[attr-defined]
+    refused = item(signing_rejected={"bad_signature": 4, "replayed": 0})
+    assert refused.status is Status.WARN and "bad_signature 4" in refused.reason  # type: ignore[attr-defined]
+    assert "replayed" not in refused.reason  # type: ignore[attr-defined]
 
 
 def test_battery() -> None:
