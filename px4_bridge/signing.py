@@ -225,6 +225,13 @@ class LinkSigning:
             sig.timestamp = min(clock, _TS_MAX)
         return int(sig.timestamp)
 
+    def rebase(self, timestamp: int, t_s: float) -> None:
+        """From ``t_s`` on, outgoing timestamps follow ``timestamp`` (a wall-clock start, say);
+        they still never go backwards."""
+        self._base = max(int(timestamp), self.timestamp)
+        self._t0_s = t_s
+        self.advance(t_s)
+
     def disable(self) -> None:
         """Stop signing and checking (an all-zero key from SETUP_SIGNING)."""
         sig = self.mav.signing

@@ -142,6 +142,8 @@ class RealtimeServer:
                              + f", {cam}, physics {1.0 / self.dt_s:.0f} Hz")
         start = time.monotonic()
         sim_origin = self.emulator.t_s
+        # MAVLink signing timestamps from the wall clock in real time (sitl/px4/signing.py)
+        self.emulator.endpoint.signing.use_wall_clock(time.time(), sim_origin)
         while not self._stop.is_set():
             target = time.monotonic() - start + sim_origin
             behind = target - self.emulator.t_s

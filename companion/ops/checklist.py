@@ -174,10 +174,11 @@ def _signing_item(link: LinkObservation) -> CheckItem:
     if mode is not None and mode & 0o077:
         return CheckItem("signing", title, Status.FAIL, f"key file mode {mode:04o}: it must be 0600", value="signed")
     if link.unsigned_packets or refused:
-        what = ", ".join(f"{k} {v}" for k, v in sorted(refused.items()))
-        return CheckItem("signing", title, Status.WARN,
-                         f"the companion signs, but the autopilot sent {link.unsigned_packets} unsigned packets"
-                         + (f"; refused: {what}" if what else ""), value="mixed")
+        what = [f"{link.unsigned_packets} unsigned packets from the autopilot"] if link.unsigned_packets else []
+        what += ["refused by the bridge: " + ", ".join(f"{k} {v}" for k, v in sorted(refused.items()))] \
+            if refused else []
+        return CheckItem("signing", title, Status.WARN, "the companion signs, but " + "; ".join(what),
+                         value="mixed")
     return CheckItem("signing", title, Status.PASS,
                      f"both ends sign ({link.signed_packets} packets from the autopilot, all signed and "
                      f"accepted); key file mode {mode or 0o600:04o}", value="signed")

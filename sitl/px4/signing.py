@@ -15,7 +15,9 @@ counts it. Without a key (and without a key file) everything is accepted, as PX4
 signing unconfigured, and the first SETUP_SIGNING provisions the key.
 
 Timestamps follow the simulated clock (``advance(t_s)``), starting at the stored timestamp, so a
-seeded lockstep run gives the same bytes every time.
+seeded lockstep run gives the same bytes every time. The real-time server calls ``use_wall_clock``
+(PX4 with a real-time clock): a peer that starts its timestamps from the wall clock would
+otherwise refuse the emulator's packets as more than a minute old until the emulator has heard it.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from px4_bridge.signing import (
     SigningKeyStore,
     key_fingerprint,
     rejection_reason,
+    timestamp_of_unix,
 )
 
 log = logging.getLogger(__name__)
@@ -50,6 +53,7 @@ class Px4Signing:
         self.per_link: dict[str, list[LinkSigning]] = {}
         self.stats: Counter[str] = Counter()
         self._t_s = 0.0
+        self._wall: tuple[float, float] | None = None  # (Unix s, sim s) when on a wall clock
 
     @property
     def enabled(self) -> bool:
@@ -74,8 +78,22 @@ class Px4Signing:
                         for m in (lk.mav, lk.vio_mav)]
             for s in signings:
                 s.advance(self._t_s)
+                if self._wall is not None:
+                    s.rebase(self._wall_timestamp(self._t_s), self._t_s)
             self.per_link[name] = signings
         self.stats["keys_set"] += 1
+
+    def use_wall_clock(self, unix_s: float, t_s: float) -> None:
+        """Outgoing timestamps from the wall clock: ``unix_s`` is the Unix time at sim time ``t_s``."""
+        self._wall = (unix_s, t_s)
+        for signings in self.per_link.values():
+            for s in signings:
+                s.rebase(self._wall_timestamp(t_s), t_s)
+
+    def _wall_timestamp(self, t_s: float) -> int:
+        assert self._wall is not None
+        unix0, t0 = self._wall
+        return timestamp_of_unix(unix0 + (t_s - t0))
 
     def disable(self) -> None:
         for signings in self.per_link.values():

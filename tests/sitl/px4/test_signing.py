@@ -247,3 +247,34 @@ def test_default_scenario_lands_with_signing_on(tmp_path: Path) -> None:
     assert link.stats["signing_bad_signature"] == link.stats["signing_unsigned_rejected"] == 0
     assert run.emulator.endpoint.stats["signing_rejected"] == 0
     assert run.emulator.endpoint.signing.link_stats("api")["good"] > 1000
+
+
+def test_deckland_check_against_deckland_sitl_both_signing(tmp_path: Path) -> None:
+    """Real time over UDP: `deckland sitl` and `deckland check` sharing a key file -> PASS; a
+    companion without the key sees the autopilot sign -> FAIL; a wider key file -> refused."""
+    from px4_bridge.signing import _main
+    from tests.companion.ops.test_check_emulator import Emulator, run_check, statuses
+
+    key = tmp_path / "mavlink-key"
+    assert _main(["--generate", str(key)]) == 0
+    emu = Emulator(tmp_path, f"signing:\n  key_file: {key}\n", camera=False)
+    try:
+        signed_cfg = tmp_path / "companion.yaml"
+        signed_cfg.write_text(f"bridge:\n  signing_key_file: {key}\nlog:\n  directory: {tmp_path}\n")
+        rc, items, err = run_check(emu.url, signed_cfg, "--yes", "--no-camera")
+        by = {i["item"]: i for i in items}
+        assert by["signing"]["status"] == "PASS", (by.get("signing"), err)
+        assert by["signing"]["value"] == "signed" and "0600" in str(by["signing"]["reason"])
+        assert statuses(items)["link"] in ("PASS", "WARN")
+        assert SigningKeyStore(key).load().timestamp > 0  # the check saved where its timestamps got to
+        plain_cfg = tmp_path / "plain.yaml"
+        plain_cfg.write_text(f"log:\n  directory: {tmp_path}\n")
+        rc, items, _ = run_check(emu.url, plain_cfg, "--yes", "--no-camera")
+        by = {i["item"]: i for i in items}
+        assert by["signing"]["status"] == "FAIL" and "no key" in str(by["signing"]["reason"])
+        os.chmod(key, 0o640)
+        rc, items, _ = run_check(emu.url, signed_cfg, "--yes", "--no-camera")
+        by = {i["item"]: i for i in items}
+        assert rc == 1 and by["link"]["status"] == "FAIL" and "must be 0600" in str(by["link"]["reason"])
+    finally:
+        emu.stop()
