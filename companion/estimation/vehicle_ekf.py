@@ -43,6 +43,14 @@ _P, _V, _TH, _BA, _BG = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), sli
 _IDX_POSE = np.array([0, 1, 2, 6, 7, 8])
 _IDX_Z = np.array([2])
 _EYE3 = np.eye(3)
+# where _propagate writes into the 15x15 transition matrix, in its order: dp/dv, dp/dtheta, dp/dba,
+# dv/dtheta, dv/dba, dtheta/dtheta, dtheta/dbg (the rest stays the identity or zero)
+_F_FLAT = np.array(
+    [15 * i + 3 + i for i in range(3)]
+    + [15 * i + j for blk in ((0, 6), (0, 9), (3, 6), (3, 9), (6, 6)) for i in range(blk[0], blk[0] + 3)
+       for j in range(blk[1], blk[1] + 3)]
+    + [15 * (6 + i) + 12 + i for i in range(3)]
+)
 
 
 @dataclass(slots=True)
@@ -97,6 +105,13 @@ class VehicleEkf:
         self._q_dens = q_dens  # v, theta, ba, bg noise densities squared
         # per second of propagation: white noise on v, theta, ba, bg; its integral on p
         self._q_rate = np.diag(np.concatenate([np.zeros(3), q_dens]))
+        self._q_dt = math.nan
+        # every change of the buffer bumps the version; health and state reuse the covariance
+        # summaries computed once per version (they are read at the control rate)
+        self._version = 0
+        self._summary_version = -1
+        self._summary = (False, math.inf, math.nan)  # (all finite, max position variance, pos std)
+        self._q_step = self._q_rate
 
     # ---------------------------------------------------------------------------------- inputs
 
@@ -108,6 +123,7 @@ class VehicleEkf:
             self.counters.imu_out_of_order += 1
             return
         if not self._buf:
+            self._version += 1
             self._buf.append(_Entry(imu.t_s, acc, gyr, self._initial_state(acc), self._initial_cov()))
             self.counters.imu += 1
             return
@@ -116,6 +132,7 @@ class VehicleEkf:
         if dt <= 0.0:
             self.counters.imu_out_of_order += 1
             return
+        self._version += 1
         x, p = self._propagate(last.x, last.p, acc, gyr, dt)
         self._buf.append(_Entry(imu.t_s, acc, gyr, x, p))
         self.counters.imu += 1
@@ -180,7 +197,7 @@ class VehicleEkf:
         p = x[0:3] + x[3:6] * dt + 0.5 * acc_world * dt * dt
         v = x[3:6] + acc_world * dt
         q = quat_mul(x[6:10], quat_from_rotvec(rates * dt))
-        pos_std = math.sqrt(max(float(np.max(np.diag(last.p)[0:3])), 0.0))
+        pos_std = self._covariance_summary()[2]
         return VehicleState(
             t_s=t_s,
             p_m=p,
@@ -197,10 +214,7 @@ class VehicleEkf:
         if not self._buf:
             return EstimatorHealth(t_s, not_initialised=True)
         last = self._buf[-1]
-        finite = bool(np.all(np.isfinite(last.x)) and np.all(np.isfinite(last.p)))
-        # on the rangefinder alone only the height is claimed; the horizontal is dead reckoning
-        axes = slice(2, 3) if not self._vio_trusted else slice(0, 3)
-        pos_var_max = float(np.max(np.diag(last.p)[axes])) if finite else math.inf
+        finite, pos_var_max, _ = self._covariance_summary()
         return EstimatorHealth(
             t_s=t_s,
             input_stale=t_s - last.t_s > self.cfg.input_timeout_s,
@@ -209,6 +223,21 @@ class VehicleEkf:
             covariance_diverged=(not finite) or pos_var_max > self.cfg.max_pos_std_m**2,
             height_only=not self._vio_trusted,
         )
+
+    def _covariance_summary(self) -> tuple[bool, float, float]:
+        """(state and covariance finite, the position variance health judges, position std m) of
+        the newest entry, computed once per change of the filter."""
+        if self._summary_version != self._version:
+            last = self._buf[-1]
+            diag = np.diag(last.p)
+            finite = bool(np.all(np.isfinite(last.x)) and np.all(np.isfinite(last.p)))
+            # on the rangefinder alone only the height is claimed; the horizontal is dead reckoning
+            axes = slice(2, 3) if not self._vio_trusted else slice(0, 3)
+            pos_var_max = float(np.max(diag[axes])) if finite else math.inf
+            pos_std = math.sqrt(max(float(np.max(diag[0:3])), 0.0))
+            self._summary = (finite, pos_var_max, pos_std)
+            self._summary_version = self._version
+        return self._summary
 
     @property
     def covariance(self) -> np.ndarray:
@@ -247,31 +276,74 @@ class VehicleEkf:
     def _propagate(
         self, x: np.ndarray, p: np.ndarray, acc_m: np.ndarray, gyr_m: np.ndarray, dt: float
     ) -> tuple[np.ndarray, np.ndarray]:
-        """One IMU step of the nominal state and the error covariance (new arrays)."""
-        acc = acc_m - x[10:13]
-        w = gyr_m - x[13:16]
-        rot = quat_to_rot(x[6:10])
-        acc_world = rot @ acc + GRAVITY_NED
-        xn = x.copy()
-        xn[0:3] += x[3:6] * dt + 0.5 * acc_world * (dt * dt)
-        xn[3:6] += acc_world * dt
-        dq = quat_from_rotvec(w * dt)
-        qn = quat_mul(x[6:10], dq)
-        xn[6:10] = qn / math.sqrt(qn @ qn)
+        """One IMU step of the nominal state and the error covariance (new arrays).
 
+        It runs a few hundred times per simulated second (every IMU sample and the replays after a
+        late visual pose), so the 3-vectors and the quaternion are plain floats here, written as
+        companion.geometry's quat_to_rot / quat_from_rotvec / quat_mul compute them, and only the
+        15x15 covariance product is numpy."""
+        px, py, pz, vx, vy, vz, qw, qx, qy, qz, bax, bay, baz, bgx, bgy, bgz = x.tolist()
+        amx, amy, amz = acc_m.tolist()
+        gmx, gmy, gmz = gyr_m.tolist()
+        ax, ay, az = amx - bax, amy - bay, amz - baz
+        # rot = quat_to_rot(q)
+        r00, r01, r02 = 1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)
+        r10, r11, r12 = 2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)
+        r20, r21, r22 = 2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)
+        # the two products with rot stay numpy: its matmul rounds differently from a plain sum, and
+        # the estimate (and so the reference logs) is kept bit for bit
+        rot = np.array(((r00, r01, r02), (r10, r11, r12), (r20, r21, r22)))
+        acc = np.array((ax, ay, az))
+        awx, awy, awz = (rot @ acc + GRAVITY_NED).tolist()
+        ra00, ra01, ra02, ra10, ra11, ra12, ra20, ra21, ra22 = (rot @ skew(acc)).ravel().tolist()
+        dt2 = dt * dt
+        # dq = quat_from_rotvec(w * dt)
+        tx, ty, tz = (gmx - bgx) * dt, (gmy - bgy) * dt, (gmz - bgz) * dt
+        angle = math.sqrt(tx * tx + ty * ty + tz * tz)
+        if angle < 1e-12:
+            dw, dx, dy, dz = 1.0, 0.5 * tx, 0.5 * ty, 0.5 * tz
+            n = math.sqrt(dw * dw + dx * dx + dy * dy + dz * dz)
+            dw, dx, dy, dz = dw / n, dx / n, dy / n, dz / n
+        else:
+            sh = math.sin(0.5 * angle)
+            dw, dx, dy, dz = math.cos(0.5 * angle), tx / angle * sh, ty / angle * sh, tz / angle * sh
+        # qn = q * dq, normalised
+        nw = qw * dw - qx * dx - qy * dy - qz * dz
+        nx = qw * dx + qx * dw + qy * dz - qz * dy
+        ny = qw * dy - qx * dz + qy * dw + qz * dx
+        nz = qw * dz + qx * dy - qy * dx + qz * dw
+        n = math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+        xn = np.array((
+            px + (vx * dt + 0.5 * awx * dt2), py + (vy * dt + 0.5 * awy * dt2), pz + (vz * dt + 0.5 * awz * dt2),
+            vx + awx * dt, vy + awy * dt, vz + awz * dt,
+            nw / n, nx / n, ny / n, nz / n, bax, bay, baz, bgx, bgy, bgz,
+        ))  # fmt: skip
+
+        # ra = rot @ skew(acc) (above); the dtheta block is quat_to_rot(dq).T
+        hp, hv = -0.5 * dt2, -dt
         f = self._f
-        r_ax = rot @ skew(acc)
-        f[0, 3] = f[1, 4] = f[2, 5] = dt
-        f[_P, _TH] = -0.5 * dt * dt * r_ax
-        f[_P, _BA] = -0.5 * dt * dt * rot
-        f[_V, _TH] = -dt * r_ax
-        f[_V, _BA] = -dt * rot
-        f[_TH, _TH] = quat_to_rot(dq).T
-        f[12, 6] = f[13, 7] = f[14, 8] = 0.0
-        f[6, 12] = f[7, 13] = f[8, 14] = -dt
-        pn = f @ p @ f.T + self._q_rate * dt
-        pn[_P, _P] += _EYE3 * (self._q_dens[0] * dt**3 / 3.0)
+        f.flat[_F_FLAT] = (
+            dt, dt, dt,
+            hp * ra00, hp * ra01, hp * ra02, hp * ra10, hp * ra11, hp * ra12, hp * ra20, hp * ra21, hp * ra22,
+            hp * r00, hp * r01, hp * r02, hp * r10, hp * r11, hp * r12, hp * r20, hp * r21, hp * r22,
+            hv * ra00, hv * ra01, hv * ra02, hv * ra10, hv * ra11, hv * ra12, hv * ra20, hv * ra21, hv * ra22,
+            hv * r00, hv * r01, hv * r02, hv * r10, hv * r11, hv * r12, hv * r20, hv * r21, hv * r22,
+            1 - 2 * (dy * dy + dz * dz), 2 * (dx * dy + dw * dz), 2 * (dx * dz - dw * dy),
+            2 * (dx * dy - dw * dz), 1 - 2 * (dx * dx + dz * dz), 2 * (dy * dz + dw * dx),
+            2 * (dx * dz + dw * dy), 2 * (dy * dz - dw * dx), 1 - 2 * (dx * dx + dy * dy),
+            -dt, -dt, -dt,
+        )  # fmt: skip
+        pn = f @ p @ f.T + self._process_noise(dt)
         return xn, 0.5 * (pn + pn.T)
+
+    def _process_noise(self, dt: float) -> np.ndarray:
+        """Q over ``dt``: white noise on v, theta, ba, bg and its integral on p (cached per dt, as
+        the IMU steps are nearly all one length)."""
+        if dt != self._q_dt:
+            q = self._q_rate * dt
+            q[_P, _P] += _EYE3 * (self._q_dens[0] * dt**3 / 3.0)  # the p block of q_rate is zero
+            self._q_dt, self._q_step = dt, q
+        return self._q_step
 
     def _submit(self, t_m: float, meas: _Measurement) -> None:
         if not self._buf:
@@ -282,6 +354,7 @@ class VehicleEkf:
         self._fuse_at(t_m, meas)
 
     def _fuse_at(self, t_m: float, meas: _Measurement) -> None:
+        self._version += 1
         buf = self._buf
         if t_m < buf[0].t_s:
             if meas.kind != "range":
