@@ -278,3 +278,18 @@ def test_deckland_check_against_deckland_sitl_both_signing(tmp_path: Path) -> No
         assert rc == 1 and by["link"]["status"] == "FAIL" and "must be 0600" in str(by["link"]["reason"])
     finally:
         emu.stop()
+
+
+def test_a_stranger_cannot_replace_the_key(tmp_path: Path) -> None:
+    p = key_file(tmp_path)
+    pair = Pair(p, p)
+    pair.run(0.3)
+    for mav in (stranger(None), stranger(OTHER)):  # unsigned, and signed with its own key
+        pair.em.receive(mav.setup_signing_encode(1, 1, list(OTHER), 90_000_000).pack(mav), pair.t, "api")
+    pair.run(0.3)
+    ep = pair.em.endpoint
+    assert ep.signing.secret_key == KEY and SigningKeyStore(p).load().secret_key == KEY
+    assert (ep.stats["signing_unsigned_rejected"], ep.stats["signing_bad_signature"]) == (1, 1)
+    assert ep.signing.stats["setup_signing_accepted"] == 0
+    assert pair.link.stats["signing_bad_signature"] == 0  # the companion still hears the autopilot
+    assert sum(isinstance(m, Heartbeat) for m in pair.msgs) >= 1
