@@ -126,8 +126,8 @@ async def run_periodic(
         now = clock.now()
         late = schedule.fire(now)
         tick(now, late)
-        if late >= 0.0 and schedule.delay_s(clock.now()) == 0.0:
-            await sleep(0)  # never starve the loop's IO when the tick itself overran
+        if schedule.delay_s(clock.now()) == 0.0:
+            await sleep(0)  # the tick overran into the next slot: let the loop's IO in first
 
 
 class CycleStats:
