@@ -415,6 +415,48 @@ def test_detector_process_finds_the_tag_in_rendered_frames_and_delivers_on_the_l
     assert feed.dropped == 0 and not feed.detector.failed.is_set()  # type: ignore[attr-defined]
 
 
+def test_the_sitl_camera_stream_is_restamped_onto_the_companion_clock_and_reaches_the_core(tmp_path: Path) -> None:
+    from sitl.camera_stream import CameraStreamServer
+    from tests.companion.vision.conftest import make_platform, make_renderer, make_truth
+
+    renderer = make_renderer(decoys=5)
+    images = [renderer.render(make_truth((0.1 * i, 0.0, -3.5)), make_platform(), 0.05 * i) for i in range(4)]
+    server = CameraStreamServer(port=0)
+    ap = FakeAutopilot()
+    clock = MonotonicClock()
+    transport = FakePx4Transport(ap, clock, mavlink.MAV_LANDED_STATE_ON_GROUND, estimate=True)
+    cfg = load_companion_config(overrides={"estimation": {"vehicle": {"source": "px4"}},
+                                           "camera": {"source": "sitl", "stream_port": server.port}})
+    app = App(cfg, clock, policy=StreamIdle(), transport=transport, log_dir=tmp_path, detector_backend="thread")
+
+    async def publish() -> None:
+        seq = 0
+        while True:  # the emulator's simulated clock started 1000 s before the companion's
+            server.publish(seq, 1000.0 + 0.05 * seq, images[seq % len(images)])
+            seq += 1
+            await asyncio.sleep(0.05)
+
+    async def scenario() -> AppResult:
+        publisher = asyncio.get_running_loop().create_task(publish())
+        try:
+            return await app.run(duration_s=1.5)
+        finally:
+            publisher.cancel()
+
+    result = asyncio.run(scenario())
+    server.close()
+    assert result.frames >= 15 and result.detections >= 10
+    assert result.counters["detections"] == result.detections
+    assert result.run_dir is not None
+    records = list(EventLogReader(result.run_dir))
+    dets = [r for r in records if r["k"] == "det"]
+    # every detection is logged: posed and fused, or dropped (the first can precede the pose history)
+    assert len(dets) + sum(r["k"] == "det_dropped" for r in records) == result.detections
+    assert len(dets) >= 10
+    # capture times on the companion clock: at most a frame period or two before their arrival
+    assert all(0.0 <= r["t"] - r["capture_t"] < 0.2 for r in dets), [r["t"] - r["capture_t"] for r in dets]
+
+
 # ------------------------------------------------------------------------------------- CLI
 
 
