@@ -32,6 +32,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="fly the check flight (2 m hover, 10 m square, land) instead of the mission")
     parser.add_argument("--area", type=float, nargs=4, default=None, metavar=("X_MIN", "X_MAX", "Y_MIN", "Y_MAX"),
                         help="mission area in world NED metres (default: -30 30 -30 30)")
+    parser.add_argument("--detector", choices=("process", "thread"), default="process",
+                        help="run the tag detector in a child process (default) or on threads of the app")
     parser.add_argument("--verbose", action="store_true", help="log the app's notes on stderr")
 
 
@@ -61,7 +63,8 @@ def main(args: argparse.Namespace) -> int:
         policy = CheckFlight()
     log_dir = Path(args.log) if args.log else Path(cfg.log.directory)
     app = App(cfg, MonotonicClock(), policy=policy, area_m=area, camera=False if args.no_camera else None,
-              log_dir=log_dir, meta={"config": args.config, "check_flight": bool(args.check_flight)})
+              log_dir=log_dir, detector_backend=args.detector,
+              meta={"config": args.config, "check_flight": bool(args.check_flight)})
     result = asyncio.run(app.run(args.duration))
     print(f"deckland run: {result.reason}; hand-over {result.handover.value}; final state {result.final_state}; "
           f"control {result.control_ticks} ticks, {result.control_overruns} overruns, cycle p99 "
