@@ -3,8 +3,10 @@ with ``companion.vision.sources.SitlStreamSource``).
 
 Each frame: a 24-byte header ``<4sIdHHI`` (magic b"DKCF", seq, capture time on the simulated clock in
 s, width, height, payload size) followed by the raw 8-bit gray pixels, row by row. A slow reader
-never blocks the simulation: a frame that cannot be sent whole right away is dropped for that client
-(counted in ``dropped``), and a client whose socket fails is disconnected.
+never blocks the simulation and never loses its place in the stream: what the socket does not take
+of a frame is kept for that client and sent first at the next ``publish``; a frame published while
+a client still has such a rest is dropped for that client (counted in ``dropped``). A client whose
+socket fails is disconnected.
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ class CameraStreamServer:
         self._listener.setblocking(False)
         self.port = self._listener.getsockname()[1]
         self._clients: list[socket.socket] = []
+        self._pending: dict[socket.socket, memoryview | None] = {}  # what a client has not taken yet
         self.sent = 0
         self.dropped = 0
 
@@ -55,17 +58,21 @@ class CameraStreamServer:
         data = encode_frame(seq, t_s, image)
         for conn in list(self._clients):
             try:
+                rest = self._pending.get(conn)
+                if rest:  # the previous frame first, so the stream stays in frame order
+                    rest = rest[conn.send(rest):]
+                if rest:
+                    self._pending[conn] = rest
+                    self.dropped += 1
+                    continue
                 n = conn.send(data)
-                if n < len(data):
-                    # a partial frame would desynchronise the stream: finish it blocking, briefly
-                    conn.settimeout(0.05)
-                    conn.sendall(data[n:])
-                    conn.setblocking(False)
+                self._pending[conn] = memoryview(data)[n:] if n < len(data) else None
                 self.sent += 1
-            except BlockingIOError:
-                self.dropped += 1
+            except (BlockingIOError, InterruptedError):
+                self.dropped += 1  # nothing of this frame went out; a rest (if any) is still kept
             except OSError:
                 self._clients.remove(conn)
+                self._pending.pop(conn, None)
                 conn.close()
 
     @property
@@ -76,4 +83,5 @@ class CameraStreamServer:
         for conn in self._clients:
             conn.close()
         self._clients.clear()
+        self._pending.clear()
         self._listener.close()

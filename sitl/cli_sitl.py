@@ -7,7 +7,7 @@ With no arguments it sends MAVLink to 127.0.0.1:14540 (offboard / API link) and 
 per touchdown.
 
 The downward camera is served on TCP ``link.camera_port`` (default 5600, the companion's
-``camera.stream_port``; 0: any free port, printed in the ready line): frames rendered at the
+``camera.stream_port``; 0 or a port that is taken: any free port, printed in the ready line): frames rendered at the
 companion's ``camera.rate_hz`` from the true pose at capture time, with the mount, calibration and
 tag of the companion config (``--companion-config`` merged over config/companion.yaml) and the
 image effects of ``render:``. ``--no-camera`` serves none.
@@ -92,10 +92,19 @@ def _start_camera(cfg: SitlConfig, companion_config: str | None, scenario: Scena
     def factory() -> Callable[[Any, Any, float], np.ndarray]:
         return build_renderer(cfg, ccfg, scenario, r_render).render  # type: ignore[no-any-return]
 
+    def start(port: int) -> StreamCamera:
+        return StreamCamera(factory, cfg.link.host, port, ccfg.camera.rate_hz, cfg.render.latency_s,
+                            scenario.camera.frame_loss, r_loss)
+
+    port = cfg.link.camera_port
     try:
-        return StreamCamera(factory, cfg.link.host, cfg.link.camera_port, ccfg.camera.rate_hz,
-                            cfg.render.latency_s, scenario.camera.frame_loss, r_loss)
+        return start(port)
     except OSError as exc:
-        raise ConfigError("sitl", "link.camera_port",
-                          f"{cfg.link.host}:{cfg.link.camera_port} cannot be listened on ({exc}); "
-                          "choose another port, or --no-camera") from exc
+        if port == 0:
+            raise ConfigError("sitl", "link.camera_port",
+                              f"{cfg.link.host}: no port can be listened on ({exc}); or --no-camera") from exc
+        # as the MAVLink links do when their local port is taken: serve anyway, say where
+        camera = start(0)
+        logging.getLogger("sitl.cli_sitl").warning(
+            "camera port %d is taken (%s): serving the camera on %d (see the ready line)", port, exc, camera.port)
+        return camera

@@ -166,7 +166,11 @@ class _StreamStamps:
     companion - autopilot, NaN before it has a sample) maps them exactly as the telemetry is mapped,
     so the pose looked up at a frame's capture time is the pose the camera had. Before that, the
     fallback is the running minimum of arrival - capture, which is late by the shortest delivery
-    latency (render + the camera's latency). A capture time is never later than its arrival."""
+    latency (render + the camera's latency). A stream that is not on the autopilot's clock (the
+    mapped time in the future, or more than ``MAX_MAPPED_AGE_S`` old) gets the fallback too. A
+    capture time is never later than its arrival."""
+
+    MAX_MAPPED_AGE_S = 1.0
 
     def __init__(self, autopilot_offset: Callable[[], float] | None = None) -> None:
         self.autopilot_offset = autopilot_offset
@@ -175,9 +179,9 @@ class _StreamStamps:
     def to_companion(self, t_stream_s: float, t_arrival_s: float) -> float:
         self.offset_s = min(self.offset_s, t_arrival_s - t_stream_s)
         offset = self.autopilot_offset() if self.autopilot_offset is not None else math.nan
-        if not math.isfinite(offset):
-            offset = self.offset_s
-        return min(t_stream_s + offset, t_arrival_s)
+        if math.isfinite(offset) and 0.0 <= t_arrival_s - (t_stream_s + offset) <= self.MAX_MAPPED_AGE_S:
+            return t_stream_s + offset
+        return min(t_stream_s + self.offset_s, t_arrival_s)
 
 
 class CameraFeed:
