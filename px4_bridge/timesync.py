@@ -41,6 +41,7 @@ class AutopilotClockOffset:
         self.reboots = 0  # boot time went backwards this many times
         self.samples = 0
         self.round_trips = 0
+        self.last_round_trip_s = math.nan  # the newest TIMESYNC round trip (uplink + downlink latency)
 
     @property
     def offset_s(self) -> float:
@@ -80,6 +81,7 @@ class AutopilotClockOffset:
         self._push(self._window, t_received_s, t_received_s - t_autopilot_s, upper=True)
         self._push(self._lower, t_received_s, t_sent_s - t_autopilot_s, upper=False)
         self.round_trips += 1
+        self.last_round_trip_s = t_received_s - t_sent_s
         return rebooted
 
     def _check_reboot(self, t_autopilot_s: float) -> bool:

@@ -152,6 +152,9 @@ class CompanionCore:
         self._lock_z0: tuple[float, float] | None = None
         self._state_for_plan: VehicleState | None = None
         self.counters: dict[str, int] = {"detections": 0, "detections_fused": 0, "plans": 0, "no_feasible": 0}
+        self.counters["detections_frozen"] = 0
+        self._last_detection_key: bytes | None = None
+        self._t_newest_input_s = -math.inf  # the newest IMU / estimate sample (companion clock)
 
     # ------------------------------------------------------------------------------ inputs
 
@@ -163,6 +166,8 @@ class CompanionCore:
 
     def _dispatch(self, msg: Any) -> None:
         est = self.estimator
+        if isinstance(msg, (ImuSample, LocalPosition)) and msg.t_s > self._t_newest_input_s:
+            self._t_newest_input_s = msg.t_s
         if isinstance(msg, ImuSample):
             if isinstance(est, VehicleEkf):
                 est.on_imu(msg)
@@ -200,6 +205,17 @@ class CompanionCore:
     def on_detection(self, det: TagDetection, t_s: float) -> None:
         """A detection arriving at ``t_s`` (captured at ``det.t_s``): to the world, into the EKF."""
         self.counters["detections"] += 1
+        # a frozen camera repeats its last image and the detector its numbers, bit for bit, which a
+        # live sensor's noise never does: such a detection says nothing new about the platform
+        key = np.asarray(det.t_cam_m, float).tobytes() + np.float64(det.yaw_cam_rad).tobytes()
+        if key == self._last_detection_key:
+            self.counters["detections_frozen"] += 1
+            if self.log is not None:
+                self.log.event(t_s, "det_dropped", capture_t=det.t_s, why="frozen frame", seq=det.seq,
+                               method=det.method.value, t_cam=det.t_cam_m, cov_cam=det.cov_cam_m2,
+                               yaw_cam=det.yaw_cam_rad, stage_ms=det.stage_ms)
+            return
+        self._last_detection_key = key
         pose = self.poses.at(det.t_s)
         if pose is None:
             if self.log is not None:
@@ -252,9 +268,26 @@ class CompanionCore:
             last_detection_t_s=self.last_detection_t_s,
             battery_frac=self.status.battery_frac,
             link_ok=self.link.autopilot_connected(t_s),
+            link_delay_s=self.link_delay_s(t_s),
+            sink_error_m_s=self._sink_error_m_s(state),
             setpoint_stream_ready=self.link.setpoint_stream_ready(t_s),
             area_m=self.area_m,
         )
+
+    def link_delay_s(self, t_s: float) -> float:
+        """How late the autopilot's data are at ``t_s``: the age of the newest IMU / estimate sample
+        (its autopilot time on the companion clock), or the newest TIMESYNC round trip if larger."""
+        age = t_s - self._t_newest_input_s if math.isfinite(self._t_newest_input_s) else 0.0
+        rtt = self.link.codec.clock.last_round_trip_s
+        return max(age, rtt) if math.isfinite(rtt) else age
+
+    def _sink_error_m_s(self, state: VehicleState) -> float:
+        """The estimate's vertical speed minus the reference's (NED, positive = sinking too fast);
+        0 without a reference or an estimate."""
+        ref = self.reference
+        if ref is None or not math.isfinite(float(state.v_m_s[2])):
+            return 0.0
+        return float(state.v_m_s[2] - ref.v_m_s[2])
 
     def plan_tick(self, t_s: float) -> None:
         if self.log is not None:

@@ -181,10 +181,14 @@ def read_yaml(path: Path | str) -> dict[str, Any]:
         text = path.read_text()
     except OSError as exc:
         raise ConfigError(str(path), "(file)", f"cannot be read: {exc.strerror or exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise ConfigError(str(path), "(file)", f"is not UTF-8 text: {exc}") from exc
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         raise ConfigError(str(path), "(file)", f"is not valid YAML: {exc}") from exc
+    except (ValueError, TypeError, RecursionError) as exc:  # PyYAML's constructors: a bad date, nesting
+        raise ConfigError(str(path), "(file)", f"is not valid YAML: {type(exc).__name__}: {exc}") from exc
     if data is None:
         return {}
     if not isinstance(data, dict):

@@ -61,6 +61,12 @@ class MissionInputs:
     setpoint_stream_ready: bool
     area_m: tuple[float, float, float, float]
     start_requested: bool = True
+    # how late the autopilot's data arrive (the newest IMU / estimate sample's age, or the newest
+    # TIMESYNC round trip when larger): a slow link makes offboard control unstable
+    link_delay_s: float = 0.0
+    # the vehicle sinking faster than its reference (estimate minus reference vertical speed, NED:
+    # positive = sinking too fast): the offboard control is failing (latency, a weak motor, a gust)
+    sink_error_m_s: float = 0.0
 
 
 @dataclass(frozen=True, slots=True, eq=False)

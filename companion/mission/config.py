@@ -33,6 +33,19 @@ class MissionConfig:
     search_time_s: float = bounded(10.0, 0.0, 300.0, "s")
     battery_low_frac: float = bounded(0.2, 0.0, 1.0)
     area_margin_m: float = bounded(10.0, 0.0, 100.0, "m")
+    # the link to PX4 slower than this (data age or round trip): PX4 holds the vehicle (fault injection
+    # showed offboard rate control diverging into the ground with 0.3 s of latency)
+    max_link_delay_s: float = bounded(0.12, 0.01, 10.0, "s")
+    link_delay_time_s: float = bounded(0.5, 0.0, 10.0, "s")  # ... for this long (a short gap rides through)
+    # landing: the rangefinder reading this much past the estimated deck (within deck_check_height_m of
+    # it) for deck_mismatch_time_s means no deck below (a false detection): abort; and a short reading
+    # where the estimate puts the deck this much below is a spike, not the deck (no motor stop)
+    deck_mismatch_m: float = bounded(0.3, 0.05, 5.0, "m")
+    deck_check_height_m: float = bounded(1.5, 0.1, 20.0, "m")
+    deck_mismatch_time_s: float = bounded(0.3, 0.0, 5.0, "s")
+    # sinking this much faster than the reference for sink_error_time_s: PX4 holds the vehicle
+    max_sink_error_m_s: float = bounded(1.0, 0.1, 10.0, "m/s")
+    sink_error_time_s: float = bounded(0.3, 0.0, 10.0, "s")
     # --- added with the state machine ---
     takeoff_timeout_s: float = bounded(12.0, 1.0, 120.0, "s")  # TAKEOFF longer than this -> PX4 land
     takeoff_tolerance_m: float = bounded(0.15, 0.01, 2.0, "m")  # takeoff height reached within this

@@ -106,6 +106,9 @@ class MissionStateMachine:
         self._lost_t_s = math.nan
         self._last_platform: PlatformEstimate | None = None
         self._handover_confirmed = False
+        self._slow_link_since_t_s = math.nan  # since when the link has been slower than allowed
+        self._deck_missing_since_t_s = math.nan  # since when the rangefinder has seen no deck below
+        self._sinking_since_t_s = math.nan  # since when the vehicle has sunk faster than its reference
         self._resume_p_m: np.ndarray | None = None
 
     # ------------------------------------------------------------------ tick and transitions
@@ -174,6 +177,8 @@ class MissionStateMachine:
             self._start_pattern(p, spiral_first=True)
         elif state is S.TRACKING:
             self._matched_since_t_s = math.nan
+        elif state is S.LANDING:
+            self._deck_missing_since_t_s = math.nan
         elif state is S.LOST:
             self._lost_t_s = inp.t_s
         elif state is S.SEARCH:
@@ -199,6 +204,14 @@ class MissionStateMachine:
     def _failsafe(self, inp: MissionInputs) -> tuple[MissionState, str] | None:
         """The most severe reaction that applies now, or None. Ordered by severity."""
         s, cfg = self.state, self.cfg
+        if inp.link_delay_s <= cfg.max_link_delay_s:
+            self._slow_link_since_t_s = math.nan
+        elif math.isnan(self._slow_link_since_t_s):
+            self._slow_link_since_t_s = inp.t_s
+        if inp.sink_error_m_s <= cfg.max_sink_error_m_s:
+            self._sinking_since_t_s = math.nan
+        elif math.isnan(self._sinking_since_t_s):
+            self._sinking_since_t_s = inp.t_s
         if s is S.PREFLIGHT:
             if not inp.link_ok:
                 return S.IDLE, "link to PX4 lost"
@@ -228,6 +241,16 @@ class MissionStateMachine:
             return S.PILOT, f"PX4 left OFFBOARD ({inp.main_mode.name}): standing back"
         if _estimate_lost(inp):
             return S.PX4_LAND, "state estimate lost"
+        slow_s = inp.t_s - self._slow_link_since_t_s  # NaN while the link is fast enough
+        if slow_s >= cfg.link_delay_time_s - _TIME_EPS_S and not (
+            s is S.LANDING and self._height_above_deck_m(inp) <= cfg.commit_height_m
+        ):
+            return S.PX4_HOLD, f"link to PX4 {1000.0 * inp.link_delay_s:.0f} ms late for {slow_s:.1f} s: PX4 holds"
+        sink_s = inp.t_s - self._sinking_since_t_s  # NaN while the vehicle follows its reference
+        if sink_s >= cfg.sink_error_time_s - _TIME_EPS_S and not (
+            s is S.LANDING and self._height_above_deck_m(inp) <= cfg.commit_height_m
+        ):
+            return S.PX4_HOLD, f"sinking {inp.sink_error_m_s:.1f} m/s faster than commanded: PX4 holds"
         if _outside_area(inp, cfg.area_margin_m):
             return S.PX4_HOLD, "mission area left"
         if _battery_low(inp, cfg) and not self._landing_on_low_battery(inp):
@@ -323,7 +346,12 @@ class MissionStateMachine:
         platform = inp.platform
         if (platform is None or platform.lost) and not committed:
             self._transition(S.LOST, inp.t_s, "platform lost while landing")
-        elif height < cfg.motor_off_height_m:
+        elif self._deck_missing_s(inp) >= cfg.deck_mismatch_time_s - _TIME_EPS_S:
+            # a false detection (a look-alike on the ground) or the deck gone from under the vehicle
+            self._transition(S.TRACKING, inp.t_s, "landing aborted: the rangefinder sees no deck below")
+        elif height < cfg.motor_off_height_m and not (
+            self._estimated_height_above_deck_m(inp) > cfg.motor_off_height_m + cfg.deck_mismatch_m
+        ):  # a short rangefinder spike where the estimate puts the deck well below does not stop the motors
             self._transition(S.LANDED, inp.t_s, f"{height:.2f} m above the deck: motors off")
         elif platform is not None and not committed:
             e_xy, _ = self._match_errors(inp, platform)
@@ -442,6 +470,26 @@ class MissionStateMachine:
     def _height_above_ground_m(self, inp: MissionInputs) -> float:
         rng = _range_vertical_m(inp)
         return rng if math.isfinite(rng) else self._ground_z_m - float(inp.vehicle.p_m[2])
+
+    def _estimated_height_above_deck_m(self, inp: MissionInputs) -> float:
+        """The vehicle estimate's height above the platform estimate's deck (NaN without one)."""
+        platform = inp.platform if inp.platform is not None else self._last_platform
+        if platform is None:
+            return math.nan
+        return float(platform.p_m[2]) - float(inp.vehicle.p_m[2])
+
+    def _deck_missing_s(self, inp: MissionInputs) -> float:
+        """For how long the rangefinder has read more than ``deck_mismatch_m`` past the deck the
+        estimates put under the vehicle (within ``deck_check_height_m`` of it); 0 when it does not."""
+        cfg = self.cfg
+        est_h = self._estimated_height_above_deck_m(inp)
+        missing = est_h < cfg.deck_check_height_m and _range_vertical_m(inp) - est_h > cfg.deck_mismatch_m
+        if not missing:  # NaN (no reading, no estimate) is not evidence
+            self._deck_missing_since_t_s = math.nan
+            return 0.0
+        if math.isnan(self._deck_missing_since_t_s):
+            self._deck_missing_since_t_s = inp.t_s
+        return inp.t_s - self._deck_missing_since_t_s
 
     def _height_above_deck_m(self, inp: MissionInputs) -> float:
         """Rangefinder when valid, else the estimate against the platform's deck height (NaN if neither)."""

@@ -216,7 +216,8 @@ class EventLogReader:
                         if not isinstance(rec, dict) or "t" not in rec or "k" not in rec:
                             raise ValueError("not a record")
                         float(rec["t"])
-                    except (ValueError, UnicodeDecodeError) as exc:
+                    except (ValueError, UnicodeDecodeError, TypeError, RecursionError) as exc:
+                        # TypeError: a time that is not a number; RecursionError: absurdly deep nesting
                         self.damage = LogDamage(seg, lineno, offset, f"corrupt record ({exc})")
                         return
                     offset += len(raw)

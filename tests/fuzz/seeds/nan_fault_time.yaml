@@ -1,0 +1,2 @@
+faults:
+  camera_black: {t_s: .nan}
