@@ -245,7 +245,6 @@ class Px4Endpoint:
         got = Received()
         self.stats["bytes"] += len(data)
         self.signing.advance(t_s)
-        self._next_emit_s = -math.inf  # a stream command may change the schedule
         # a MAVLink frame never spans UDP datagrams: a partial frame left from the previous one is
         # dropped here, so that it cannot swallow the start of this datagram's first frame
         if lk.mav.buf_len() > 0:
@@ -393,6 +392,7 @@ class Px4Endpoint:
             else:
                 lk.rates[msg_id] = 1e6 / interval_us
             lk.next_due.pop(msg_id, None)
+            self._next_emit_s = -math.inf  # the schedule changed
             self._ack(lk, cmd, ACCEPTED)
             return True
         if cmd.command == M.MAV_CMD_GET_MESSAGE_INTERVAL:
