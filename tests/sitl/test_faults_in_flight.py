@@ -1,0 +1,27 @@
+"""Faults in a whole lockstep mission (no camera, so it is short): the injector reaches the byte path
+and the emulator, and the companion's failsafe hands the vehicle to PX4."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sitl.faults import FaultInjector, FaultSpec
+from sitl.mission_sim import simulate
+from sitl.px4.commander import NavState
+from sitl.scenario import load_scenario
+
+
+def test_a_downlink_outage_in_flight_hands_to_px4_land_and_is_classified() -> None:
+    scenario = load_scenario("paper_fig9", {"time_limit_s": 9.0})
+    injector = FaultInjector(FaultSpec(), np.random.default_rng(0))
+    injector.trigger("link_outage_down", 7.0, duration_s=1.5)  # the run-time API, scheduled ahead
+    run = simulate(scenario, camera=False, faults=injector)
+    history = run.core.policy.history  # type: ignore[attr-defined]
+    to_land = [tr for tr in history if tr.to_state.value == "px4_land"]
+    assert len(to_land) == 1 and to_land[0].reason == "state estimate lost"
+    # the IMU stops at 7.0 s; the estimate is invalid input_timeout_s (0.5 s) later
+    assert 7.5 <= to_land[0].t_s <= 7.6
+    assert run.result.extra["safe_outcome"] == "handed_to_px4"
+    assert run.result.contract()["outcome"] == "timeout"  # the CONTRACTS outcome set is unchanged
+    assert injector.counts["link_outage_down"] > 100  # packets dropped at the byte path
+    assert run.emulator.output.nav_state == NavState.AUTO_LAND  # PX4 got the request after the outage
