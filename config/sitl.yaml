@@ -5,6 +5,8 @@ vehicle:
   mass_kg: 1.0
   thrust_to_weight: 1.85
   gear_height_m: 0.22     # landing feet below the centre of mass (and the rangefinder)
+  physics_rate_hz: 200    # every lockstep rate divides it (IMU 200, control 100, plan 50, camera 20 Hz);
+                          # the check flight and the landings hold as at 400 (benchmarks/lockstep.md)
 sensors:
   imu_rate_hz: 200
   vio_rate_hz: 40
