@@ -288,7 +288,7 @@ def _camera_items(cam: CameraObservation | None, calib: CalibrationObservation |
                                value=cam.detections))
     else:
         confirmed = manual.get(TAG_MANUAL_KEY)
-        seen = f"not seen in {cam.frames} frames" if cam.detections == 0 else \
+        seen = f"no tag in view in {cam.frames} frames" if cam.detections == 0 else \
             f"only seen {cam.tag_distance_m:.1f} m away"
         if confirmed:
             items.append(CheckItem("tag", "tag seen under the camera", Status.WARN,

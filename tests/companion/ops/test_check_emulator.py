@@ -133,7 +133,7 @@ def test_check_passes_against_the_emulator(good_emulator: Emulator, tmp_path: Pa
     assert 16.0 <= float(by["camera"]["value"]) <= 22.0, by["camera"]
     assert str(by["camera"]["reason"]).startswith(f"sitl stream 127.0.0.1:{good_emulator.camera_port}: 752x480, ")
     assert by["tag"]["status"] == "WARN" and by["tag"]["value"] == 0, by["tag"]
-    assert str(by["tag"]["reason"]).endswith("frames; continued by the operator"), by["tag"]
+    assert re.fullmatch(r"no tag in view in \d+ frames; continued by the operator", str(by["tag"]["reason"])), by["tag"]
     assert {k for k, v in st.items() if v == "WARN"} <= {"tag", "signing"}, st
     data = json.loads(report.read_text())
     assert data["summary"]["FAIL"] == 0 and len(data["items"]) == len(items)
