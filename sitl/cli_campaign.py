@@ -47,15 +47,22 @@ def draw_scenarios(spec: CampaignSpec) -> list[dict[str, Any]]:
         heading = float(rng.uniform(-180.0, 180.0))
         centre = rng.uniform(-12.0, 12.0, size=2)
         radius = float(rng.uniform(6.0, 10.0))
+        area = 40.0
+        time_limit = spec.time_limit_s
         if path == "straight":
-            # start where the whole run stays inside the area for most of the time limit
-            back = min(20.0, 0.5 * speed * 30.0)
-            centre = centre - back * np.array([math.cos(math.radians(heading)), math.sin(math.radians(heading))])
+            # a straight road past the take-off point: the platform drives by about 10 s after the
+            # start (when the vehicle is up at its exploration height), at a random lateral offset;
+            # the mission area is a square long enough to hold the road for the whole time limit
+            direction = np.array([math.cos(math.radians(heading)), math.sin(math.radians(heading))])
+            lateral = np.array([-direction[1], direction[0]]) * float(rng.uniform(-8.0, 8.0))
+            centre = lateral - speed * 10.0 * direction
+            area = max(40.0, speed * 80.0)
+        time_limit = min(spec.time_limit_s, 90.0) if path == "straight" else spec.time_limit_s
         out.append(
             {
                 "seed": int(rng.integers(0, 2**31 - 1)),
-                "time_limit_s": spec.time_limit_s,
-                "area_m": {"x": [-40.0, 40.0], "y": [-40.0, 40.0]},
+                "time_limit_s": time_limit,
+                "area_m": {"x": [-area, area], "y": [-area, area]},
                 "vehicle": {
                     "start_xy_m": [float(v) for v in rng.uniform(-5.0, 5.0, size=2)],
                     "start_yaw_deg": float(rng.uniform(-180.0, 180.0)),
