@@ -256,3 +256,11 @@ def test_trigger_validates_like_the_file() -> None:
     spec = inj.trigger("weak_motor", 1.0, motor=1, scale=0.5)
     assert spec == parse_fault("weak_motor", {"t_s": 1.0, "motor": 1, "scale": 0.5})
     assert np.allclose(inj.motors(np.ones(4), 1.5), [1.0, 0.5, 1.0, 1.0])
+
+
+def test_the_embedded_fault_demo_scenario_loads() -> None:
+    s = load_scenario("fault_demo")
+    spec = FaultSpec.parse(s.faults, s.source)
+    assert spec.kinds() == ("camera_black", "range_spike", "gust")
+    gust = spec.faults[2].spec
+    assert np.allclose(gust.at(13.5), [0.0, 3.0, 0.0])
