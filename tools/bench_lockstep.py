@@ -1,0 +1,104 @@
+"""Time whole lockstep runs; writes benchmarks/lockstep.md.
+
+Run: ``.venv/bin/python -m tools.bench_lockstep [--repeat N] [--only fly|default]``. Two runs, each
+the best of ``--repeat`` (3): ``deckland fly``'s check flight (no camera, seed 7) and
+``deckland sim --scenario default`` (the figure-8 landing with the rendered camera). Wall time is
+the whole call (construction included: the renderer's ground texture, JSBSim's model load), CPU
+time is this process's alone (a camera worker process's time is not in it), and the real-time
+factor is simulated seconds per wall second. The machine is shared, so the 1-minute load average
+is printed before each run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import os
+import platform
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+
+@dataclass(frozen=True)
+class Timing:
+    wall_s: float
+    cpu_s: float
+    sim_s: float
+    outcome: str
+    load_1min: float
+
+
+def _time(run: Callable[[], tuple[float, str]]) -> Timing:
+    load = os.getloadavg()[0]
+    w0, c0 = time.perf_counter(), time.process_time()
+    sim_s, outcome = run()
+    return Timing(time.perf_counter() - w0, time.process_time() - c0, sim_s, outcome, load)
+
+
+def _fly() -> tuple[float, str]:
+    from sitl.cli_fly import fly
+
+    report, _ = fly(7)
+    return report.sim_time_s, "passed" if report.passed() else "failed"
+
+
+def _default() -> tuple[float, str]:
+    from sitl.mission_sim import run_mission
+    from sitl.scenario import load_scenario
+
+    result = run_mission(load_scenario("default"))
+    return result.sim_time_s, result.outcome
+
+
+RUNS: dict[str, tuple[str, Callable[[], tuple[float, str]]]] = {
+    "fly": ("`deckland fly` check flight (no camera)", _fly),
+    "default": ("`deckland sim --scenario default` (camera)", _default),
+}
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--only", choices=sorted(RUNS), default=None)
+    parser.add_argument("--no-write", action="store_true", help="print only, leave benchmarks/lockstep.md")
+    args = parser.parse_args(argv)
+    names = [args.only] if args.only else list(RUNS)
+    rows = []
+    for name in names:
+        label, run = RUNS[name]
+        timings = []
+        for i in range(args.repeat):
+            t = _time(run)
+            timings.append(t)
+            print(f"{name} #{i + 1}: wall {t.wall_s:.2f} s, cpu {t.cpu_s:.2f} s, sim {t.sim_s:.2f} s, "
+                  f"{t.sim_s / t.wall_s:.1f}x, {t.outcome}, load {t.load_1min:.2f}", flush=True)
+        best = min(timings, key=lambda t: t.wall_s)
+        rows.append((label, best, timings))
+    lines = [
+        "# Whole lockstep runs",
+        "",
+        f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, shared with other "
+        f"sessions; {datetime.datetime.now(datetime.UTC).strftime('%Y-%m-%d %H:%M UTC')}; "
+        f"`.venv/bin/python -m tools.bench_lockstep`.",
+        "",
+        f"Best of {args.repeat} by wall time (construction included). CPU is the main process only; "
+        "load is the 1-minute load average when that run started (2 means both cores busy).",
+        "",
+        "| run | outcome | sim s | wall s | cpu s | x real time | load | all wall s |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for label, best, timings in rows:
+        walls = ", ".join(f"{t.wall_s:.2f}" for t in timings)
+        lines.append(f"| {label} | {best.outcome} | {best.sim_s:.2f} | {best.wall_s:.2f} | {best.cpu_s:.2f} | "
+                     f"{best.sim_s / best.wall_s:.1f} | {best.load_1min:.2f} | {walls} |")
+    text = "\n".join(lines) + "\n"
+    print(text)
+    if not args.no_write:
+        Path("benchmarks").mkdir(exist_ok=True)
+        Path("benchmarks/lockstep.md").write_text(text)
+
+
+if __name__ == "__main__":
+    main()
