@@ -23,7 +23,8 @@ def _flat_render() -> Any:
 
 
 def _collect(src: SitlStreamSource, until_seq: int, timeout_s: float = 5.0) -> list[Any]:
-    frames, end = [], time.monotonic() + timeout_s
+    frames: list[Any] = []
+    end = time.monotonic() + timeout_s
     while time.monotonic() < end and (not frames or frames[-1].seq < until_seq):
         f = src.read()
         if f is None:

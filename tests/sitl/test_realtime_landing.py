@@ -87,7 +87,7 @@ def _autopilot_offset_s(records: list[dict[str, object]]) -> float:
     for r in records:
         if r["k"] != "rx":
             continue
-        for m in parser.parse_buffer(decode_bytes(r["b"])) or []:
+        for m in parser.parse_buffer(decode_bytes(str(r["b"]))) or []:
             if m.get_type() == "LOCAL_POSITION_NED":
                 best = min(best, float(r["t"]) - 1e-3 * m.time_boot_ms)  # type: ignore[arg-type]
     return float(best)
