@@ -17,7 +17,7 @@ on this shared 2-core machine the landing in real time is not reliable. Runs see
 helpers' campaigns loaded it (load 7 to 18): with the default ``mission.max_link_delay_s`` 0.12 s,
 4 of 5 ended in PX4 Hold (one stall of either process gives one TIMESYNC round trip over 0.12 s,
 kept for the 1 s until the next) and one aborted the descent on "state estimate lost"; with the
-0.4 s this test uses, 5 of 6 landed on the pad (offset 0.03 to 0.05 m, 0.47 to 0.75 m/s) and one
+0.4 s this test uses, 6 of 7 landed on the pad (offset 0.03 to 0.05 m, 0.47 to 0.75 m/s) and one
 aborted the descent (1.07 m off the deck, then "state estimate lost", PX4 Land). The lockstep run
 of the same scenario (tests/sitl/test_mission_sim.py) is where the landing is asserted.
 """
