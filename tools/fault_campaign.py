@@ -88,13 +88,19 @@ def overrides(run: dict[str, Any]) -> dict[str, Any]:
 
 
 def run_one(run: dict[str, Any]) -> dict[str, Any]:
-    from sitl.mission_sim import run_mission
+    from sitl.mission_sim import simulate
     from sitl.scenario import load_scenario
 
     row: dict[str, Any] = {k: run[k] for k in ("index", "fault", "severity", "path")}
     row["values"] = str(run["values"])
     try:
-        result = run_mission(load_scenario("paper_fig9", overrides=overrides(run)))
+        sim = simulate(load_scenario("paper_fig9", overrides=overrides(run)))
+        result = sim.result
+        history = getattr(sim.core.policy, "history", [])
+        # why the mission ended where it did: the reason of its last transition
+        row["last_transition"] = (
+            f"{history[-1].to_state.value} at {history[-1].t_s:.1f} s: {history[-1].reason}" if history else ""
+        )
         row.update(result.contract())
         row["safe_outcome"] = result.extra["safe_outcome"]
         row["final_state"] = result.extra["final_state"]
@@ -139,8 +145,8 @@ def summarise(rows: list[dict[str, Any]], wall_s: float, jobs: int, planned: int
         "",
         "## Every run",
         "",
-        "| fault | severity | values | path | outcome | class | final state | aborts | t touchdown s | offset m "
-        "| reason |",
+        "| fault | severity | values | path | outcome | class | aborts | t touchdown s | offset m "
+        "| reason | last transition |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in rows:
@@ -148,8 +154,9 @@ def summarise(rows: list[dict[str, Any]], wall_s: float, jobs: int, planned: int
         off = r.get("touchdown_offset_m")
         lines.append(
             f"| {r['fault']} | {r['severity']} | `{r['values']}` | {r['path']} | {r['outcome']} | "
-            f"{r['safe_outcome']} | {r.get('final_state')} | {r.get('landing_aborts', '')} | "
-            f"{'' if td is None else f'{td:.1f}'} | {'' if off is None else f'{off:.2f}'} | {r.get('reason', '')} |"
+            f"{r['safe_outcome']} | {r.get('landing_aborts', '')} | "
+            f"{'' if td is None else f'{td:.1f}'} | {'' if off is None else f'{off:.2f}'} | {r.get('reason', '')} | "
+            f"{r.get('last_transition', '')} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -191,7 +198,7 @@ def write(rows: list[dict[str, Any]], out: Path, wall: float, jobs: int, planned
     """The CSV and the summary of the runs done so far (rewritten after every run)."""
     keys = ["index", "fault", "severity", "values", "path", "outcome", "safe_outcome", "final_state",
             "landing_aborts", "touchdown_offset_m", "touchdown_rel_speed_m_s", "t_first_detection_s",
-            "t_landing_start_s", "t_touchdown_s", "sim_time_s", "wall_time_s", "reason"]
+            "t_landing_start_s", "t_touchdown_s", "sim_time_s", "wall_time_s", "reason", "last_transition"]
     with open(out / "fault_campaign.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=keys, extrasaction="ignore")
         writer.writeheader()
