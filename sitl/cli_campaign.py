@@ -170,6 +170,22 @@ def summarise(rows: list[dict[str, Any]], command: str = "") -> str:
     return "\n".join(lines) + "\n"
 
 
+def write_results(rows: list[dict[str, Any]], out: Path, command: str, planned: int) -> str:
+    """runs.csv, runs.json and summary.md for the runs so far; returns the summary."""
+    rows = sorted(rows, key=lambda r: r["index"])
+    keys = sorted({k for r in rows for k in r})
+    with open(out / "runs.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=keys)
+        writer.writeheader()
+        writer.writerows(rows)
+    (out / "runs.json").write_text(json.dumps(rows, indent=1))
+    summary = summarise(rows, command)
+    if len(rows) < planned:
+        summary = summary.replace("# Campaign summary", f"# Campaign summary ({len(rows)} of {planned} runs so far)", 1)
+    (out / "summary.md").write_text(summary)
+    return summary
+
+
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-n", "--runs", type=int, default=200, help="number of missions (default 200)")
     parser.add_argument("--seed", type=int, default=2017, help="campaign seed")
@@ -204,6 +220,7 @@ def main(args: argparse.Namespace) -> int:
     start = wall_time()
     rows: list[dict[str, Any]] = []
     ctx = multiprocessing.get_context("fork" if sys.platform.startswith("linux") else "spawn")
+    command = "deckland campaign " + " ".join(sys.argv[2:])
     with ctx.Pool(processes=max(1, args.jobs)) as pool:
         for row in pool.imap_unordered(_run_one, list(enumerate(scenarios))):
             rows.append(row)
@@ -214,16 +231,9 @@ def main(args: argparse.Namespace) -> int:
                   end="", file=sys.stderr, flush=True)
             if args.json:
                 print(json.dumps(row), flush=True)
+            # written after every run, so that an interrupted campaign still leaves its results
+            summary = write_results(rows, args.out, command, spec.runs)
     print(file=sys.stderr)
-    rows.sort(key=lambda r: r["index"])
-    keys = sorted({k for r in rows for k in r})
-    with open(args.out / "runs.csv", "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=keys)
-        writer.writeheader()
-        writer.writerows(rows)
-    (args.out / "runs.json").write_text(json.dumps(rows, indent=1))
-    summary = summarise(rows, "deckland campaign " + " ".join(sys.argv[2:]))
-    (args.out / "summary.md").write_text(summary)
     if not args.json:
         print(summary)
     return 0 if all(r["outcome"] == "landed_on_platform" for r in rows) else 1
