@@ -27,8 +27,8 @@ from sitl.rate_control import RateControl
 from sitl.sensors import Imu, Px4Estimate, Rangefinder, VisualInertialOdometry
 from sitl.surface import Surface
 
-N_STEPS = 8000
-REPEATS = 5
+N_STEPS = 4000
+REPEATS = 11
 
 
 def _best_us(setup: Callable[[], Callable[[int], None]], n: int) -> float:
