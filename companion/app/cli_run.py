@@ -34,6 +34,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="mission area in world NED metres (default: -30 30 -30 30)")
     parser.add_argument("--detector", choices=("process", "thread"), default="process",
                         help="run the tag detector in a child process (default) or on threads of the app")
+    parser.add_argument("--start", action="store_true",
+                        help="start the mission at once (arm, take off, fly); without it the app connects and "
+                        "waits in IDLE until it receives SIGUSR1")
     parser.add_argument("--verbose", action="store_true", help="log the app's notes on stderr")
 
 
@@ -64,7 +67,7 @@ def main(args: argparse.Namespace) -> int:
     log_dir = Path(args.log) if args.log else Path(cfg.log.directory)
     app = App(cfg, MonotonicClock(), policy=policy, area_m=area, camera=False if args.no_camera else None,
               log_dir=log_dir, detector_backend=args.detector,
-              meta={"config": args.config, "check_flight": bool(args.check_flight)})
+              meta={"config": args.config, "check_flight": bool(args.check_flight)}, start=bool(args.start))
     result = asyncio.run(app.run(args.duration))
     print(f"deckland run: {result.reason}; hand-over {result.handover.value}; final state {result.final_state}; "
           f"control {result.control_ticks} ticks, {result.control_overruns} overruns, cycle p99 "

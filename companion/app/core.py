@@ -117,9 +117,13 @@ class CompanionCore:
         log: EventSink | None = None,
         image_width_px: int = 752,
         fx_px: float = 420.0,
+        start_requested: bool = True,
     ) -> None:
         self.cfg = cfg
         self.area_m = area_m
+        # the mission waits in IDLE until started (``deckland run`` starts it on --start or SIGUSR1;
+        # simulations start at once): a companion that boots never arms and takes off by itself
+        self.start_requested = start_requested
         self.link = AutopilotLink(cfg.bridge)
         self.estimator: VehicleEkf | Px4EstimateSource = (
             VehicleEkf(cfg.estimation.vehicle)
@@ -272,7 +276,14 @@ class CompanionCore:
             sink_error_m_s=self._sink_error_m_s(state),
             setpoint_stream_ready=self.link.setpoint_stream_ready(t_s),
             area_m=self.area_m,
+            start_requested=self.start_requested,
         )
+
+    def request_start(self, t_s: float) -> None:
+        """The operator's go: the mission leaves IDLE at the next plan tick (an input, so logged)."""
+        if self.log is not None:
+            self.log.event(t_s, "app_start")
+        self.start_requested = True
 
     def link_delay_s(self, t_s: float) -> float:
         """How late the autopilot's data are at ``t_s``: the age of the newest IMU / estimate sample

@@ -26,6 +26,7 @@ import contextlib
 import enum
 import logging
 import math
+import os
 import signal
 import sys
 import threading
@@ -344,6 +345,7 @@ class App:
         handover_timeout_s: float = 3.0,
         detector_backend: str = "process",
         meta: dict[str, Any] | None = None,
+        start: bool = True,
     ) -> None:
         if detector_backend not in ("process", "thread"):
             raise ValueError(f"detector_backend must be 'process' or 'thread', not {detector_backend!r}")
@@ -361,11 +363,20 @@ class App:
             while run_dir.exists():  # two starts within a second: keep both
                 run_dir = Path(log_dir) / f"{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}-{suffix}"
                 suffix += 1
-            self.flight_log = FlightLog(cfg.log, run_dir, meta={"app": "deckland run", "url": cfg.bridge.url,
-                                                                 **(meta or {})})
         calib = calibration_from_config(cfg.camera.calibration_file)
-        self.core = CompanionCore(cfg, area_m, rng if rng is not None else np.random.default_rng(),
-                                  policy=policy, log=self.flight_log, image_width_px=calib.width, fx_px=calib.fx)
+        # a recorded seed, so that `deckland replay` rebuilds the planner's generator exactly
+        seed = int.from_bytes(os.urandom(4), "little") & 0x7FFFFFFF
+        if log_dir is not None:
+            from companion.ops.replay import replay_meta
+
+            replay = replay_meta(cfg, area_m, seed, None, calib.width, calib.fx,
+                                 "mission" if policy is None else type(policy).__name__)
+            self.flight_log = FlightLog(cfg.log, run_dir, meta={"app": "deckland run", "url": cfg.bridge.url,
+                                                                 "start_requested": start, **replay,
+                                                                 **(meta or {})})
+        self.core = CompanionCore(cfg, area_m, rng if rng is not None else np.random.default_rng(seed),
+                                  policy=policy, log=self.flight_log, image_width_px=calib.width, fx_px=calib.fx,
+                                  start_requested=start)
         self._camera_arg = camera
         self._detect = detect
         self.camera: CameraFeed | None = None
@@ -549,7 +560,19 @@ class App:
             except (NotImplementedError, RuntimeError, ValueError):  # not the main thread, or no unix signals
                 continue
             installed.append(sig)
+        try:  # SIGUSR1 is the operator's go (`systemctl kill -s SIGUSR1 deckland` under systemd)
+            loop.add_signal_handler(signal.SIGUSR1, self.start_mission)
+            installed.append(signal.SIGUSR1)
+        except (NotImplementedError, RuntimeError, ValueError, AttributeError):
+            log.info("no SIGUSR1 here: the mission starts only with --start")
         return installed
+
+    def start_mission(self) -> None:
+        """Let the mission leave IDLE: arm, take off and fly (a STATUSTEXT says so)."""
+        if not self.core.start_requested:
+            t = self.clock.now()
+            self.core.request_start(t)
+            self.core.send_statustext(6, "deckland: mission started", t)
 
     @staticmethod
     def _remove_signals(loop: asyncio.AbstractEventLoop, installed: list[int]) -> None:

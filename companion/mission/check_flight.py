@@ -156,7 +156,7 @@ class CheckFlight:
         in_phase = t - self.entered_t_s
         plan = self.plan
         if self.phase is CheckPhase.PREFLIGHT:
-            if inp.link_ok and inp.setpoint_stream_ready and not inp.vehicle.estimate_invalid:
+            if inp.start_requested and inp.link_ok and inp.setpoint_stream_ready and not inp.vehicle.estimate_invalid:
                 if not inp.armed:
                     self._request(CommandKind.ARM, t, requests)
                 elif inp.main_mode is not MainMode.OFFBOARD:

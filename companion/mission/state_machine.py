@@ -217,7 +217,7 @@ class MissionStateMachine:
                 return S.IDLE, "link to PX4 lost"
             if _battery_low(inp, cfg):
                 return S.IDLE, f"battery low ({inp.battery_frac:.0%})"
-            if inp.armed and inp.landed_state is LandedState.IN_AIR:
+            if _flying(inp):
                 # a companion (re)started with the vehicle in the air: PX4 holds or lands it after the
                 # offboard loss; resume from there when configured to, never take it from a pilot
                 in_px4_auto = inp.main_mode is MainMode.AUTO and inp.sub_mode in (
@@ -264,13 +264,16 @@ class MissionStateMachine:
         cfg = self.cfg
         # after a failed attempt, give PX4 a request interval to take the disarm before retrying
         rested = self._preflight_entries == 0 or self._in_state_s(inp) >= cfg.request_interval_s
-        if inp.start_requested and inp.link_ok and rested and self._preflight_entries < cfg.preflight_attempts:
-            self._transition(S.PREFLIGHT, inp.t_s, "start")
+        # a vehicle already in the air (the companion restarted in flight) is taken up without a new
+        # go: PREFLIGHT resumes the mission or leaves the landing to PX4 (mission.in_air_at_start)
+        go = inp.start_requested or _flying(inp)
+        if go and inp.link_ok and rested and self._preflight_entries < cfg.preflight_attempts:
+            self._transition(S.PREFLIGHT, inp.t_s, "start" if inp.start_requested else "vehicle found in the air")
         return Idle(), False
 
     def _preflight(self, inp: MissionInputs) -> tuple[Target, bool]:
         estimate_ok = not _estimate_lost(inp)
-        if inp.armed and inp.landed_state is LandedState.IN_AIR:
+        if _flying(inp):
             return self._resume_in_air(inp, estimate_ok)
         if inp.t_s - self.entered_t_s > self.cfg.preflight_timeout_s:
             self._transition(S.IDLE, inp.t_s, "ARM / OFFBOARD not achieved in time")
@@ -508,6 +511,11 @@ def _range_vertical_m(inp: MissionInputs) -> float:
         return math.nan
     w, x, y, _ = inp.vehicle.q_wxyz
     return inp.range_m * (1.0 - 2.0 * (x * x + y * y))
+
+
+def _flying(inp: MissionInputs) -> bool:
+    """Armed and off the ground as PX4's land detector sees it (in the air, taking off or landing)."""
+    return inp.armed and inp.landed_state in (LandedState.IN_AIR, LandedState.TAKEOFF, LandedState.LANDING)
 
 
 def _estimate_lost(inp: MissionInputs) -> bool:

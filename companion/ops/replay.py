@@ -38,7 +38,7 @@ from companion.ops.flightlog import EventLogReader, LogDamage, _jsonable, decode
 #: records the core reads (inputs); ``det`` and ``det_dropped`` are also outputs (world position);
 #: ``app_text`` / ``app_cmd`` are the app's own STATUSTEXT and commands (CompanionCore.send_statustext,
 #: CompanionCore.submit: the start message and the hand-over on stop in ``deckland run``)
-INPUT_KINDS = frozenset({"rx", "det", "det_dropped", "tp", "tc", "app_text", "app_cmd"})
+INPUT_KINDS = frozenset({"rx", "det", "det_dropped", "tp", "tc", "app_text", "app_cmd", "app_start"})
 #: records the core writes that a replay must reproduce
 OUTPUT_KINDS = frozenset(
     {"tx", "sp", "tr", "plan", "cmd", "cmd_result", "px4_text", "est", "det", "det_dropped"}
@@ -87,6 +87,7 @@ class ReplaySetup:
     image_width_px: int
     fx_px: float
     policy: str = "mission"
+    start_requested: bool = True  # False: the run waited for the operator's go (an app_start record)
 
     @classmethod
     def from_meta(cls, meta: Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -> ReplaySetup:
@@ -111,11 +112,12 @@ class ReplaySetup:
             seed = int(rng["seed"])
             spawn = None if rng.get("spawn") is None else (int(rng["spawn"]), int(rng["index"]))
             width, fx = int(meta.get("image_width_px", 752)), float(meta.get("fx_px", 420.0))
+            start_requested = bool(meta.get("start_requested", True))
         except (TypeError, KeyError, ValueError) as exc:
             raise ReplayError(f"the meta record is malformed: {exc!r}") from exc
         if len(area) != 4 or (spawn is not None and not 0 <= spawn[1] < spawn[0]):
             raise ReplayError("meta.area_m needs 4 numbers and meta.rng.index < meta.rng.spawn")
-        return cls(cfg, area, seed, spawn, width, fx, policy)  # type: ignore[arg-type]
+        return cls(cfg, area, seed, spawn, width, fx, policy, start_requested)  # type: ignore[arg-type]
 
     def rng(self) -> np.random.Generator:
         """The planner's generator, rebuilt exactly as the run spawned it."""
@@ -126,7 +128,8 @@ class ReplaySetup:
         from companion.app.core import CompanionCore
 
         return CompanionCore(
-            self.cfg, self.area_m, self.rng(), log=log, image_width_px=self.image_width_px, fx_px=self.fx_px
+            self.cfg, self.area_m, self.rng(), log=log, image_width_px=self.image_width_px, fx_px=self.fx_px,
+            start_requested=self.start_requested,
         )
 
 
@@ -206,6 +209,8 @@ class Replayer:
             core.plan_tick(t)
         elif kind == "app_text":
             core.send_statustext(int(rec["severity"]), str(rec["text"]), t)
+        elif kind == "app_start":
+            core.request_start(t)
         elif kind == "app_cmd":
             core.submit(CommandRequest(t, CommandKind(rec["command"]), altitude_m=float(rec["altitude_m"])))
         elif "t_cam" in rec:

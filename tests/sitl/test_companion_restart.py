@@ -74,7 +74,9 @@ def test_kill_in_flight_then_restart_resumes(tmp_path: Path) -> None:
     records = list(EventLogReader(tmp_path / "first"))
     assert records and records[-1]["t"] >= t_kill - LogConfig().flush_interval_s - 0.05
 
-    second = CompanionCore(cfg, area, np.random.default_rng(1), log=FlightLog(LogConfig(), tmp_path / "second"))
+    # restarted as the service restarts it: without a new go (the vehicle in the air is reason enough)
+    second = CompanionCore(cfg, area, np.random.default_rng(1), log=FlightLog(LogConfig(), tmp_path / "second"),
+                           start_requested=False)
     lock.companion = second
 
     landed_at: list[float] = []

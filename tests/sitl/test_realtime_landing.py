@@ -121,7 +121,7 @@ def test_deckland_run_tracks_the_moving_platform_from_the_stream_in_real_time(tm
                        "mission:\n  max_link_delay_s: 0.4\n")
         t0 = time.monotonic()
         run = subprocess.Popen(
-            [*DECKLAND, "run", "--config", str(cfg), "--url", f"udp://{api_port}@127.0.0.1:{api_port + 40}",
+            [*DECKLAND, "run", "--start", "--config", str(cfg), "--url", f"udp://{api_port}@127.0.0.1:{api_port + 40}",
              "--log", str(tmp_path / "logs"), "--duration", str(RUN_LIMIT_S)],
             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
         # the app ends by itself once the mission has landed and PX4 disarmed, or at --duration
