@@ -293,12 +293,12 @@ class CompanionCore:
         return max(age, rtt) if math.isfinite(rtt) else age
 
     def _sink_error_m_s(self, state: VehicleState) -> float:
-        """The estimate's vertical speed minus the reference's (NED, positive = sinking too fast);
-        0 without a reference or an estimate."""
+        """How much faster the vehicle goes down than its reference does (m/s, NED z; 0 without a
+        reference or an estimate). Only descent counts: lagging a climb is tracking, not sinking."""
         ref = self.reference
         if ref is None or not math.isfinite(float(state.v_m_s[2])):
             return 0.0
-        return float(state.v_m_s[2] - ref.v_m_s[2])
+        return max(0.0, float(state.v_m_s[2])) - max(0.0, float(ref.v_m_s[2]))
 
     def plan_tick(self, t_s: float) -> None:
         if self.log is not None:

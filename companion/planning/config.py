@@ -23,7 +23,7 @@ class PlanningConfig:
     # while the platform estimate is still uncertain (few detections): the earliest feasible
     # intercept within this horizon (time weighted heavily), to get over the platform while in view
     unsure_horizon_s: float = bounded(3.5, 0.05, 60.0, "s")
-    unsure_time_weight: float = bounded(1e3, 0.0, 1e9, "m^2/s^6")
+    unsure_time_weight: float = bounded(300.0, 0.0, 1e9, "m^2/s^6")
     floor_clearance_m: float = bounded(0.5, 0.0, 20.0, "m")  # above the deck until landing
     # how the n durations cover [horizon_min_s, horizon_max_s]: one uniform draw in each of n equal
     # bins (stratified), the bins' centres (grid), or n independent uniform draws (random)
