@@ -31,7 +31,7 @@ N_STEPS = 4000
 REPEATS = 11
 
 
-def _best_us(setup: Callable[[], Callable[[int], None]], n: int) -> float:
+def _best_us(setup: Callable[[], Callable[[int], object]], n: int) -> float:
     best = float("inf")
     for _ in range(REPEATS):
         body = setup()
@@ -88,13 +88,16 @@ def main() -> int:
     truth = mr.truth
     imu, est = Imu(scfg, rng), Px4Estimate(scfg, rng)
     vio, rf = VisualInertialOdometry(scfg, rng), Rangefinder(scfg, rng)
-    sensor_cases: list[tuple[str, Callable[[int], None]]] = [
+    sensor_cases: list[tuple[str, Callable[[int], object]]] = [
         ("Imu.sample", lambda k: imu.sample(truth, k * 0.005)),
         ("Px4Estimate.sample", lambda k: est.sample(truth, k * 0.02)),
         ("VisualInertialOdometry.sample", lambda k: vio.sample(truth, k * 0.025)),
         ("Rangefinder.sample (deck below)", lambda k: rf.sample(truth, k * 0.02, deck)),
     ]
-    sensor_results = [(name, _best_us(lambda fn=fn: fn, 4000)) for name, fn in sensor_cases]
+    def setup_of(fn: Callable[[int], object]) -> Callable[[], Callable[[int], object]]:
+        return lambda: fn
+
+    sensor_results = [(name, _best_us(setup_of(fn), 4000)) for name, fn in sensor_cases]
 
     load_1min = os.getloadavg()[0]
     lines = [
