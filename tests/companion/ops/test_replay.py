@@ -82,7 +82,8 @@ def test_reference_landing_replays_without_divergence(straight: tuple[Any, Path]
     assert np.array_equal(rec_sp, rep_sp)
     assert result.replayed == result.recorded
     counts = result.counts()
-    assert counts["tx"] > 1000 and counts["est"] > 500 and counts["det"] > 20 and counts["plan"] > 5
+    # few plan records: once locked onto the platform, the reference is its predicted motion, not a plan
+    assert counts["tx"] > 1000 and counts["est"] > 500 and counts["det"] > 20 and counts["plan"] > 2
 
 
 def test_second_reference_replays_without_divergence() -> None:
