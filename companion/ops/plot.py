@@ -38,7 +38,7 @@ def plot_flight(series: FlightSeries, path: Path | str) -> Path:
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig, axes = plt.subplots(3, 3, figsize=(13, 8), sharex=True)
+    fig, axes = plt.subplots(3, 3, figsize=(13, 8))  # the map (top right) has its own axes
     t = series.t_s
     labels = ("x (north)", "y (east)", "height (up)")
     for row in range(3):
@@ -68,6 +68,8 @@ def plot_flight(series: FlightSeries, path: Path | str) -> Path:
     for ax in axes.flat:
         if ax is axes[0, 2]:
             continue
+        if t.size:
+            ax.set_xlim(float(t[0]), float(t[-1]))
         ax.grid(True, alpha=0.3)
         for t_mark, _, colour in marks:
             if t_mark is not None and np.isfinite(t_mark):
