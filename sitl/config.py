@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from companion.config.schema import bounded, choice, from_mapping, merged, read_yaml, section
+from companion.config.schema import bounded, choice, load_layered, section
 
 
 @dataclass(frozen=True)
@@ -124,12 +124,4 @@ def load_sitl_config(path: Path | str | None = None, overrides: dict[str, Any] |
     """The embedded defaults (config/sitl.yaml) with ``path`` and ``overrides`` merged over them."""
     from companion.config import default_config_path
 
-    default = default_config_path("sitl.yaml")
-    data = read_yaml(default)
-    source = str(default)
-    if path is not None:
-        data = merged(data, read_yaml(path))
-        source = str(path)
-    if overrides:
-        data = merged(data, overrides)
-    return from_mapping(SitlConfig, data, source)
+    return load_layered(SitlConfig, default_config_path("sitl.yaml"), path, overrides)

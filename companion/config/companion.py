@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from companion.app.config import LogConfig
-from companion.config.schema import ConfigError, from_mapping, merged, read_yaml, section
+from companion.config.schema import ConfigError, load_layered, section
 from companion.control.config import ControlConfig
 from companion.estimation.config import EstimationConfig
 from companion.mission.config import MissionConfig
@@ -45,12 +45,4 @@ def load_companion_config(
     path: Path | str | None = None, overrides: dict[str, Any] | None = None
 ) -> CompanionConfig:
     """The embedded defaults, with ``path`` (if given) and then ``overrides`` merged over them."""
-    default = default_config_path("companion.yaml")
-    data = read_yaml(default)
-    source = str(default)
-    if path is not None:
-        data = merged(data, read_yaml(path))
-        source = str(path)
-    if overrides:
-        data = merged(data, overrides)
-    return from_mapping(CompanionConfig, data, source)
+    return load_layered(CompanionConfig, default_config_path("companion.yaml"), path, overrides)

@@ -201,6 +201,21 @@ def load(cls: type[T], path: Path | str) -> T:
     return from_mapping(cls, read_yaml(path), str(path))
 
 
+def load_layered(
+    cls: type[T], default_path: Path | str, path: Path | str | None = None, overrides: dict[str, Any] | None = None
+) -> T:
+    """``cls`` from the embedded defaults at ``default_path``, with the user's file ``path`` and then
+    ``overrides`` deep-merged over them; errors name the user's file when there is one."""
+    data = read_yaml(default_path)
+    source = str(default_path)
+    if path is not None:
+        data = merged(data, read_yaml(path))
+        source = str(path)
+    if overrides:
+        data = merged(data, overrides)
+    return from_mapping(cls, data, source)
+
+
 def to_mapping(obj: Any) -> Any:
     """The plain-data form of a config object (tuples as lists), for logs and round trips."""
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
