@@ -118,13 +118,16 @@ class CompanionCore:
         image_width_px: int = 752,
         fx_px: float = 420.0,
         start_requested: bool = True,
+        wall_unix_s: float | None = None,
     ) -> None:
         self.cfg = cfg
         self.area_m = area_m
         # the mission waits in IDLE until started (``deckland run`` starts it on --start or SIGUSR1;
         # simulations start at once): a companion that boots never arms and takes off by itself
         self.start_requested = start_requested
-        self.link = AutopilotLink(cfg.bridge)
+        # ``wall_unix_s``: the real app's wall clock at start, for the signing timestamp (MAVLink 2
+        # signing counts from 2015 in real time); lockstep leaves it None and stays deterministic
+        self.link = AutopilotLink(cfg.bridge, wall_unix_s=wall_unix_s)
         self.estimator: VehicleEkf | Px4EstimateSource = (
             VehicleEkf(cfg.estimation.vehicle)
             if cfg.estimation.vehicle.source == "ekf"

@@ -57,6 +57,7 @@ from companion.mission.commands import MissionState
 from companion.ops.flightlog import FlightLog
 from companion.ops.sd_notify import Notifier, ServiceWatchdog
 from companion.vision.calibration import calibration_from_config
+from px4_bridge.signing import TimestampSaver
 from px4_bridge.transport import Transport, open_transport
 
 log = logging.getLogger(__name__)
@@ -376,7 +377,10 @@ class App:
                                                                  **(meta or {})})
         self.core = CompanionCore(cfg, area_m, rng if rng is not None else np.random.default_rng(seed),
                                   policy=policy, log=self.flight_log, image_width_px=calib.width, fx_px=calib.fx,
-                                  start_requested=start)
+                                  start_requested=start, wall_unix_s=time.time())
+        # the signing timestamp goes back to the key file now and then, so a restart never reuses one
+        store = self.core.link.signing_store
+        self._timestamp_saver = TimestampSaver(store) if store is not None else None
         self._camera_arg = camera
         self._detect = detect
         self.camera: CameraFeed | None = None
@@ -443,6 +447,8 @@ class App:
             camera_ok = self.camera is None or self.camera.frames > 0
             self.watchdog.mark_ready(self.core.link.autopilot_connected(t_s), camera_ok, True)
         self.watchdog.tick(healthy)
+        if self._timestamp_saver is not None:
+            self._timestamp_saver.maybe_save(self.core.link.signing_timestamp, t_s)
 
     def _plan_tick(self, t_s: float, late_s: float) -> None:
         if self._mission_frozen:
@@ -652,6 +658,8 @@ class App:
         )
 
     def _close_log(self, reason: str, result: AppResult | None = None) -> None:
+        if self._timestamp_saver is not None:
+            self._timestamp_saver.maybe_save(self.core.link.signing_timestamp, self.clock.now(), force=True)
         if self.flight_log is None:
             return
         fields: dict[str, Any] = {"reason": reason}
