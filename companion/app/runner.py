@@ -54,7 +54,7 @@ from companion.messages import (
     TagDetection,
 )
 from companion.mission.commands import MissionState
-from companion.ops.flightlog import FlightLog
+from companion.ops.flightlog import FlightLog, FrameRecorder
 from companion.ops.sd_notify import Notifier, ServiceWatchdog
 from companion.vision.calibration import calibration_from_config
 from px4_bridge.signing import TimestampSaver
@@ -207,8 +207,10 @@ class CameraFeed:
         restamp: bool = False,
         idle_poll_s: float = 0.002,
         autopilot_offset: Callable[[], float] | None = None,
+        record: Callable[[Frame], object] | None = None,
     ) -> None:
         self.source = source
+        self.record = record  # log.record_frames: each frame compressed to the run folder
         self.loop = loop
         self.clock = clock
         self.on_result = on_result
@@ -249,6 +251,8 @@ class CameraFeed:
             elif frame.t_s > now:  # replay: release the frame at its recorded time
                 self._stop.wait(frame.t_s - now)
             self.frames += 1
+            if self.record is not None:
+                self.record(frame)
             self.detector.submit(frame)
 
     def _post(self, frame: Frame, det: TagDetection | None) -> None:
@@ -554,8 +558,12 @@ class App:
         else:
             build_detector(cfg)  # a bad calibration file stops start-up here, not in the child
             make = lambda cb: DetectorProcess(cfg, cb)  # noqa: E731
+        record = None
+        if cfg.log.record_frames and self.flight_log is not None:
+            recorder = FrameRecorder(cfg.log, self.flight_log.run_dir)
+            record = lambda f: recorder.record(f.t_s, f.seq, f.image)  # noqa: E731
         self.camera = CameraFeed(source, make, loop, self.clock, self._on_detection, restamp=restamp,
-                                 autopilot_offset=lambda: self._autopilot_offset_s)
+                                 autopilot_offset=lambda: self._autopilot_offset_s, record=record)
         self.camera.start()
 
     def _install_signals(self, loop: asyncio.AbstractEventLoop) -> list[int]:

@@ -284,3 +284,40 @@ def read_tlog(path: Path | str) -> Iterator[tuple[float, bytes]]:
         pos = start + length
         yield stamp / 1e6, data[start:pos]
 
+
+
+class FrameRecorder:
+    """Compressed camera frames beside a run's logs (``log.record_frames``).
+
+    Each frame goes to ``<run_dir>/frames/<seq>_<capture time in us>.jpg`` at ``frame_jpeg_quality``;
+    called from the camera's reader thread, never from the control loop. Like the event log it never
+    raises: an encoding or disk error, or less than ``min_free_mb`` free, counts the frame as dropped.
+    """
+
+    def __init__(self, cfg: LogConfig, run_dir: Path) -> None:
+        self.cfg = cfg
+        self.folder = Path(run_dir) / "frames"
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.written = 0
+        self.dropped = 0
+        self.bytes = 0
+
+    def record(self, t_s: float, seq: int, image: Any) -> bool:
+        import cv2
+
+        try:
+            if shutil.disk_usage(self.folder).free < self.cfg.min_free_mb * 2**20:
+                self.dropped += 1
+                return False
+            ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, int(self.cfg.frame_jpeg_quality)])
+            if not ok:
+                self.dropped += 1
+                return False
+            data = buf.tobytes()
+            (self.folder / f"{int(seq):08d}_{max(0, int(round(t_s * 1e6)))}.jpg").write_bytes(data)
+        except (OSError, cv2.error):
+            self.dropped += 1
+            return False
+        self.written += 1
+        self.bytes += len(data)
+        return True

@@ -86,3 +86,22 @@ def test_full_disk_is_counted_not_raised(tmp_path: Path) -> None:
     log.flush()
     assert log.dropped >= 1
     log.close()
+
+
+def test_frames_are_recorded_compressed_and_a_full_disk_drops_them(tmp_path: Path) -> None:
+    import cv2
+    import numpy as np
+
+    from companion.ops.flightlog import FrameRecorder
+
+    image = (np.indices((480, 752)).sum(axis=0) % 256).astype(np.uint8)
+    rec = FrameRecorder(LogConfig(record_frames=True, frame_jpeg_quality=80), tmp_path / "run")
+    for seq in range(3):
+        assert rec.record(1.0 + 0.05 * seq, seq, image)
+    files = sorted((tmp_path / "run" / "frames").glob("*.jpg"))
+    assert [f.name for f in files] == ["00000000_1000000.jpg", "00000001_1050000.jpg", "00000002_1100000.jpg"]
+    back = cv2.imread(str(files[0]), cv2.IMREAD_GRAYSCALE)
+    assert back.shape == image.shape and float(np.mean(np.abs(back.astype(int) - image))) < 3.0
+    assert rec.bytes < 3 * image.size  # compressed
+    full = FrameRecorder(LogConfig(min_free_mb=1e9), tmp_path / "full")
+    assert not full.record(1.0, 0, image) and full.dropped == 1 and full.written == 0
