@@ -38,6 +38,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from companion.ops.flightlog import EventLogReader, decode_bytes
+from sitl.ports import free_udp_port_pair
 
 REPO = Path(__file__).resolve().parents[2]
 DECKLAND = (sys.executable, "-c", "import sys; from companion.cli import main; sys.exit(main())")
@@ -50,23 +51,7 @@ PLATFORM_START_M = (-10.0, 4.0)  # paper_fig9.yaml: straight along +x (heading 0
 PLATFORM_SPEED_M_S = 1.2
 
 
-def _free_port_pair(offset: int) -> int:
-    """A UDP port p with p + offset free too."""
-    import socket
-
-    for _ in range(50):
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            s.bind(("127.0.0.1", 0))
-            p = int(s.getsockname()[1])
-        if p + offset > 65535:
-            continue
-        try:
-            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s2:
-                s2.bind(("0.0.0.0", p + offset))
-        except OSError:
-            continue
-        return p
-    raise RuntimeError("no free UDP port pair")
+_free_port_pair = free_udp_port_pair
 
 
 def _stop(proc: subprocess.Popen[str]) -> None:

@@ -34,6 +34,7 @@ from companion.ops.flightlog import EventLogReader, decode_bytes
 from companion.ops.sd_notify import Notifier
 from px4_bridge.codec import MavlinkCodec
 from px4_bridge.transport import DataCallback, Transport
+from sitl.ports import free_udp_port_pair
 from tests.px4_bridge.fake_autopilot import AUTO_LOITER, OFFBOARD, POSCTL, FakeAutopilot
 
 REPO = Path(__file__).resolve().parents[3]
@@ -494,21 +495,7 @@ def test_an_unreachable_camera_stops_start_up_with_exit_2_and_a_logged_reason(
 # ------------------------------------------------------------------------------------- end to end
 
 
-def _free_port_pair(offset: int) -> int:
-    """A UDP port p with p + offset free too."""
-    for _ in range(50):
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            s.bind(("127.0.0.1", 0))
-            p = int(s.getsockname()[1])
-        if p + offset > 65535:
-            continue
-        try:
-            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s2:
-                s2.bind(("0.0.0.0", p + offset))
-        except OSError:
-            continue
-        return p
-    raise RuntimeError("no free UDP port pair")
+_free_port_pair = free_udp_port_pair
 
 
 def test_check_flight_against_deckland_sitl_climbs_in_offboard_and_stops_in_hold(tmp_path: Path) -> None:

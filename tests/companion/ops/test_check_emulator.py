@@ -14,7 +14,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import socket
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -23,6 +22,7 @@ from pathlib import Path
 import cv2
 import pytest
 
+from sitl.ports import free_udp_port_pair
 from tests.companion.vision.conftest import make_platform, make_renderer, make_truth
 
 REPO = Path(__file__).resolve().parents[3]
@@ -30,21 +30,7 @@ REPO = Path(__file__).resolve().parents[3]
 DECKLAND = (sys.executable, "-c", "import sys; from companion.cli import main; sys.exit(main())")
 
 
-def _free_port_pair(offset: int) -> int:
-    """A UDP port p with p + offset free too."""
-    for _ in range(50):
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            s.bind(("127.0.0.1", 0))
-            p = int(s.getsockname()[1])
-        if p + offset > 65535:
-            continue
-        try:
-            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s2:
-                s2.bind(("0.0.0.0", p + offset))
-        except OSError:
-            continue
-        return p
-    raise RuntimeError("no free UDP port pair")
+_free_port_pair = free_udp_port_pair
 
 
 class Emulator:
