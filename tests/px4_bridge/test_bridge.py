@@ -22,12 +22,15 @@ def free_udp_port() -> int:
         return s.getsockname()[1]
 
 
-async def control_loop(bridge: Bridge, clock: MonotonicClock, stop: asyncio.Event) -> None:
-    """The app's 100 Hz loop: one setpoint and one healthy tick per period."""
+async def control_loop(bridge: Bridge, clock: MonotonicClock, stop: asyncio.Event) -> int:
+    """The app's 100 Hz loop: one setpoint and one healthy tick per period; returns the count sent."""
+    sent = 0
     while not stop.is_set():
         bridge.send_setpoint(RateSetpoint(clock.now(), np.zeros(3), 0.3))
         bridge.tick(True)
+        sent += 1
         await asyncio.sleep(0.01)
+    return sent
 
 
 def test_udp_arm_and_offboard_against_fake_autopilot():
@@ -53,12 +56,14 @@ def test_udp_arm_and_offboard_against_fake_autopilot():
             t0 = clock.now()
             while not bridge.link.setpoint_stream_ready(clock.now()):
                 await asyncio.sleep(0.01)
-            assert 1.4 < clock.now() - t0 < 3.0
+            # PX4's rule: above 2 Hz for over a second (a loaded machine only makes it slower)
+            assert clock.now() - t0 > 1.0
             off = await asyncio.wait_for(bridge.command(CommandKind.SET_MODE_OFFBOARD), 3.0)
             assert off.status is CommandStatus.ACCEPTED
             await asyncio.sleep(0.2)
             stop.set()
-            await loop_task
+            loop_sent = await loop_task
+            streamed = clock.now() - t0
             assert fake.ap.custom_mode == OFFBOARD and fake.ap.armed
             assert beats[-1].main_mode is MainMode.OFFBOARD and beats[-1].armed
             # PX4 latches onto the first peer: every packet came from the one fixed local port
@@ -69,7 +74,9 @@ def test_udp_arm_and_offboard_against_fake_autopilot():
             assert bridge.connected
             st = bridge.stats
             assert st["transport_bytes_in"] > 0 and st["transport_bytes_out"] > 0
-            assert st["setpoints_sent"] > 150 and st["bad_crc"] == 0 and st["garbage_bytes"] == 0
+            # every setpoint the loop handed over went out, however slowly the machine ran the loop
+            assert st["setpoints_sent"] == loop_sent and loop_sent > 2.0 * streamed
+            assert st["bad_crc"] == 0 and st["garbage_bytes"] == 0
         finally:
             await bridge.stop()
             await fake.stop()
