@@ -204,31 +204,17 @@ class TagDetector:
         min_area = 0.5 * (self.cfg.min_tag_px / DOWNSAMPLE) ** 2
         side_min = 0.5 * self.cfg.min_tag_px / DOWNSAMPLE
         out: list[tuple[float, float, np.ndarray]] = []
-        # only contours with something inside can hold the pattern (most are texture speckle)
+        # only contours with something inside can hold the pattern (most are texture speckle); the
+        # cheap tests (size, nesting, holes) come before the polygon and the brightness ones
         for i in np.flatnonzero(hier[:, 2] != -1).tolist():
             c = contours[i]
             x, y, bw, bh = cv2.boundingRect(c)
             if bw < side_min or bh < side_min or (bw >= w - 2 and bh >= h - 2):
                 continue  # too small, or the ground's own outline around the whole frame
+            if self._depth(hier, i) % 2 == 1:
+                continue  # a hole
             area = cv2.contourArea(c)
-            if area < min_area or self._depth(hier, i) % 2 == 1:
-                continue  # too small, or a hole
-            cut = _touches_border(c.reshape(-1, 2), w, h)
-            if not cut:
-                poly = cv2.approxPolyDP(c, 0.04 * cv2.arcLength(c, True), True)
-                if len(poly) != 4 or not cv2.isContourConvex(poly):
-                    continue
-            m = 3
-            xa, ya = max(0, x - m), max(0, y - m)
-            xb, yb = min(w, x + bw + m), min(h, y + bh + m)
-            mask = np.zeros((yb - ya, xb - xa), np.uint8)
-            cv2.drawContours(mask, [c - (xa, ya)], 0, 255, -1)
-            around = cv2.subtract(cv2.dilate(mask, self._around_kernel), mask)
-            if cv2.countNonZero(around) < 8:
-                continue
-            patch = small[ya:yb, xa:xb]
-            # the tag's white square is much brighter than the dark pad around it
-            if cv2.mean(patch, mask)[0] < 1.4 * cv2.mean(patch, around)[0]:
+            if area < min_area:
                 continue
             biggest_hole, nested = 0.0, 0.0
             j = hier[i][2]
@@ -239,6 +225,23 @@ class TagDetector:
                     nested = 1.0  # a hole holding white: the ring around the inner disk
                 j = hier[j][0]
             if biggest_hole < 0.02 * area:
+                continue
+            cut = x <= 1 or y <= 1 or x + bw >= w - 1 or y + bh >= h - 1  # cut by the image border
+            if not cut:
+                poly = cv2.approxPolyDP(c, 0.04 * cv2.arcLength(c, True), True)
+                if len(poly) != 4 or not cv2.isContourConvex(poly):
+                    continue
+            m = 3
+            xa, ya = max(0, x - m), max(0, y - m)
+            xb, yb = min(w, x + bw + m), min(h, y + bh + m)
+            mask = np.zeros((yb - ya, xb - xa), np.uint8)
+            cv2.drawContours(mask, [c], 0, 255, -1, offset=(-xa, -ya))
+            around = cv2.subtract(cv2.dilate(mask, self._around_kernel), mask)
+            if cv2.countNonZero(around) < 8:
+                continue
+            patch = small[ya:yb, xa:xb]
+            # the tag's white square is much brighter than the dark pad around it
+            if cv2.mean(patch, mask)[0] < 1.4 * cv2.mean(patch, around)[0]:
                 continue
             out.append((nested, area, c.astype(np.float64)))
         out.sort(key=lambda a: (-a[0], -a[1]))
@@ -377,14 +380,18 @@ class TagDetector:
                 if a > a_in:
                     inner, a_in = j, a
                 j = hier[j][0]
-            fill_out, _ = _ellipse_fill(c)
+            whole_inner = inner is not None and len(contours[inner]) >= 12 and 0.45 < a_in / max(a_out, 1e-9) < 0.85
+            split_inner = 2 <= n_white <= 4 and 0.25 < a_white / max(a_out, 1e-9) < 0.7
+            if not (whole_inner or split_inner):
+                continue  # anything else inside the ring is not the tag (tested before the fits)
+            fill_out, ell_out = _ellipse_fill(c)
             if not 0.93 < fill_out < 1.07:
                 continue
             outer_pts = frame.to_full(c.reshape(-1, 2))
             if _touches_border(outer_pts, w, h):
                 continue
             inner_pts = None
-            if inner is not None and len(contours[inner]) >= 12 and 0.45 < a_in / max(a_out, 1e-9) < 0.85:
+            if whole_inner:
                 k = hier[inner][2]
                 a_cross = 0.0
                 while k != -1:
@@ -394,10 +401,10 @@ class TagDetector:
                 if not (0.5 * cross_ratio < a_cross / max(a_in, 1e-9) < 1.8 * cross_ratio and 0.9 < fill_in < 1.1):
                     continue
                 inner_pts = frame.to_full(contours[inner].reshape(-1, 2))
-            elif 2 <= n_white <= 4 and 0.25 < a_white / max(a_out, 1e-9) < 0.7:
+            else:
                 # blurred, the cross touches the ring and splits the inner disk into 2 to 4 pieces:
                 # their outlines away from the cross are arcs of the ring's inner edge
-                (ecx, ecy), (ea, eb), eang = cv2.fitEllipse(c)
+                (ecx, ecy), (ea, eb), eang = ell_out
                 ca, sa = math.cos(math.radians(eang)), math.sin(math.radians(eang))
                 arcs = []
                 j = hier[i][2]
@@ -413,8 +420,6 @@ class TagDetector:
                 arc_pts = np.vstack(arcs)
                 if len(arc_pts) >= 12:
                     inner_pts = arc_pts
-            else:
-                continue  # anything else inside the ring is not the tag
             if inner_pts is None:
                 # the contour of a hole runs on the white pixels around it, half a (ROI) pixel
                 # outside the edge; with both boundaries the offsets cancel, with the outer one
@@ -568,20 +573,30 @@ class TagDetector:
         if not ok:
             ms["pnp"] += _ms(t0)
             return None
+        rot, t = cv2.Rodrigues(rvec)[0], tvec.reshape(3)
         inliers = np.ones(len(pts), bool)
         if len(pts) > 4:
-            _, mask = cv2.findHomography(model[:, :2], pts, cv2.RANSAC, self.cfg.ransac_reproj_px)
-            if mask is None:
+            rot, t, _ = fit.gauss_newton(model, pts, k, rot, t, 1)
+            inliers = self._inliers(model, pts, k, rot, t)
+            if inliers is None:
                 ms["pnp"] += _ms(t0)
                 return None
-            inliers = mask.ravel().astype(bool)
-            if inliers.mean() < MIN_INLIER_FRAC:
-                ms["pnp"] += _ms(t0)
-                return None
-            rvec, tvec = cv2.solvePnPRefineLM(model[inliers], pts[inliers], k, None, rvec, tvec)
-        out = self._finish(method, model[inliers], pts[inliers], k, rvec, tvec)
+        rot, t, _ = fit.gauss_newton(model[inliers], pts[inliers], k, rot, t, 2)
+        out = self._finish(method, model[inliers], pts[inliers], k, rot, t)
         ms["pnp"] += _ms(t0)
         return out
+
+    def _inliers(
+        self, model: np.ndarray, img: np.ndarray, k: np.ndarray, r: np.ndarray, t: np.ndarray
+    ) -> np.ndarray | None:
+        """Geometric verification: the points the pose reprojects within ``ransac_reproj_px``, or
+        None when they are fewer than MIN_INLIER_FRAC of all (the pose, fitted to every point,
+        already is the consensus a RANSAC homography would find, at a tenth of the cost)."""
+        out = fit.reprojection(model, img, k, r, t)
+        if out is None:
+            return None
+        inl = fit.point_sq_errors(out[0]) < self.cfg.ransac_reproj_px**2
+        return inl if inl.mean() >= MIN_INLIER_FRAC else None
 
     def _solve_circle(
         self,
@@ -600,69 +615,53 @@ class TagDetector:
             [np.full(len(outer), g.ring_outer_radius_m), np.full(len(inner), g.ring_inner_radius_m)]
         )
         ring_pts = np.vstack([outer, inner])
-        # one ICP step from each first pose picks the plane; the rest refine the best one only
+        # each first pose: the ring's points assigned to their nearest circle points and one
+        # Gauss-Newton step; the better fit picks the plane (the two poses of one ellipse differ
+        # only through the perspective of the concentric inner circle)
+        none3, none2 = np.zeros((0, 3)), np.zeros((0, 2))
         best = None
         for rvec, tvec in self._ellipse_init(outer, k, g.ring_outer_radius_m):
-            rot, t = cv2.Rodrigues(rvec)[0], tvec.reshape(3).copy()
-            model = self._circle_model(ring_pts, radii, rot, t, k)
-            if model is None:
+            fitted = fit.circle_icp(ring_pts, radii, none3, none2, k, cv2.Rodrigues(rvec)[0], tvec.reshape(3), 1)
+            if fitted is None:
                 continue
-            rot, t, _ = fit.gauss_newton(model, ring_pts, k, rot, t, 1)
+            model, _, rot, t = fitted
             err = fit.mean_sq_reprojection(model, ring_pts, k, rot, t)
             if rot[2, 2] > 0 and (best is None or err < best[0]):
-                best = (err, rot, t, model)
+                best = (err, rot, t)
         if best is None:
             ms["pnp"] += _ms(t0)
             return None
-        _, rot, t, model = best
-        for _ in range(ICP_ITERATIONS):
-            new_model = self._circle_model(ring_pts, radii, rot, t, k)
-            if new_model is None:
-                break
-            model = new_model
-            rot, t, _ = fit.gauss_newton(model, ring_pts, k, rot, t, 1)
-        all_model, all_img = model, ring_pts
+        _, rot, t = best
+        extra_model, extra_img = none3, none2
         if cross is not None:
-            # the circle fixes the plane; each cross corner takes the nearest model corner in it
-            plane = self._to_plane(cross, rot, t, k)
+            # the circle fixes the plane; each cross corner takes the nearest model corner in it,
+            # and the cross corners then take part in the re-assignment steps
+            plane = fit.plane_points(cross, k, rot, t)
             if plane is not None:
                 d2 = np.sum((plane[:, None, :] - self._cross_model[None, :, :2]) ** 2, axis=2)
                 nearest = np.argmin(d2, axis=1)
-                if len(np.unique(nearest)) == len(nearest):
-                    all_model = np.vstack([model, self._cross_model[nearest]])
-                    all_img = np.vstack([ring_pts, cross])
-        rvec, tvec = cv2.Rodrigues(rot)[0], t.reshape(3, 1)
-        _, mask = cv2.findHomography(all_model[:, :2], all_img, cv2.RANSAC, self.cfg.ransac_reproj_px)
-        if mask is None or mask.mean() < MIN_INLIER_FRAC:
+                if np.bincount(nearest, minlength=len(self._cross_model)).max() == 1:
+                    extra_model, extra_img = self._cross_model[nearest], cross
+        fitted = fit.circle_icp(ring_pts, radii, extra_model, extra_img, k, rot, t, ICP_ITERATIONS)
+        if fitted is None:
             ms["pnp"] += _ms(t0)
             return None
-        inl = mask.ravel().astype(bool)
-        rot, t, _ = fit.gauss_newton(all_model[inl], all_img[inl], k, rot, t, 1)
-        rvec, tvec = cv2.Rodrigues(rot)[0], t.reshape(3, 1)
-        out = self._finish(DetectionMethod.CIRCLE, all_model[inl], all_img[inl], k, rvec, tvec)
+        all_model, all_img, rot, t = fitted
+        reproj = fit.reprojection(all_model, all_img, k, rot, t)
+        if reproj is None:
+            ms["pnp"] += _ms(t0)
+            return None
+        inl = fit.point_sq_errors(reproj[0]) < self.cfg.ransac_reproj_px**2
+        if inl.mean() < MIN_INLIER_FRAC:
+            ms["pnp"] += _ms(t0)
+            return None
+        if not inl.all():
+            all_model, all_img = all_model[inl], all_img[inl]
+            rot, t, _ = fit.gauss_newton(all_model, all_img, k, rot, t, 1)
+            reproj = None
+        out = self._finish(DetectionMethod.CIRCLE, all_model, all_img, k, rot, t, reproj)
         ms["pnp"] += _ms(t0)
         return out
-
-    @staticmethod
-    def _to_plane(pts: np.ndarray, r: np.ndarray, t: np.ndarray, k: np.ndarray) -> np.ndarray | None:
-        """Image points mapped to the tag plane (x, y in {P}, m) through the pose's homography."""
-        hmg = k @ np.column_stack([r[:, 0], r[:, 1], t.reshape(3)])
-        try:
-            h_inv = np.linalg.inv(hmg)
-        except np.linalg.LinAlgError:
-            return None
-        p = np.column_stack([pts, np.ones(len(pts))]) @ h_inv.T
-        return p[:, :2] / p[:, 2:3]
-
-    def _circle_model(
-        self, pts: np.ndarray, radii: np.ndarray, r: np.ndarray, t: np.ndarray, k: np.ndarray
-    ) -> np.ndarray | None:
-        """The circle points nearest to the image points mapped into the plane (ICP assignment)."""
-        plane = self._to_plane(pts, r, t, k)
-        if plane is None:
-            return None
-        theta = np.arctan2(plane[:, 1], plane[:, 0])
-        return np.column_stack([radii * np.cos(theta), radii * np.sin(theta), np.zeros(len(theta))])
 
     @staticmethod
     def _ellipse_init(outer: np.ndarray, k: np.ndarray, r: float) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -692,28 +691,32 @@ class TagDetector:
         model: np.ndarray,
         img: np.ndarray,
         k: np.ndarray,
-        rvec: np.ndarray,
-        tvec: np.ndarray,
+        rot: np.ndarray,
+        t: np.ndarray,
+        reproj: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> tuple[DetectionMethod, np.ndarray, np.ndarray, np.ndarray] | None:
-        """Verify the residual and orientation; covariance of the tag centre (camera frame, m^2)."""
-        proj, jac = cv2.projectPoints(model, rvec, tvec, k, None)
-        res = proj.reshape(-1, 2) - img
+        """Verify the residual and orientation; covariance of the tag centre (camera frame, m^2).
+        ``reproj``: fit.reprojection at this pose, if already computed. The Jacobian is over a
+        rotation update on the left: the translation's marginal covariance does not depend on how
+        the rotation is parametrised."""
+        out = reproj if reproj is not None else fit.reprojection(model, img, k, rot, t)
+        if out is None:
+            return None
+        res, j = out
         n = len(img)
-        rms = float(np.sqrt(np.mean(np.sum(res**2, axis=1))))
-        rot = cv2.Rodrigues(rvec)[0]
-        if rms > MAX_RMS_PX or tvec[2, 0] <= 0 or rot[2, 2] <= 0.2:
+        sq = float(res @ res)
+        rms = math.sqrt(sq / n)
+        if rms > MAX_RMS_PX or t[2] <= 0 or rot[2, 2] <= 0.2:
             return None
         dof = max(1, 2 * n - 6)
-        sigma2 = max(float(np.sum(res**2)) / dof, SIGMA_FLOOR_PX**2)
-        j = jac[:, :6]
+        sigma2 = max(sq / dof, SIGMA_FLOOR_PX**2)
         info = j.T @ j
-        info += 1e-9 * np.trace(info) * np.eye(6)  # the circle alone leaves the yaw free
+        info.flat[::7] += 1e-9 * info.trace()  # the circle alone leaves the yaw free
         cov6 = sigma2 * np.linalg.inv(info)
         cov = 0.5 * (cov6[3:, 3:] + cov6[3:, 3:].T)
-        t = tvec.reshape(3)
         rng_m = float(np.linalg.norm(t))
         u = t / rng_m
         s_lat, s_los = RANGE_SIGMA[method.value]
         los = np.outer(u, u)
         cov = cov + (s_lat * rng_m) ** 2 * (np.eye(3) - los) + (s_los * rng_m) ** 2 * los
-        return method, rvec, tvec, cov
+        return method, cv2.Rodrigues(rot)[0], t.reshape(3, 1).copy(), cov

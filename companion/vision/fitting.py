@@ -12,6 +12,41 @@ import cv2
 import numpy as np
 
 
+def reprojection(
+    model: np.ndarray, img: np.ndarray, k: np.ndarray, r: np.ndarray, t: np.ndarray
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """Pinhole reprojection residuals (undistorted pixels; all u residuals, then all v) of model
+    points in {P} under the pose (R, t), and their Jacobian (2n, 6) over a rotation update on the
+    left by exp([d]x) and a translation update (camera frame, m). None when a point is not in front
+    of the camera."""
+    fx, fy, cx, cy = k[0, 0], k[1, 1], k[0, 2], k[1, 2]
+    rx = model @ r.T
+    pc = rx + t
+    z = pc[:, 2]
+    if np.any(z <= 1e-6):
+        return None
+    iz = 1.0 / z
+    xz, yz = pc[:, 0] * iz, pc[:, 1] * iz
+    n = len(z)
+    res = np.concatenate([fx * xz + (cx - img[:, 0]), fy * yz + (cy - img[:, 1])])
+    # d(u, v)/d(pc), then d(pc)/d(rotation) = -[R X]x and d(pc)/d(t) = I, written out
+    ju0, ju2 = fx * iz, -fx * xz * iz
+    jv1, jv2 = fy * iz, -fy * yz * iz
+    a0, a1, a2 = rx[:, 0], rx[:, 1], rx[:, 2]
+    jac = np.empty((2 * n, 6))
+    jac[:n, 0], jac[:n, 1], jac[:n, 2] = a1 * ju2, a2 * ju0 - a0 * ju2, -a1 * ju0
+    jac[:n, 3], jac[:n, 4], jac[:n, 5] = ju0, 0.0, ju2
+    jac[n:, 0], jac[n:, 1], jac[n:, 2] = a1 * jv2 - a2 * jv1, -a0 * jv2, a0 * jv1
+    jac[n:, 3], jac[n:, 4], jac[n:, 5] = 0.0, jv1, jv2
+    return res, jac
+
+
+def point_sq_errors(res: np.ndarray) -> np.ndarray:
+    """Squared reprojection error per point (px^2) from ``reprojection``'s stacked residuals."""
+    n = len(res) // 2
+    return res[:n] * res[:n] + res[n:] * res[n:]
+
+
 def gauss_newton(
     model: np.ndarray, img: np.ndarray, k: np.ndarray, r: np.ndarray, t: np.ndarray, iterations: int
 ) -> tuple[np.ndarray, np.ndarray, float]:
@@ -19,29 +54,13 @@ def gauss_newton(
     (R, t), rotation updated on the left by exp([d]x). Written out because OpenCV's LM costs about
     0.3 ms a call in set-up alone, and the circle fit calls it once per re-assignment. Returns R, t
     and the mean squared residual (px^2) before the last step."""
-    fx, fy, cx, cy = k[0, 0], k[1, 1], k[0, 2], k[1, 2]
     err = math.inf
     for _ in range(iterations):
-        rx = model @ r.T
-        pc = rx + t
-        z = pc[:, 2]
-        if np.any(z <= 1e-6):
+        out = reprojection(model, img, k, r, t)
+        if out is None:
             break
-        iz = 1.0 / z
-        u = fx * pc[:, 0] * iz + cx
-        v = fy * pc[:, 1] * iz + cy
-        n = len(z)
-        res = np.concatenate([u - img[:, 0], v - img[:, 1]])
-        err = float(res @ res) / n
-        # d(u, v)/d(pc), then d(pc)/d(rotation) = -[R X]x and d(pc)/d(t) = I, written out
-        ju0, ju2 = fx * iz, -fx * pc[:, 0] * iz * iz
-        jv1, jv2 = fy * iz, -fy * pc[:, 1] * iz * iz
-        a0, a1, a2 = rx[:, 0], rx[:, 1], rx[:, 2]
-        jac = np.zeros((2 * n, 6))
-        jac[:n, 0], jac[:n, 1], jac[:n, 2] = a1 * ju2, a2 * ju0 - a0 * ju2, -a1 * ju0
-        jac[:n, 3], jac[:n, 5] = ju0, ju2
-        jac[n:, 0], jac[n:, 1], jac[n:, 2] = a1 * jv2 - a2 * jv1, -a0 * jv2, a0 * jv1
-        jac[n:, 4], jac[n:, 5] = jv1, jv2
+        res, jac = out
+        err = float(res @ res) * 2.0 / len(res)
         h = jac.T @ jac
         h.flat[::7] += 1e-9 * h.trace()  # the circle alone leaves the yaw free
         ok, step = cv2.solve(h, -(jac.T @ res).reshape(6, 1), flags=cv2.DECOMP_CHOLESKY)
@@ -51,6 +70,55 @@ def gauss_newton(
         r = cv2.Rodrigues(step[:3])[0] @ r
         t = t + step[3:]
     return r, t, err
+
+
+def plane_points(img: np.ndarray, k: np.ndarray, r: np.ndarray, t: np.ndarray) -> np.ndarray | None:
+    """Image points (undistorted pixels) mapped to the tag plane z = 0 of the pose (R, t): (x, y)
+    in {P}, m. None when the plane is seen edge-on or a point maps to infinity."""
+    hmg = (k @ np.column_stack([r[:, 0], r[:, 1], t.reshape(3)])).tolist()
+    (a0, b0, c0), (a1, b1, c1), (a2, b2, c2) = hmg
+    # the inverse up to scale (the adjugate), which the division by the third coordinate cancels
+    adj = np.array(
+        [
+            [b1 * c2 - c1 * b2, c0 * b2 - b0 * c2, b0 * c1 - c0 * b1],
+            [c1 * a2 - a1 * c2, a0 * c2 - c0 * a2, c0 * a1 - a0 * c1],
+            [a1 * b2 - b1 * a2, b0 * a2 - a0 * b2, a0 * b1 - b0 * a1],
+        ]
+    )
+    p = img @ adj[:, :2].T + adj[:, 2]
+    w = p[:, 2:3]
+    if not np.all(np.abs(w) > 1e-12):
+        return None
+    return p[:, :2] / w
+
+
+def circle_icp(
+    ring_img: np.ndarray,
+    radii: np.ndarray,
+    fixed_model: np.ndarray,
+    fixed_img: np.ndarray,
+    k: np.ndarray,
+    r: np.ndarray,
+    t: np.ndarray,
+    iterations: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """Pose from points on concentric circles of the plane z = 0 (``radii``, m, one per image point)
+    and points with known model coordinates (``fixed_model``), by alternating the assignment of
+    each circle point to the circle point nearest to it in the plane (a circle's points have no
+    identity) with a Gauss-Newton step. Returns the model points (circle ones, then fixed ones),
+    the image points in the same order, R and t; None when the plane is lost."""
+    n = len(ring_img)
+    img = np.vstack([ring_img, fixed_img]) if len(fixed_img) else ring_img
+    model = np.zeros((len(img), 3))
+    model[n:] = fixed_model
+    for _ in range(iterations):
+        plane = plane_points(ring_img, k, r, t)
+        if plane is None:
+            return None
+        norm = np.maximum(np.hypot(plane[:, 0], plane[:, 1]), 1e-12)
+        model[:n, :2] = plane * (radii / norm)[:, None]
+        r, t, _ = gauss_newton(model, img, k, r, t, 1)
+    return model, img, r, t
 
 
 def mean_sq_reprojection(model: np.ndarray, img: np.ndarray, k: np.ndarray, r: np.ndarray, t: np.ndarray) -> float:
