@@ -59,6 +59,7 @@ from companion.messages import (
     SystemStatus,
     VisualPose,
 )
+from px4_bridge import wire
 from px4_bridge.signing import LinkSigning, rejection_reason
 from px4_bridge.timesync import AutopilotClockOffset
 
@@ -130,6 +131,16 @@ def _quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 def _vec(a: float, b: float, c: float) -> np.ndarray:
     return np.array((a, b, c), dtype=np.float64)
+
+
+_RECORDS: dict[int, Any] = {}  # message id -> payload unpacker (px4_bridge/wire.py), made on first use
+
+
+def _record_unpacker(msg_id: int) -> Any:
+    found = _RECORDS.get(msg_id)
+    if found is None:
+        found = _RECORDS[msg_id] = wire.record_unpacker(mavlink.mavlink_map[msg_id])
+    return found
 
 
 class MavlinkCodec:
@@ -217,12 +228,19 @@ class MavlinkCodec:
     def decode(self, data: bytes, t_s: float) -> list[Message]:
         """Feed received bytes (arrival time ``t_s``, companion clock); return converted messages."""
         out: list[Message] = []
-        for raw in self.frames(data):
+        for msg_id, sysid, comp, raw in self._scan(data, fast=self._mav.signing.secret_key is None):
+            if sysid != self.target_system:
+                self.stats["other_system"] += 1
+                continue
+            handler = self._handlers.get(msg_id)
+            if handler is None:
+                self.stats["not_converted"] += 1
+                continue
             try:
-                msg = self._convert(raw, t_s)
+                msg = handler(raw, comp, t_s)
             except Exception as exc:  # a bug or absurd values must not kill the link
                 self.stats["convert_error"] += 1
-                log.debug("cannot convert %s: %s", raw.get_type(), exc)
+                log.debug("cannot convert message %d: %s", msg_id, exc)
                 continue
             if msg is not None:
                 out.append(msg)
@@ -230,12 +248,22 @@ class MavlinkCodec:
 
     def frames(self, data: bytes) -> list[mavlink.MAVLink_message]:
         """Frame and check ``data`` (plus what an earlier call left); return pymavlink messages."""
+        return [raw for _, _, _, raw in self._scan(data, fast=False)]
+
+    def _scan(self, data: bytes, fast: bool) -> list[tuple[int, int, int, Any]]:
+        """Frame and check ``data``: (message id, system, component, message) per good frame.
+
+        ``fast`` (no signing key): unsigned frames are checked here (CRC with CRC_EXTRA) and
+        unpacked into named tuples only when a handler wants them (``_RECORDS``), None otherwise;
+        signed ones, STATUSTEXT and ids outside the dialect go through pymavlink as before.
+        """
         buf = self._buf
         buf += data
-        out: list[mavlink.MAVLink_message] = []
+        out: list[tuple[int, int, int, Any]] = []
         n = len(buf)
         i = 0
         stats = self.stats
+        handlers = self._handlers
         while i < n:
             m = _STX.search(buf, i)
             if m is None:
@@ -250,7 +278,9 @@ class MavlinkCodec:
             if n - j < 3:
                 i = j
                 break
-            length = header + buf[j + 1] + _CRC
+            plen = buf[j + 1]
+            length = header + plen + _CRC
+            flags = 0
             if v2:
                 flags = buf[j + 2]
                 if flags & ~mavlink.MAVLINK_IFLAG_SIGNED:
@@ -267,6 +297,22 @@ class MavlinkCodec:
                     continue
                 i = j
                 break
+            if fast and v2 and not flags:
+                msg_id = buf[j + 7] | (buf[j + 8] << 8) | (buf[j + 9] << 16)
+                cls = mavlink.mavlink_map.get(msg_id)
+                if cls is not None and msg_id != mavlink.MAVLINK_MSG_ID_STATUSTEXT:
+                    if not wire.crc_ok(buf[j : j + length], _HEADER_V2, plen, cls.crc_extra):
+                        stats["bad_crc"] += 1
+                        log.debug("dropped frame (bad_crc): message %d", msg_id)
+                        i = j + 1
+                        continue
+                    stats["packets_ok"] += 1
+                    rec = None
+                    if msg_id in handlers:
+                        rec = _record_unpacker(msg_id)(bytes(buf[j + _HEADER_V2 : j + _HEADER_V2 + plen]))
+                    out.append((msg_id, buf[j + 5], buf[j + 6], rec))
+                    i = j + length
+                    continue
             frame = bytearray(buf[j : j + length])
             try:
                 msg = self._mav.decode(frame)
@@ -296,7 +342,7 @@ class MavlinkCodec:
                 i = end if consistent else j + 1
                 continue
             stats["packets_ok"] += 1
-            out.append(msg)
+            out.append((msg.get_msgId(), msg.get_srcSystem(), msg.get_srcComponent(), msg))
             i = j + length
         if self.datagrams:
             if i < n:
@@ -305,17 +351,6 @@ class MavlinkCodec:
         else:
             self._buf = bytearray(buf[i:])
         return out
-
-    def _convert(self, raw: mavlink.MAVLink_message, t_s: float) -> Message | None:
-        sysid = raw.get_srcSystem()
-        if sysid != self.target_system:
-            self.stats["other_system"] += 1
-            return None
-        handler = self._handlers.get(raw.get_msgId())
-        if handler is None:
-            self.stats["not_converted"] += 1
-            return None
-        return handler(raw, raw.get_srcComponent(), t_s)
 
     def _stamp(self, t_autopilot_s: float, t_rx: float) -> float:
         """Measurement time on the companion clock; feeds the offset estimate."""

@@ -30,11 +30,13 @@ import logging
 import math
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import development as mavlink
 
-from companion.geometry import euler_from_quat, quat_to_rot
+from companion.geometry import euler_from_quat
+from px4_bridge.wire import FastSender
 from sitl.config import LinkConfig, OriginConfig
 from sitl.px4.commander import (
     ACCEPTED,
@@ -196,8 +198,17 @@ class _Link:
         self.next_heartbeat_s = 0.0
         self.peers: dict[tuple[int, int], tuple[float, int]] = {}  # (sys, comp) -> (t_s, MAV_TYPE)
 
+        # the streams are packed straight from their fields (px4_bridge/wire.py): the same bytes
+        # as pymavlink's message objects, which cost more than the physics at these rates
+        self.fast = FastSender(self.mav, mavlink)
+        self.vio_fast = FastSender(self.vio_mav, mavlink)
+
     def send(self, msg: mavlink.MAVLink_message, vio: bool = False) -> None:
         (self.vio_mav if vio else self.mav).send(msg)
+
+    def send_fields(self, msg_id: int, fields: tuple[Any, ...], vio: bool = False) -> None:
+        """Send message ``msg_id`` from the arguments of its ``MAVLink.<name>_encode``."""
+        (self.vio_fast if vio else self.fast).send(msg_id, *fields)
 
 
 class Px4Endpoint:
@@ -441,13 +452,13 @@ class Px4Endpoint:
             pose_cov[idx] = vio.pos_std_m**2
         for idx in (15, 18, 20):
             pose_cov[idx] = vio.att_std_rad**2
-        msg = lk.mav.odometry_encode(
-            int(vio.t_meas_s * 1e6), M.MAV_FRAME_LOCAL_FRD, M.MAV_FRAME_BODY_FRD,
-            *(float(x) for x in vio.p_m), [float(x) for x in vio.q_wxyz],
-            *(float(x) for x in vio.v_body_m_s), *(float(x) for x in vio.rates_rad_s),
-            pose_cov, vel_cov, vio.reset_counter, M.MAV_ESTIMATOR_TYPE_VIO, 100,
-        )
-        lk.send(msg, vio=True)
+        px, py, pz = vio.p_m.tolist()
+        vx, vy, vz = vio.v_body_m_s.tolist()
+        wx, wy, wz = vio.rates_rad_s.tolist()
+        lk.send_fields(M.MAVLINK_MSG_ID_ODOMETRY, (
+            int(vio.t_meas_s * 1e6), M.MAV_FRAME_LOCAL_FRD, M.MAV_FRAME_BODY_FRD, px, py, pz, vio.q_wxyz.tolist(),
+            vx, vy, vz, wx, wy, wz, pose_cov, vel_cov, vio.reset_counter, M.MAV_ESTIMATOR_TYPE_VIO, 100,
+        ), vio=True)
 
     def due(self, t_s: float) -> bool:
         """Whether ``emit`` at ``t_s`` may send anything; when False it would send nothing, so the
@@ -476,23 +487,25 @@ class Px4Endpoint:
         self.signing.advance(t)
         for lk in self.links.values():
             if t >= lk.next_heartbeat_s:
-                lk.send(self._heartbeat(lk, telemetry))
+                lk.send_fields(M.MAVLINK_MSG_ID_HEARTBEAT, self._heartbeat_fields(telemetry))
                 lk.next_heartbeat_s = t + 1.0 if t - lk.next_heartbeat_s > 1.0 else lk.next_heartbeat_s + 1.0
             for msg_id in lk.one_shot:
-                lk.send(self._encode(lk, msg_id, telemetry))
+                lk.send_fields(msg_id, self._fields(msg_id, telemetry))
             lk.one_shot = []
             for msg_id, rate in lk.rates.items():
                 if rate <= 0.0:
                     continue
                 due = lk.next_due.get(msg_id, t)
                 if t + 1e-9 >= due:
-                    lk.send(self._encode(lk, msg_id, telemetry))
+                    lk.send_fields(msg_id, self._fields(msg_id, telemetry))
                     interval = 1.0 / rate
                     lk.next_due[msg_id] = due + interval if t - due < interval else t + interval
         self._next_emit_s = self._earliest_emit_s()
 
     # ----------------------------------------------------------------------------- encoding
-    def _heartbeat(self, lk: _Link, tm: Telemetry) -> mavlink.MAVLink_message:
+    @staticmethod
+    def _heartbeat_fields(tm: Telemetry) -> tuple[Any, ...]:
+        """HEARTBEAT's ``heartbeat_encode`` arguments: PX4's base_mode and custom_mode."""
         base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
         if tm.armed:
             base |= M.MAV_MODE_FLAG_SAFETY_ARMED
@@ -506,8 +519,10 @@ class Px4Endpoint:
                      | M.MAV_MODE_FLAG_GUIDED_ENABLED)
         elif nav != NavState.TERMINATION:
             base |= M.MAV_MODE_FLAG_AUTO_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED | M.MAV_MODE_FLAG_GUIDED_ENABLED
-        return lk.mav.heartbeat_encode(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, base, tm.custom_mode,
-                                       tm.system_status, 3)
+        return M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, base, tm.custom_mode, tm.system_status, 3
+
+    def _heartbeat(self, lk: _Link, tm: Telemetry) -> mavlink.MAVLink_message:
+        return lk.mav.heartbeat_encode(*self._heartbeat_fields(tm))
 
     def geodetic(self, p_m: np.ndarray) -> tuple[float, float, float]:
         """Latitude, longitude (deg) and altitude AMSL (m) of a local NED point (flat earth)."""
@@ -517,78 +532,98 @@ class Px4Endpoint:
         return lat, lon, self.origin.alt_m - float(p_m[2])
 
     def _encode(self, lk: _Link, msg_id: int, tm: Telemetry) -> mavlink.MAVLink_message:
-        mav = lk.mav
+        """Message ``msg_id`` at ``tm`` as a pymavlink object (the streams send ``_fields`` directly)."""
+        name = mavlink.mavlink_map[msg_id].msgname.lower()
+        return getattr(lk.mav, f"{name}_encode")(*self._fields(msg_id, tm))  # type: ignore[no-any-return]
+
+    def _fields(self, msg_id: int, tm: Telemetry) -> tuple[Any, ...]:
+        """The ``MAVLink.<name>_encode`` arguments of message ``msg_id`` at ``tm``.
+
+        Rotations are written out in floats, in the order of numpy's 3x3 products (the same bits).
+        """
         t_us = int(tm.t_s * 1e6)
         t_ms = int(tm.t_s * 1e3) & 0xFFFFFFFF
-        if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
-            return self._heartbeat(lk, tm)
-        if msg_id == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            return mav.autopilot_version_encode(
-                CAPABILITIES, FLIGHT_SW_VERSION, FLIGHT_SW_VERSION, 0, 0, [0x64, 0x65, 0x63, 0x6B, 0x6C, 0, 0, 0],
-                [0] * 8, [0] * 8, 0, 0, 0x4445434B4C414E44, [0] * 18,
-            )
         if msg_id == M.MAVLINK_MSG_ID_HIGHRES_IMU:
-            mag = quat_to_rot(tm.q_wxyz).T @ np.array([0.21, 0.01, 0.43])  # Zurich field, gauss
+            r = _rotation(tm.q_wxyz)
+            # the Zurich field (gauss) in body axes: R^T b
+            mag = [r[j] * 0.21 + r[3 + j] * 0.01 + r[6 + j] * 0.43 for j in range(3)]
             alt = self.origin.alt_m - float(tm.p_m[2])
             pressure_hpa = 1013.25 * (1.0 - 2.25577e-5 * alt) ** 5.25588
-            return mav.highres_imu_encode(t_us, *(float(x) for x in tm.accel_m_s2), *(float(x) for x in tm.gyro_rad_s),
-                                          *(float(x) for x in mag), pressure_hpa, 0.0, alt, 25.0, 0x1FFF, 0)
+            return (t_us, *tm.accel_m_s2.tolist(), *tm.gyro_rad_s.tolist(), *mag, pressure_hpa, 0.0, alt, 25.0,
+                    0x1FFF, 0)
         if msg_id == M.MAVLINK_MSG_ID_ATTITUDE:
-            roll, pitch, yaw = euler_from_quat(tm.q_wxyz)
-            return mav.attitude_encode(t_ms, roll, pitch, yaw, *(float(x) for x in tm.rates_rad_s))
+            roll, pitch, yaw = euler_from_quat(tm.q_wxyz.tolist())  # type: ignore[arg-type]
+            return (t_ms, roll, pitch, yaw, *tm.rates_rad_s.tolist())
         if msg_id == M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
-            return mav.attitude_quaternion_encode(t_ms, *(float(x) for x in tm.q_wxyz),
-                                                  *(float(x) for x in tm.rates_rad_s), [0.0, 0.0, 0.0, 0.0])
+            return (t_ms, *tm.q_wxyz.tolist(), *tm.rates_rad_s.tolist(), [0.0, 0.0, 0.0, 0.0])
         if msg_id == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            return mav.local_position_ned_encode(t_ms, *(float(x) for x in tm.p_m), *(float(x) for x in tm.v_m_s))
+            return (t_ms, *tm.p_m.tolist(), *tm.v_m_s.tolist())
         if msg_id == M.MAVLINK_MSG_ID_ODOMETRY:
-            v_body = quat_to_rot(tm.q_wxyz).T @ tm.v_m_s  # PX4 sends the velocity in the body frame
+            r = _rotation(tm.q_wxyz)
+            vx, vy, vz = tm.v_m_s.tolist()
+            v_body = [r[j] * vx + r[3 + j] * vy + r[6 + j] * vz for j in range(3)]  # PX4 sends body velocity
             pose_cov = [math.nan] * 21
             vel_cov = [math.nan] * 21
             for idx in (0, 6, 11):
                 pose_cov[idx] = tm.pos_std_m**2
                 vel_cov[idx] = tm.vel_std_m_s**2
-            return mav.odometry_encode(
-                t_us, M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_FRD, *(float(x) for x in tm.p_m),
-                [float(x) for x in tm.q_wxyz], *(float(x) for x in v_body), *(float(x) for x in tm.rates_rad_s),
-                pose_cov, vel_cov, 0, M.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100,
+            return (
+                t_us, M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_FRD, *tm.p_m.tolist(), tm.q_wxyz.tolist(), *v_body,
+                *tm.rates_rad_s.tolist(), pose_cov, vel_cov, 0, M.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100,
             )
         if msg_id == M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             lat, lon, alt = self.geodetic(tm.p_m)
-            yaw = euler_from_quat(tm.q_wxyz)[2]
+            yaw = euler_from_quat(tm.q_wxyz.tolist())[2]  # type: ignore[arg-type]
             hdg = int(round(math.degrees(yaw) % 360.0 * 100.0)) % 36000
-            return mav.global_position_int_encode(
+            return (
                 t_ms, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1e3)),
                 int(round((float(tm.home_m[2]) - float(tm.p_m[2])) * 1e3)),
-                *(int(round(float(v) * 100.0)) for v in tm.v_m_s), hdg,
+                *(int(round(v * 100.0)) for v in tm.v_m_s.tolist()), hdg,
             )
-        if msg_id == M.MAVLINK_MSG_ID_HOME_POSITION:
-            lat, lon, alt = self.geodetic(tm.home_m)
-            return mav.home_position_encode(int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1e3)),
-                                            *(float(x) for x in tm.home_m), [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, t_us)
         if msg_id == M.MAVLINK_MSG_ID_DISTANCE_SENSOR:
             valid = math.isfinite(tm.range_m)
             cm = int(round(tm.range_m * 100.0)) if valid else int(round(tm.range_max_m * 100.0)) + 1
-            return mav.distance_sensor_encode(
+            return (
                 t_ms, int(round(tm.range_min_m * 100)), int(round(tm.range_max_m * 100)), max(0, min(cm, 65535)),
                 M.MAV_DISTANCE_SENSOR_LASER, 0, M.MAV_SENSOR_ROTATION_PITCH_270, 255, 0.052, 0.052,
                 [0.0, 0.0, 0.0, 0.0], 100 if valid else 1,
             )
         if msg_id == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
-            return mav.extended_sys_state_encode(M.MAV_VTOL_STATE_UNDEFINED, tm.landed_state)
+            return (M.MAV_VTOL_STATE_UNDEFINED, tm.landed_state)
         if msg_id == M.MAVLINK_MSG_ID_SYS_STATUS:
             health = _SENSORS if tm.battery_warning < 2 else _SENSORS & ~M.MAV_SYS_STATUS_SENSOR_BATTERY
-            return mav.sys_status_encode(
+            return (
                 _SENSORS, _SENSORS, health, 200, int(tm.battery_v * 1000), int(tm.battery_a * 100),
                 int(round(tm.battery_remaining * 100)), 0, 0, 0, 0, 0, 0,
             )
+        if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
+            return self._heartbeat_fields(tm)
+        if msg_id == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            return (
+                CAPABILITIES, FLIGHT_SW_VERSION, FLIGHT_SW_VERSION, 0, 0, [0x64, 0x65, 0x63, 0x6B, 0x6C, 0, 0, 0],
+                [0] * 8, [0] * 8, 0, 0, 0x4445434B4C414E44, [0] * 18,
+            )
+        if msg_id == M.MAVLINK_MSG_ID_HOME_POSITION:
+            lat, lon, alt = self.geodetic(tm.home_m)
+            return (int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1e3)), *tm.home_m.tolist(),
+                    [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, t_us)
         if msg_id == M.MAVLINK_MSG_ID_BATTERY_STATUS:
             cell_mv = int(tm.battery_v * 1000 / max(tm.cells, 1))
             voltages = [cell_mv] * min(tm.cells, 10) + [65535] * (10 - min(tm.cells, 10))
             charge = (M.MAV_BATTERY_CHARGE_STATE_OK, M.MAV_BATTERY_CHARGE_STATE_LOW,
                       M.MAV_BATTERY_CHARGE_STATE_CRITICAL, M.MAV_BATTERY_CHARGE_STATE_EMERGENCY)[tm.battery_warning]
-            return mav.battery_status_encode(
+            return (
                 0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, 32767, voltages, int(tm.battery_a * 100),
                 int(tm.battery_used_mah), -1, int(round(tm.battery_remaining * 100)), 0, charge, [0, 0, 0, 0], 0, 0,
             )
         raise KeyError(msg_id)
+
+
+def _rotation(q_wxyz: np.ndarray) -> list[float]:
+    """Row-major body -> world rotation of a unit quaternion (companion.geometry.quat_to_rot in floats)."""
+    w, x, y, z = q_wxyz.tolist()
+    return [
+        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+    ]  # fmt: skip
