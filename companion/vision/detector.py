@@ -64,6 +64,9 @@ HALVE_ABOVE_PX = 400  # and larger than this at half resolution
 # dominated by blur and threshold biases that the reprojection residuals do not show
 RANGE_SIGMA = {"circle": (0.0015, 0.004), "cross": (0.002, 0.008), "quad": (0.003, 0.012)}
 
+_NEXT12 = np.r_[1:12, 0]  # the next and the previous corner of a 12-gon
+_PREV12 = np.r_[11, 0:11]
+
 STAGES = ("threshold", "quadrangle", "circle", "cross", "pnp", "total")
 
 
@@ -97,7 +100,7 @@ def _touches_border(pts: np.ndarray, w: int, h: int, margin: float = 1.5) -> boo
 
 def _ellipse_fill(contour: np.ndarray) -> tuple[float, tuple]:
     """How well a contour fills its fitted ellipse (1 = an ellipse) and the ellipse."""
-    ell = cv2.fitEllipse(contour)
+    ell = cv2.fitEllipseDirect(contour)
     (_, _), (a, b), _ = ell
     area_e = math.pi * a * b / 4.0
     return (abs(cv2.contourArea(contour)) / area_e if area_e > 0 else 0.0), ell
@@ -444,6 +447,13 @@ class TagDetector:
     ) -> np.ndarray | None:
         """The cross outline's 12 corners in model order (full-image pixels, sub-pixel), or None."""
         best = None
+        if ring is not None:
+            centre = ring[0].mean(axis=0)
+            ring_area_px2 = cv2.contourArea(ring[0].astype(np.float32))
+            ring_size = 0.8 * math.sqrt(ring_area_px2)
+            # the cross covers a sixth of the ring's outer disk: a hole over half of it (the ring
+            # itself) is not the cross (areas in ROI pixels)
+            max_area = 0.5 * ring_area_px2 * frame.scale**2
         for i, c in enumerate(contours):
             if hier[i][3] == -1 or len(c) < 12:
                 continue
@@ -453,7 +463,7 @@ class TagDetector:
             if depth % 2 != 1:
                 continue  # the cross is a hole in white
             area = cv2.contourArea(c)
-            if best is not None and area <= best[0]:
+            if (best is not None and area <= best[0]) or (ring is not None and area > max_area):
                 continue
             peri = cv2.arcLength(c, True)
             poly = cv2.approxPolyDP(c, max(0.8, 0.015 * peri), True).reshape(-1, 2).astype(np.float64)
@@ -463,17 +473,15 @@ class TagDetector:
             if _touches_border(pts, w, h):
                 continue
             if ring is not None:
-                centre = ring[0].mean(axis=0)
-                ring_size = 0.8 * math.sqrt(cv2.contourArea(ring[0].astype(np.float32)))
                 if np.linalg.norm(pts.mean(axis=0) - centre) > 0.2 * ring_size:
                     continue
             # alternating convexity: every third corner is concave (the inner corners)
-            d1 = np.roll(pts, -1, axis=0) - pts
-            d0 = pts - np.roll(pts, 1, axis=0)
+            d1 = pts[_NEXT12] - pts
+            d0 = pts - pts[_PREV12]
             turn = np.sign(d0[:, 0] * d1[:, 1] - d0[:, 1] * d1[:, 0])
-            major = 1.0 if np.sum(turn > 0) == 8 else -1.0
+            major = 1.0 if np.count_nonzero(turn > 0) == 8 else -1.0
             concave = np.flatnonzero(turn != major)
-            if len(concave) != 4 or len(np.unique(concave % 3)) != 1:
+            if len(concave) != 4 or np.any(concave % 3 != concave[0] % 3):
                 continue
             start = int(concave[0]) - 2  # model order starts two corners before an inner corner
             order = np.roll(np.arange(12), -start)
@@ -482,7 +490,8 @@ class TagDetector:
         if best is None:
             return None
         pts = best[1]
-        side = np.median(np.linalg.norm(np.roll(pts, -1, axis=0) - pts, axis=1))
+        sides = np.sort(np.hypot(*(pts[_NEXT12] - pts).T))
+        side = 0.5 * (sides[5] + sides[6])  # the median of the 12
         win = int(max(1, min(5, side * 0.35)))
         refined = cv2.cornerSubPix(
             gray,
@@ -615,13 +624,14 @@ class TagDetector:
             [np.full(len(outer), g.ring_outer_radius_m), np.full(len(inner), g.ring_inner_radius_m)]
         )
         ring_pts = np.vstack([outer, inner])
-        # each first pose: the ring's points assigned to their nearest circle points and one
-        # Gauss-Newton step; the better fit picks the plane (the two poses of one ellipse differ
-        # only through the perspective of the concentric inner circle)
+        # the two poses of the circle whose image is the outer boundary's ellipse (they differ in
+        # the plane's tilt); the ring's points assigned to their nearest circle points in each, the
+        # better fit (through the perspective of the concentric inner circle) picks the plane
         none3, none2 = np.zeros((0, 3)), np.zeros((0, 2))
         best = None
-        for rvec, tvec in self._ellipse_init(outer, k, g.ring_outer_radius_m):
-            fitted = fit.circle_icp(ring_pts, radii, none3, none2, k, cv2.Rodrigues(rvec)[0], tvec.reshape(3), 1)
+        inits = fit.circle_poses(cv2.fitEllipseDirect(outer.astype(np.float32)), k, g.ring_outer_radius_m)
+        for rot0, t0_m in inits:
+            fitted = fit.circle_icp(ring_pts, radii, none3, none2, k, rot0, t0_m, 0)
             if fitted is None:
                 continue
             model, _, rot, t = fitted
@@ -646,7 +656,13 @@ class TagDetector:
         if fitted is None:
             ms["pnp"] += _ms(t0)
             return None
-        all_model, all_img, rot, t = fitted
+        return self._verify_circle(*fitted, k, ms, t0)
+
+    def _verify_circle(
+        self, all_model: np.ndarray, all_img: np.ndarray, rot: np.ndarray, t: np.ndarray, k: np.ndarray,
+        ms: dict[str, float], t0: float,
+    ) -> tuple[DetectionMethod, np.ndarray, np.ndarray, np.ndarray] | None:  # fmt: skip
+        """Geometric verification of the circle fit, a last step on the inliers, the covariance."""
         reproj = fit.reprojection(all_model, all_img, k, rot, t)
         if reproj is None:
             ms["pnp"] += _ms(t0)
@@ -661,28 +677,6 @@ class TagDetector:
             reproj = None
         out = self._finish(DetectionMethod.CIRCLE, all_model, all_img, k, rot, t, reproj)
         ms["pnp"] += _ms(t0)
-        return out
-
-    @staticmethod
-    def _ellipse_init(outer: np.ndarray, k: np.ndarray, r: float) -> list[tuple[np.ndarray, np.ndarray]]:
-        """First poses from the ring's fitted ellipse, its axis ends taken as 4 points of the circle:
-        both IPPE solutions that face the camera (the circle fit then picks one)."""
-        (cx, cy), (a, b), ang = cv2.fitEllipse(outer.astype(np.float32))
-        t = math.radians(ang)
-        u = np.array([math.cos(t), math.sin(t)])
-        v = np.array([-math.sin(t), math.cos(t)])
-        c = np.array([cx, cy])
-        img = np.array([c + 0.5 * a * u, c + 0.5 * b * v, c - 0.5 * a * u, c - 0.5 * b * v])
-        model = np.array([[r, 0, 0], [0, r, 0], [-r, 0, 0], [0, -r, 0]], np.float64)
-        # the camera sees the tag's top side, so the image keeps the model's turning sense: the
-        # axis ends in this order are the model points in theirs (the mirrored order would give
-        # poses seen from below)
-        out = []
-        ok, rvecs, tvecs, _ = cv2.solvePnPGeneric(model, img, k, None, flags=cv2.SOLVEPNP_IPPE)
-        if ok:
-            for rvec, tvec in zip(rvecs, tvecs, strict=True):
-                if tvec[2, 0] > 0 and cv2.Rodrigues(rvec)[0][2, 2] > 0:
-                    out.append((rvec, tvec))
         return out
 
     def _finish(

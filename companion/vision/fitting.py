@@ -105,20 +105,89 @@ def circle_icp(
     """Pose from points on concentric circles of the plane z = 0 (``radii``, m, one per image point)
     and points with known model coordinates (``fixed_model``), by alternating the assignment of
     each circle point to the circle point nearest to it in the plane (a circle's points have no
-    identity) with a Gauss-Newton step. Returns the model points (circle ones, then fixed ones),
+    identity) with a Gauss-Newton step; ``iterations`` 0: the assignment alone. Returns the model
+    points (circle ones, then fixed ones),
     the image points in the same order, R and t; None when the plane is lost."""
     n = len(ring_img)
     img = np.vstack([ring_img, fixed_img]) if len(fixed_img) else ring_img
     model = np.zeros((len(img), 3))
     model[n:] = fixed_model
-    for _ in range(iterations):
+    for _ in range(max(iterations, 1)):
         plane = plane_points(ring_img, k, r, t)
         if plane is None:
             return None
         norm = np.maximum(np.hypot(plane[:, 0], plane[:, 1]), 1e-12)
         model[:n, :2] = plane * (radii / norm)[:, None]
-        r, t, _ = gauss_newton(model, img, k, r, t, 1)
+        if iterations > 0:
+            r, t, _ = gauss_newton(model, img, k, r, t, 1)
     return model, img, r, t
+
+
+def circle_poses(
+    ellipse: tuple[tuple[float, float], tuple[float, float], float], k: np.ndarray, radius_m: float
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The two poses (R, t) of a circle of ``radius_m`` in the plane z = 0 whose image is
+    ``ellipse`` (cv2.fitEllipse's centre, full axes and angle in degrees; undistorted pixels),
+    from the eigen-decomposition of the cone through the ellipse (Chen, Wu, Wada 2004). Both have
+    the plane's z axis pointing away from the camera; the rotation about it is arbitrary (the x
+    axis is the camera's x projected onto the plane). Empty when the conic is not an ellipse in
+    front of the camera."""
+    (ex, ey), (a, b), ang = ellipse
+    th = math.radians(ang)
+    cth, sth = math.cos(th), math.sin(th)
+    fx, fy, cx, cy = k[0, 0], k[1, 1], k[0, 2], k[1, 2]
+    ia, ib = 4.0 / (a * a), 4.0 / (b * b)
+    m00 = ia * cth * cth + ib * sth * sth
+    m01 = (ia - ib) * cth * sth
+    m11 = ia * sth * sth + ib * cth * cth
+    # the ellipse as a conic matrix in pixels, then in normalised camera coordinates (K^T Q K)
+    q00, q01, q11 = m00 * fx * fx, m01 * fx * fy, m11 * fy * fy
+    q02 = fx * (m00 * (cx - ex) + m01 * (cy - ey))
+    q12 = fy * (m01 * (cx - ex) + m11 * (cy - ey))
+    dx, dy = cx - ex, cy - ey
+    q22 = m00 * dx * dx + 2 * m01 * dx * dy + m11 * dy * dy - 1.0
+    q = np.array([[q00, q01, q02], [q01, q11, q12], [q02, q12, q22]])
+    ok, lam, vec = cv2.eigen(q)  # descending, rows are eigenvectors
+    if not ok:
+        return []
+    lam = lam.ravel()
+    if lam[1] < 0:
+        lam, vec = -lam[::-1], vec[::-1]
+    l1, l2, l3 = lam
+    if not (l3 < 0 < l2 <= l1):
+        return []
+    e1, e3 = vec[0], vec[2]
+    # the two normals and centre directions: e1, e3 mixed with the signs of the two solutions
+    g = math.sqrt((l1 - l2) / (l1 - l3))
+    h = math.sqrt((l2 - l3) / (l1 - l3))
+    ha, hb = 0.5 * a, 0.5 * b
+    # the axis ends as rays; their distance from the centre on the plane n.X = 1 scales the pose
+    ends = np.array(
+        [[ex + ha * cth, ey + ha * sth], [ex - ha * cth, ey - ha * sth], [ex - hb * sth, ey + hb * cth],
+         [ex + hb * sth, ey - hb * cth]]
+    )  # fmt: skip
+    rays = np.ones((4, 3))
+    rays[:, 0] = (ends[:, 0] - cx) / fx
+    rays[:, 1] = (ends[:, 1] - cy) / fy
+    out = []
+    for s2 in (1.0, -1.0):
+        n = s2 * g * e1 - h * e3
+        d = s2 * (l3 / l2) * g * e1 - (l1 / l2) * h * e3
+        if d[2] < 0:
+            d = -d
+        if n @ d < 0:
+            n = -n
+        c1 = d / (n @ d)  # the centre on the plane n.X = 1
+        p = rays / (rays @ n)[:, None] - c1
+        rho1 = float(np.mean(np.sqrt(np.sum(p * p, axis=1))))
+        t = c1 * (radius_m / rho1)
+        n0, n1, n2 = n.tolist()
+        x0, x1, x2 = 1.0 - n0 * n0, -n0 * n1, -n0 * n2
+        s = 1.0 / math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+        x0, x1, x2 = x0 * s, x1 * s, x2 * s
+        r = np.array([[x0, n1 * x2 - n2 * x1, n0], [x1, n2 * x0 - n0 * x2, n1], [x2, n0 * x1 - n1 * x0, n2]])
+        out.append((r, t))
+    return out
 
 
 def mean_sq_reprojection(model: np.ndarray, img: np.ndarray, k: np.ndarray, r: np.ndarray, t: np.ndarray) -> float:
