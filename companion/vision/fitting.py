@@ -106,8 +106,8 @@ def circle_icp(
     and points with known model coordinates (``fixed_model``), by alternating the assignment of
     each circle point to the circle point nearest to it in the plane (a circle's points have no
     identity) with a Gauss-Newton step; ``iterations`` 0: the assignment alone. Returns the model
-    points (circle ones, then fixed ones),
-    the image points in the same order, R and t; None when the plane is lost."""
+    points (circle ones, then fixed ones), the image points in the same order, R and t; None when
+    the plane is lost."""
     n = len(ring_img)
     img = np.vstack([ring_img, fixed_img]) if len(fixed_img) else ring_img
     model = np.zeros((len(img), 3))

@@ -54,3 +54,75 @@ def test_roi_frame_round_trip():
     p = np.array([[3.0, 4.0], [100.5, 7.25]])
     np.testing.assert_allclose(f.to_roi(f.to_full(p)), p)
     np.testing.assert_allclose(f.to_full(np.array([[0.5, 0.5]])), [[10.0, 20.0]])
+
+
+def _project(model: np.ndarray, r: np.ndarray, t: np.ndarray) -> np.ndarray:
+    pc = model @ r.T + t
+    return (pc @ K.T)[:, :2] / pc[:, 2:3]
+
+
+def _circle(radius_m: float, n: int, phase: float = 0.0) -> np.ndarray:
+    th = np.linspace(0, 2 * np.pi, n, endpoint=False) + phase
+    return np.c_[radius_m * np.cos(th), radius_m * np.sin(th), np.zeros(n)]
+
+
+def test_circle_poses_one_of_the_two_is_the_true_pose():
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        r_true = fit.exp_so3(rng.normal(0.0, 0.3, 3))
+        if r_true[2, 2] < 0:
+            r_true = r_true @ np.diag([1.0, -1.0, -1.0])
+        t_true = np.array([rng.uniform(-2, 2), rng.uniform(-1, 1), rng.uniform(3, 12)])
+        img = _project(_circle(0.5, 64), r_true, t_true)
+        poses = fit.circle_poses(cv2.fitEllipseDirect(img.astype(np.float32)), K, 0.5)
+        assert len(poses) == 2
+        for r, t in poses:
+            np.testing.assert_allclose(r @ r.T, np.eye(3), atol=1e-9)
+            assert np.linalg.det(r) > 0 and r[2, 2] > 0  # the plane's z axis away from the camera
+            # both poses put the circle on the same ellipse: its points reproject onto the image
+            # outline (to the fit's accuracy), whatever the rotation about the normal
+            back = _project(_circle(0.5, 360), r, t)
+            d = np.min(np.linalg.norm(back[:, None, :] - img[None, :, :], axis=2), axis=0)
+            assert d.max() < 0.05 * np.linalg.norm(img.max(axis=0) - img.min(axis=0))
+        err_n = min(np.linalg.norm(r[:, 2] - r_true[:, 2]) for r, _ in poses)
+        err_t = min(np.linalg.norm(t - t_true) for _, t in poses)
+        assert err_n < 1e-3
+        assert err_t < 1e-3 * np.linalg.norm(t_true)
+
+
+def test_circle_icp_fits_the_ring_and_cross_corners():
+    r_true = fit.exp_so3(np.array([0.25, -0.15, 1.1]))
+    t_true = np.array([0.7, -0.4, 7.0])
+    # circle points have no identity: the image points are sampled at other angles than the model
+    outer, inner = _project(_circle(0.5, 32, 0.05), r_true, t_true), _project(_circle(0.4, 32, 0.11), r_true, t_true)
+    corners = np.array([[0.3, 0.06, 0.0], [0.06, 0.3, 0.0], [-0.06, -0.06, 0.0], [0.06, -0.06, 0.0]])
+    ring = np.vstack([outer, inner])
+    radii = np.r_[np.full(32, 0.5), np.full(32, 0.4)]
+    start_r = fit.exp_so3(np.array([0.2, -0.1, 1.1]))
+    out = fit.circle_icp(ring, radii, corners, _project(corners, r_true, t_true), K, start_r, t_true * 1.03, 6)
+    assert out is not None
+    model, img, r, t = out
+    assert model.shape == (68, 3) and img.shape == (68, 2)
+    np.testing.assert_allclose(t, t_true, atol=2e-3)
+    np.testing.assert_allclose(r[:, 2], r_true[:, 2], atol=2e-3)
+    res = fit.reprojection(model, img, K, r, t)
+    assert res is not None
+    assert fit.point_sq_errors(res[0]).max() < 0.05  # px^2: within a quarter pixel
+
+
+def test_reprojection_jacobian_matches_finite_differences():
+    model = np.vstack([_circle(0.5, 8), [[0.3, 0.06, 0.0]]])
+    r = fit.exp_so3(np.array([0.2, -0.1, 0.7]))
+    t = np.array([0.4, -0.3, 6.0])
+    img = _project(model, r, t) + 0.5
+    out = fit.reprojection(model, img, K, r, t)
+    assert out is not None
+    res, jac = out
+    eps = 1e-6
+    for j in range(6):
+        d = np.zeros(6)
+        d[j] = eps
+        moved = fit.reprojection(model, img, K, fit.exp_so3(d[:3]) @ r, t + d[3:])
+        assert moved is not None
+        np.testing.assert_allclose((moved[0] - res) / eps, jac[:, j], rtol=1e-4, atol=1e-3)
+    assert fit.reprojection(model, img, K, r, np.array([0.0, 0.0, -6.0])) is None
