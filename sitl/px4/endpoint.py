@@ -36,6 +36,7 @@ import numpy as np
 from pymavlink.dialects.v20 import development as mavlink
 
 from companion.geometry import euler_from_quat
+from px4_bridge import wire
 from px4_bridge.wire import FastSender
 from sitl.config import LinkConfig, OriginConfig
 from sitl.px4.commander import (
@@ -109,6 +110,17 @@ _SENSORS = (
     | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | M.MAV_SYS_STATUS_AHRS | M.MAV_SYS_STATUS_SENSOR_BATTERY
     | M.MAV_SYS_STATUS_PREARM_CHECK
 )
+
+
+_SETPOINT_CRC_EXTRA = mavlink.mavlink_map[M.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET].crc_extra
+_SETPOINT_MIN_FRAME = 10 + 1 + 2
+_unpack_setpoint = wire.record_unpacker(mavlink.mavlink_map[M.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET])
+
+
+def _valid_quaternion(q: Any) -> bool:
+    """A finite attitude quaternion of norm above 0.5 (PX4 normalises what it is given)."""
+    arr = np.array(q, dtype=float)
+    return bool(np.all(np.isfinite(arr)) and np.linalg.norm(arr) > 0.5)
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -264,6 +276,8 @@ class Px4Endpoint:
             lk.mav.buf = bytearray()
             lk.mav.buf_index = 0
             lk.mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+        if self._receive_setpoint_fast(data, t_s, lk, got):
+            return got
         try:
             msgs = lk.mav.parse_buffer(data) or []
         except Exception as exc:  # pymavlink raises for a few malformed headers even when robust
@@ -279,6 +293,45 @@ class Px4Endpoint:
                 self.stats["bad_data"] += 1
                 log.warning("link %s: %s dropped (%s)", link, msg.get_type(), exc)
         return got
+
+    def _receive_setpoint_fast(self, data: bytes, t_s: float, lk: _Link, got: Received) -> bool:
+        """One unsigned SET_ATTITUDE_TARGET datagram with a good CRC, handled without pymavlink's
+        parser (the companion sends one at the control rate); False leaves ``data`` to it.
+
+        Taken only without signing and without a parser callback, and it leaves the pymavlink
+        object as ``parse_buffer`` would (byte and packet counters, empty buffer)."""
+        n = len(data)
+        if (
+            n < _SETPOINT_MIN_FRAME
+            or data[0] != wire.STX_V2
+            or data[2] != 0
+            or n != data[1] + 12
+            or data[7] != M.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET
+            or data[8] != 0
+            or data[9] != 0
+        ):
+            return False
+        mav = lk.mav
+        if mav.signing.secret_key is not None or mav.callback is not None:
+            return False
+        if not wire.crc_ok(data, 10, data[1], _SETPOINT_CRC_EXTRA):
+            return False
+        mav.total_bytes_received += n
+        mav.total_packets_received += 1
+        mav.expected_length = mavlink.HEADER_LEN_V2 + 2
+        msg = _unpack_setpoint(data[10 : 10 + data[1]])
+        try:
+            self.stats["received"] += 1
+            if not self._for_us(msg):
+                self.stats["not_for_us"] += 1
+                return True
+            sp = self._attitude_target(msg, t_s, lk.name)
+            if sp is not None:
+                got.setpoints.append(sp)
+        except Exception as exc:  # a decoded message with absurd content must not stop the vehicle
+            self.stats["bad_data"] += 1
+            log.warning("link %s: SET_ATTITUDE_TARGET dropped (%s)", lk.name, exc)
+        return True
 
     def _dispatch(self, msg: mavlink.MAVLink_message, t_s: float, lk: _Link, got: Received) -> None:
         kind = msg.get_type()
@@ -356,10 +409,11 @@ class Px4Endpoint:
         return VehicleCommand(int(msg.command), tuple(float(p) for p in params),  # type: ignore[arg-type]
                               msg.get_srcSystem(), msg.get_srcComponent(), link)
 
-    def _attitude_target(self, msg: mavlink.MAVLink_message, t_s: float, link: str) -> AttitudeTarget | None:
+    def _attitude_target(self, msg: Any, t_s: float, link: str) -> AttitudeTarget | None:
         mask = int(msg.type_mask)
-        rates = np.array([msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate], dtype=float)
-        q = np.array(msg.q, dtype=float)
+        rates_l = (float(msg.body_roll_rate), float(msg.body_pitch_rate), float(msg.body_yaw_rate))
+        ignored = (bool(mask & 1), bool(mask & 2), bool(mask & 4))
+        thrust_in = float(msg.thrust)
         rates_used = (mask & 0b11) == 0  # PX4 needs roll and pitch rates for the body-rate path
         attitude_used = not mask & 128
         problem = ""
@@ -367,11 +421,11 @@ class Px4Endpoint:
             problem = "thrust ignored"
         elif not attitude_used and not rates_used:
             problem = "neither attitude nor body rates"
-        elif attitude_used and not (np.all(np.isfinite(q)) and np.linalg.norm(q) > 0.5):
+        elif attitude_used and not _valid_quaternion(msg.q):
             problem = "invalid attitude quaternion"
-        elif not np.all(np.isfinite(rates[~np.array([bool(mask & 1), bool(mask & 2), bool(mask & 4)])])):
+        elif not all(math.isfinite(r) for r, ign in zip(rates_l, ignored, strict=True) if not ign):
             problem = "non-finite body rates"
-        elif not math.isfinite(msg.thrust):
+        elif not math.isfinite(thrust_in):
             problem = "non-finite thrust"
         if problem:
             self.stats["setpoints_rejected"] += 1
@@ -379,9 +433,13 @@ class Px4Endpoint:
                 self._warned_setpoint = True
                 log.warning("SET_ATTITUDE_TARGET rejected: %s (type_mask %d)", problem, mask)
             return None
-        rates = np.where(np.array([bool(mask & 1), bool(mask & 2), bool(mask & 4)]), 0.0, rates)
-        q_used = q / np.linalg.norm(q) if attitude_used else np.full(4, np.nan)
-        thrust = min(max(float(msg.thrust), 0.0), 1.0)
+        rates = np.array([0.0 if ign else r for r, ign in zip(rates_l, ignored, strict=True)])
+        if attitude_used:
+            q = np.array(msg.q, dtype=float)
+            q_used = q / np.linalg.norm(q)
+        else:
+            q_used = np.full(4, np.nan)
+        thrust = min(max(thrust_in, 0.0), 1.0)
         return AttitudeTarget(t_s, link, mask, rates, thrust, q_used)
 
     def _handle_stream_command(self, cmd: VehicleCommand, t_s: float, lk: _Link) -> bool:

@@ -205,3 +205,38 @@ def test_random_bytes_never_crash_the_endpoint(chunks: list[bytes]) -> None:
         peer.ep.receive(chunk[:3] + good + chunk[3:], 0.0, "gcs")
     peer.ep.emit(telemetry(0.1))
     assert peer.ep.drain("api") and peer.ep.drain("gcs")
+
+
+def test_setpoint_fast_path_gives_what_pymavlinks_parser_gives():
+    """SET_ATTITUDE_TARGET datagrams skip pymavlink's parser; the result and counters are the same."""
+    fast, slow = Peer(), Peer()
+    slow.ep._receive_setpoint_fast = lambda *a: False  # type: ignore[method-assign]
+    cases = [
+        (128, [1.0, 0.0, 0.0, 0.0], 0.1, -0.2, 0.3, 0.55),  # body rates + thrust
+        (128 | 4, [1.0, 0.0, 0.0, 0.0], 0.1, -0.2, math.nan, 0.55),  # yaw rate ignored (NaN allowed)
+        (7, [0.9, 0.1, 0.0, 0.0], 0.0, 0.0, 0.0, 0.4),  # attitude + thrust
+        (128, [1.0, 0.0, 0.0, 0.0], math.inf, 0.0, 0.0, 0.5),  # rejected: non-finite roll rate
+        (128, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 1.7),  # thrust clipped to 1
+    ]
+    for i, (mask, q, r, p, y, thrust) in enumerate(cases):
+        got = [
+            peer.send(peer.mav.set_attitude_target_encode(i, 1, 1, mask, q, r, p, y, thrust), 0.01 * i)
+            for peer in (fast, slow)
+        ]
+        assert len(got[0].setpoints) == len(got[1].setpoints) == (0 if i == 3 else 1)
+        for a, b in zip(got[0].setpoints, got[1].setpoints, strict=True):
+            assert (a.t_s, a.link, a.type_mask, a.thrust) == (b.t_s, b.link, b.type_mask, b.thrust)
+            np.testing.assert_array_equal(a.rates_rad_s, b.rates_rad_s)
+            np.testing.assert_array_equal(a.q_wxyz, b.q_wxyz)
+    other = fast.mav.set_attitude_target_encode(0, 2, 1, 128, [1.0, 0, 0, 0], 0.0, 0.0, 0.0, 0.5)  # not for us
+    for peer in (fast, slow):
+        peer.send(other)
+        bad = bytearray(other.pack(peer.mav))
+        bad[12] ^= 0x01  # a bad CRC goes to pymavlink's parser and is counted there
+        peer.ep.receive(bytes(bad), 1.0, "api")
+    assert fast.ep.stats == slow.ep.stats
+    assert (fast.ep.stats["received"], fast.ep.stats["setpoints_rejected"], fast.ep.stats["not_for_us"],
+            fast.ep.stats["bad_crc"]) == (6, 1, 1, 1)
+    ma, mb = fast.ep.mav("api"), slow.ep.mav("api")
+    assert (ma.total_packets_received, ma.total_bytes_received, ma.buf_len()) == (
+        mb.total_packets_received, mb.total_bytes_received, mb.buf_len())
