@@ -94,8 +94,12 @@ class StreamRequester:
 
     def _update(self, t_s: float) -> None:
         for s in self.streams.values():
+            # the status first: this runs for every received packet, and once the rates are
+            # confirmed no stream is REQUESTED
+            if s.status is not StreamStatus.REQUESTED:
+                continue
             t = s.ticket
-            if t is None or not t.done or s.status is not StreamStatus.REQUESTED:
+            if t is None or not t.done:
                 continue
             if t.status is CommandStatus.ACCEPTED:
                 s.status = StreamStatus.CONFIRMED

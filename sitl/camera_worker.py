@@ -21,10 +21,36 @@ from typing import Any
 import numpy as np
 
 from companion.messages import TagDetection
+from sitl.platform import PlatformTruth
+from sitl.truth import VehicleTruth
 
 Render = Callable[[Any, Any, float], np.ndarray]
 Detect = Callable[[np.ndarray, float, int], TagDetection | None]
 Factory = Callable[[], tuple[Render, Detect | None]]
+_TRUTH, _PLATFORM = "vehicle_truth", "platform_truth"
+_TRUTH_ARRAYS = ("p_m", "v_m_s", "q_wxyz", "rates_rad_s", "accel_m_s2", "specific_force_m_s2", "motors")
+
+
+def _pack_states(truth: Any, platform: Any) -> tuple[Any, Any]:
+    """The truth and platform states as plain tuples of floats (a pickled numpy array costs ~10x
+    its numbers on the pipe); ``_unpack_states`` rebuilds equal objects. Other types pass as they are."""
+    if type(truth) is VehicleTruth:
+        truth = (_TRUTH, truth.t_s, *(getattr(truth, f).tolist() for f in _TRUTH_ARRAYS), truth.on_ground)
+    if type(platform) is PlatformTruth:
+        platform = (_PLATFORM, platform.t_s, platform.p_m.tolist(), platform.v_m_s.tolist(),
+                    platform.a_m_s2.tolist(), platform.heading_rad, platform.speed_m_s, platform.turn_rate_rad_s)
+    return truth, platform
+
+
+def _unpack_states(truth: Any, platform: Any) -> tuple[Any, Any]:
+    if type(truth) is tuple and truth and truth[0] == _TRUTH:
+        arrays = [np.array(v, dtype=np.float64) for v in truth[2:-1]]
+        truth = VehicleTruth(truth[1], *arrays, truth[-1])
+    if type(platform) is tuple and platform and platform[0] == _PLATFORM:
+        _, t_s, p, v, a, heading, speed, turn = platform
+        platform = PlatformTruth(t_s, np.array(p, dtype=np.float64), np.array(v, dtype=np.float64),
+                                 np.array(a, dtype=np.float64), heading, speed, turn)
+    return truth, platform
 
 
 def available() -> bool:
@@ -46,6 +72,7 @@ def _serve(conn: Connection, factory: Factory) -> None:
         if job is None:
             return
         truth, platform, t_s, seq, want = job
+        truth, platform = _unpack_states(truth, platform)
         try:
             image = render(truth, platform, t_s)
             if want:
@@ -76,7 +103,7 @@ class CameraWorker:
 
     def submit(self, truth: Any, platform: Any, t_s: float, seq: int, detect: bool) -> None:
         """Queue the frame captured at ``t_s`` (``detect`` False: render only, no result)."""
-        self._conn.send((truth, platform, t_s, seq, detect))
+        self._conn.send((*_pack_states(truth, platform), t_s, seq, detect))
         if detect:
             self._outstanding.append(seq)
 
