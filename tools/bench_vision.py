@@ -7,6 +7,10 @@ The frames are 752x480 renders of the evaluation set (tools.make_eval_set): 80 %
 in view from 1 to 12 m, 20 % without the tag (decoys only). Both detectors run on the same frames in
 the same run, one after the other per frame. AprilTag is also timed on the same poses rendered with
 the AprilTag pad, where it has a tag to find. Times are wall-clock per detect() call, single thread.
+Each frame is run ``--repeats`` times through the three detector calls in turn; the tables give the
+first run of each frame and the fastest of the repeats (on a machine shared with other jobs, a
+detect() call that the scheduler pre-empts is timed long, and the longer call is pre-empted more
+often: the fastest of a few repeats measures both detectors' own work).
 """
 
 from __future__ import annotations
@@ -32,6 +36,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--frames", type=int, default=500)
     parser.add_argument("--seed", type=int, default=2)
+    parser.add_argument("--repeats", type=int, default=3, help="runs per frame (the fastest is kept)")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/vision.md"))
     args = parser.parse_args(argv)
     cv2.setNumThreads(1)
@@ -44,23 +49,39 @@ def main(argv: list[str] | None = None) -> int:
     for img in frames[:10]:  # warm-up (first-call allocations)
         tag.detect(img, 0.0, 0)
         april.detect(img, 0.0, 0)
+    if args.repeats < 1:
+        parser.error("--repeats must be at least 1")
     stages: dict[str, list[float]] = {s: [] for s in STAGES}
-    t_tag, t_april, t_april_own = [], [], []
+    first: dict[str, list[float]] = {"tag": [], "april": [], "own": []}
+    best: dict[str, list[float]] = {"tag": [], "april": [], "own": []}
     found_tag = found_april = 0
+
+    def timed(fn: object, img: np.ndarray) -> tuple[float, object]:
+        t0 = time.perf_counter()
+        out = fn(img, 0.0, 0)  # type: ignore[operator]
+        return (time.perf_counter() - t0) * 1e3, out
+
     for img, img_at in zip(frames, frames_at, strict=True):
-        t0 = time.perf_counter()
-        d = tag.detect(img, 0.0, 0)
-        t_tag.append((time.perf_counter() - t0) * 1e3)
-        found_tag += d is not None
+        runs: dict[str, list[float]] = {"tag": [], "april": [], "own": []}
+        fastest_stages: dict[str, float] = {}
+        for rep in range(args.repeats):
+            ms, d = timed(tag.detect, img)
+            if not runs["tag"] or ms < min(runs["tag"]):
+                fastest_stages = dict(tag.last_stage_ms)
+            runs["tag"].append(ms)
+            runs["april"].append(timed(april.detect, img)[0])
+            ms, d_at = timed(april.detect, img_at)
+            runs["own"].append(ms)
+            if rep == 0:
+                found_tag += d is not None
+                found_april += d_at is not None
+        for key, v in runs.items():
+            first[key].append(v[0])
+            best[key].append(min(v))
         for s in STAGES:
-            stages[s].append(tag.last_stage_ms[s])
-        t0 = time.perf_counter()
-        april.detect(img, 0.0, 0)
-        t_april.append((time.perf_counter() - t0) * 1e3)
-        t0 = time.perf_counter()
-        found_april += april.detect(img_at, 0.0, 0) is not None
-        t_april_own.append((time.perf_counter() - t0) * 1e3)
-    med_tag, med_april, med_own = (float(np.median(x)) for x in (t_tag, t_april, t_april_own))
+            stages[s].append(fastest_stages[s])
+    med = {key: float(np.median(v)) for key, v in first.items()}
+    med_best = {key: float(np.median(v)) for key, v in best.items()}
     names = {"threshold": "Image Thresholding", "quadrangle": "Quadrangle Detection",
              "circle": "Circle Detection", "cross": "Cross Extraction", "pnp": "Perspective-n-Points",
              "total": "Total"}  # fmt: skip
@@ -87,22 +108,33 @@ def main(argv: list[str] | None = None) -> int:
         )
     lines += [
         "",
-        "(the paper's times are on the Odroid XU4 on board; the circle stage here includes the",
-        "full-resolution pattern search inside each candidate quadrangle)",
+        f"(stage times of the fastest of the {args.repeats} runs of each frame; the paper's times are on the",
+        "Odroid XU4 on board; the circle stage here includes the full-resolution pattern search inside each",
+        "candidate quadrangle)",
         "",
         "## Whole detector against OpenCV's AprilTag 36h11 detector, same frames, same run",
         "",
+        f"Fastest of {args.repeats} runs per frame:",
+        "",
         "| detector | median [ms] | mean [ms] | 95th pct [ms] | found |",
         "|---|---|---|---|---|",
-        f"| tag (Algorithm 1) | {med_tag:.3f} | {np.mean(t_tag):.3f} | {np.percentile(t_tag, 95):.3f} | "
-        f"{found_tag}/{len(frames)} |",
-        f"| AprilTag 36h11, same frames | {med_april:.3f} | {np.mean(t_april):.3f} | "
-        f"{np.percentile(t_april, 95):.3f} | - |",
-        f"| AprilTag 36h11, same poses with the AprilTag pad | {med_own:.3f} | {np.mean(t_april_own):.3f} | "
-        f"{np.percentile(t_april_own, 95):.3f} | {found_april}/{len(frames)} |",
+    ]
+    rows = (("tag", "tag (Algorithm 1)", f"{found_tag}/{len(frames)}"), ("april", "AprilTag 36h11, same frames", "-"),
+            ("own", "AprilTag 36h11, same poses with the AprilTag pad", f"{found_april}/{len(frames)}"))  # fmt: skip
+    for key, label, found in rows:
+        v = best[key]
+        lines.append(f"| {label} | {np.median(v):.3f} | {np.mean(v):.3f} | {np.percentile(v, 95):.3f} | {found} |")
+    lines += ["", "First run of each frame:", "", "| detector | median [ms] | mean [ms] | 95th pct [ms] |"]
+    lines.append("|---|---|---|---|")
+    for key, label, _ in rows:
+        v = first[key]
+        lines.append(f"| {label} | {np.median(v):.3f} | {np.mean(v):.3f} | {np.percentile(v, 95):.3f} |")
+    lines += [
         "",
-        f"Ratio of medians, tag / AprilTag on the same frames: **{med_tag / med_april:.3f}** "
-        f"(goal at most 0.3); against AprilTag on its own pad: {med_tag / med_own:.3f}.",
+        f"Ratio of medians, tag / AprilTag on the same frames: **{med_best['tag'] / med_best['april']:.3f}** "
+        f"fastest of {args.repeats}, {med['tag'] / med['april']:.3f} first run (goal at most 0.3); against "
+        f"AprilTag on its own pad: {med_best['tag'] / med_best['own']:.3f} fastest of {args.repeats}, "
+        f"{med['tag'] / med['own']:.3f} first run.",
         "",
     ]
     text = "\n".join(lines)

@@ -64,6 +64,7 @@ HALVE_ABOVE_PX = 400  # and larger than this at half resolution
 # dominated by blur and threshold biases that the reprojection residuals do not show
 RANGE_SIGMA = {"circle": (0.0015, 0.004), "cross": (0.002, 0.008), "quad": (0.003, 0.012)}
 
+_EYE3 = np.eye(3)
 _NEXT12 = np.r_[1:12, 0]  # the next and the previous corner of a 12-gon
 _PREV12 = np.r_[11, 0:11]
 
@@ -706,11 +707,13 @@ class TagDetector:
         sigma2 = max(sq / dof, SIGMA_FLOOR_PX**2)
         info = j.T @ j
         info.flat[::7] += 1e-9 * info.trace()  # the circle alone leaves the yaw free
-        cov6 = sigma2 * np.linalg.inv(info)
-        cov = 0.5 * (cov6[3:, 3:] + cov6[3:, 3:].T)
-        rng_m = float(np.linalg.norm(t))
+        ok, inv = cv2.invert(info, flags=cv2.DECOMP_CHOLESKY)
+        if not ok:
+            return None
+        cov = (0.5 * sigma2) * (inv[3:, 3:] + inv[3:, 3:].T)
+        rng_m = math.sqrt(float(t @ t))
         u = t / rng_m
         s_lat, s_los = RANGE_SIGMA[method.value]
-        los = np.outer(u, u)
-        cov = cov + (s_lat * rng_m) ** 2 * (np.eye(3) - los) + (s_los * rng_m) ** 2 * los
+        los = u[:, None] * u
+        cov = cov + (s_lat * rng_m) ** 2 * (_EYE3 - los) + (s_los * rng_m) ** 2 * los
         return method, cv2.Rodrigues(rot)[0], t.reshape(3, 1).copy(), cov

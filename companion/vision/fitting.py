@@ -19,16 +19,18 @@ def reprojection(
     points in {P} under the pose (R, t), and their Jacobian (2n, 6) over a rotation update on the
     left by exp([d]x) and a translation update (camera frame, m). None when a point is not in front
     of the camera."""
-    fx, fy, cx, cy = k[0, 0], k[1, 1], k[0, 2], k[1, 2]
+    fx, fy, cx, cy = float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2])
     rx = model @ r.T
     pc = rx + t
     z = pc[:, 2]
-    if np.any(z <= 1e-6):
+    if z.min() <= 1e-6:
         return None
     iz = 1.0 / z
     xz, yz = pc[:, 0] * iz, pc[:, 1] * iz
     n = len(z)
-    res = np.concatenate([fx * xz + (cx - img[:, 0]), fy * yz + (cy - img[:, 1])])
+    res = np.empty(2 * n)
+    res[:n] = fx * xz + (cx - img[:, 0])
+    res[n:] = fy * yz + (cy - img[:, 1])
     # d(u, v)/d(pc), then d(pc)/d(rotation) = -[R X]x and d(pc)/d(t) = I, written out
     ju0, ju2 = fx * iz, -fx * xz * iz
     jv1, jv2 = fy * iz, -fy * yz * iz
@@ -75,8 +77,14 @@ def gauss_newton(
 def plane_points(img: np.ndarray, k: np.ndarray, r: np.ndarray, t: np.ndarray) -> np.ndarray | None:
     """Image points (undistorted pixels) mapped to the tag plane z = 0 of the pose (R, t): (x, y)
     in {P}, m. None when the plane is seen edge-on or a point maps to infinity."""
-    hmg = (k @ np.column_stack([r[:, 0], r[:, 1], t.reshape(3)])).tolist()
-    (a0, b0, c0), (a1, b1, c1), (a2, b2, c2) = hmg
+    # the homography K [r1 r2 t] written out (a pinhole K), on Python floats: 3x3 numpy algebra
+    # costs more in call overhead than in arithmetic
+    (r00, r01, _), (r10, r11, _), (r20, r21, _) = r.tolist()
+    t0, t1, t2 = t.reshape(3).tolist()
+    fx, fy, cx, cy = float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2])
+    a0, b0, c0 = fx * r00 + cx * r20, fx * r01 + cx * r21, fx * t0 + cx * t2
+    a1, b1, c1 = fy * r10 + cy * r20, fy * r11 + cy * r21, fy * t1 + cy * t2
+    a2, b2, c2 = r20, r21, t2
     # the inverse up to scale (the adjugate), which the division by the third coordinate cancels
     adj = np.array(
         [
