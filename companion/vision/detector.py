@@ -108,11 +108,11 @@ def _ellipse_fill(contour: np.ndarray) -> tuple[float, tuple]:
 
 
 def _sample(contour: np.ndarray, n: int) -> np.ndarray:
-    pts = contour.reshape(-1, 2).astype(np.float64)
-    if len(pts) <= n:
-        return pts
-    idx = np.linspace(0, len(pts), n, endpoint=False).astype(int)
-    return pts[idx]
+    pts = contour.reshape(-1, 2)
+    m = len(pts)
+    if m <= n:
+        return pts.astype(np.float64)
+    return pts[(np.arange(n) * m) // n].astype(np.float64)  # evenly along the outline
 
 
 class TagDetector:
@@ -124,6 +124,7 @@ class TagDetector:
         self.geometry = geometry or TagGeometry.from_config(vision_cfg)
         self._around_kernel = np.ones((7, 7), np.uint8)  # 3 px of surround on the halved image
         self._calib_for: dict[tuple[int, int], CameraCalibration] = {}
+        self._distorted: dict[int, bool] = {}  # has_distortion of the calibrations in use, by id
         self.last_stage_ms: dict[str, float] = {}
         g = self.geometry
         self._cross_model = g.cross_corners()
@@ -563,7 +564,10 @@ class TagDetector:
 
     # ------------------------------------------------------------------ pose
     def _undistort(self, pts: np.ndarray, calib: CameraCalibration) -> np.ndarray:
-        if not calib.has_distortion:
+        distorted = self._distorted.get(id(calib))
+        if distorted is None:
+            distorted = self._distorted[id(calib)] = calib.has_distortion
+        if not distorted:
             return pts
         out = cv2.undistortPoints(pts.reshape(-1, 1, 2), calib.k, calib.dist, P=calib.k)
         return out.reshape(-1, 2).astype(np.float64)
