@@ -12,20 +12,23 @@
    ellipse holding the dark cross (or, blurred, 2 to 4 white pieces that the cross cuts the disk
    into). The ring's two boundaries, sampled as polygons of 32 corners, are matched to the circles of
    radius 0.5 and 0.4 m by alternating Gauss-Newton pose steps and re-assignment of each corner to
-   the nearest circle point (a circle's points have no identity), from the two poses that fit the
-   ellipse's axes.
+   the nearest circle point (a circle's points have no identity), from the two poses of the circle
+   whose image is the outer boundary's ellipse (closed form, fitting.circle_poses); the one whose
+   assignment fits better is kept, and the cross corners join the fit once it has fixed the plane.
 4. cross: the 12 corners of the cross outline (sub-pixel), its 4 inner corners at (±0.06, ±0.06);
    used alone when the circle is not whole (then checked against the tag's pattern around it), and
    with the circle when both are seen.
 5. quad: the 4 corners of the white square, fitted to its edges, accepted only when the gray levels
    at 25 points of the tag's pattern (light corners and gaps, dark ring and cross) match, so that
    white decoys are rejected.
-6. pnp: RANSAC homography on all model/image correspondences (geometric verification: a candidate
-   with less than 80 % inliers, a residual above 2.5 px or a tag not facing the camera is rejected),
-   then the pose refined on the inliers. Covariance of the tag centre in the camera frame: the
-   reprojection one, sigma^2 (J^T J)^-1 with sigma from the residuals (at least 0.3 px), plus a
-   range-scaled term (RANGE_SIGMA, lateral and along the line of sight) calibrated on the rendered
-   evaluation set, whose errors come mostly from blur and threshold biases the residuals do not show.
+6. pnp: geometric verification of the fitted pose on all model/image correspondences (a candidate
+   with less than 80 % of its points reprojected within ``ransac_reproj_px``, a residual above
+   2.5 px or a tag not facing the camera is rejected; a RANSAC homography would find the same
+   consensus at several times the cost), then the pose refined on the inliers. Covariance of the
+   tag centre in the camera frame: the reprojection one, sigma^2 (J^T J)^-1 with sigma from the
+   residuals (at least 0.3 px), plus a range-scaled term (RANGE_SIGMA, lateral and along the line
+   of sight) calibrated on the rendered evaluation set, whose errors come mostly from blur and
+   threshold biases the residuals do not show.
 
 Frames: image pixels, camera optical frame (x right, y down, z along the axis), tag frame {P}
 (CONTRACTS.md). Pure and synchronous: ``detect(image, t_s, seq)`` does no IO and keeps no state
