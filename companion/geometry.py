@@ -116,3 +116,12 @@ def wrap_pi(a: float) -> float:
 
 def skew(v: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def vec_norm(v: np.ndarray) -> float:
+    """``np.linalg.norm(v)`` of a float64 vector, bit for bit: the square root of its dot product
+    with itself, which is what numpy computes, without numpy's generic dispatch (a few us per call
+    in the 100 Hz loops). Other shapes and types go to numpy."""
+    if type(v) is np.ndarray and v.ndim == 1 and v.dtype == np.float64 and v.flags.c_contiguous:
+        return math.sqrt(v.dot(v))
+    return float(np.linalg.norm(v))

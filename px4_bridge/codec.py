@@ -41,6 +41,7 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from companion.geometry import vec_norm
 from companion.messages import (
     AttitudeSample,
     AutoSubMode,
@@ -115,7 +116,7 @@ def px4_mode_of(custom_mode: int) -> tuple[int, int]:
 
 def _quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     """R(q) @ v for q = (w, x, y, z), normalised here."""
-    n = float(np.linalg.norm(q))
+    n = vec_norm(q)
     if not math.isfinite(n) or n < 1e-9:
         return np.full(3, np.nan)
     w, x, y, z = q / n

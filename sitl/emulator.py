@@ -266,7 +266,8 @@ class Px4Emulator:
         if self.faults is not None:
             wind = wind + self.faults.wind(t)
         self._dyn.step(dt_s, motors, wind, self._surface, t)
-        self._battery.step(dt_s, float(np.mean(motors)))
+        m0, m1, m2, m3 = np.asarray(motors, dtype=float).tolist()
+        self._battery.step(dt_s, (((m0 + m1) + m2) + m3) / 4.0)  # np.mean's sum order, bit for bit
         self._t_s = t + dt_s
         self.land_detector.update(self._t_s, LandDetectorInputs(
             armed=out.armed and not out.terminated,

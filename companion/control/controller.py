@@ -31,7 +31,7 @@ import numpy as np
 
 from companion.control.config import ControlConfig
 from companion.control.thrust_model import thrust_to_norm
-from companion.geometry import GRAVITY_NED, quat_conj, quat_mul, quat_to_rot, rot_to_quat
+from companion.geometry import GRAVITY_NED, quat_conj, quat_mul, quat_to_rot, rot_to_quat, vec_norm
 from companion.messages import ControlOutput, Reference, VehicleState
 
 _ALMOST_ZERO = 1e-6
@@ -82,19 +82,19 @@ def attitude_from_thrust(t_m_s2: np.ndarray, yaw_rad: float, q_est: np.ndarray) 
     cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
     x_c = np.array([cy, sy, 0.0])
     y_c = np.array([-sy, cy, 0.0])
-    n = float(np.linalg.norm(t_m_s2))
+    n = vec_norm(t_m_s2)
     z_b = r_est[:, 2] if n < _ALMOST_ZERO_THRUST_M_S2 else -np.asarray(t_m_s2, dtype=float) / n
     x_b = _cross(y_c, z_b)
-    x_norm = float(np.linalg.norm(x_b))
+    x_norm = vec_norm(x_b)
     if x_norm < _ALMOST_ZERO:
         x_est = r_est[:, 0]
         x_b = x_est - float(x_est @ y_c) * y_c
-        x_norm = float(np.linalg.norm(x_b))
+        x_norm = vec_norm(x_b)
         if x_norm < _ALMOST_ZERO:
             x_b, x_norm = x_c, 1.0
     x_b = x_b / x_norm
     y_b = _cross(z_b, x_b)
-    y_b /= np.linalg.norm(y_b)
+    y_b /= vec_norm(y_b)
     return np.column_stack((x_b, y_b, z_b))
 
 
@@ -138,7 +138,7 @@ def reference_rates(
     cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
     x_c = np.array([cy, sy, 0.0])
     y_c = np.array([-sy, cy, 0.0])
-    denom = float(np.linalg.norm(_cross(y_c, z_b)))
+    denom = vec_norm(_cross(y_c, z_b))
     w_z = 0.0 if denom < _ALMOST_ZERO else (yaw_rate_rad_s * float(x_c @ x_b) + w_y * float(y_c @ z_b)) / denom
     return np.array([w_x, w_y, w_z])
 
@@ -198,7 +198,7 @@ class PositionController:
 
         t_ref = a_ref - GRAVITY_NED
         r_ref = attitude_from_thrust(t_ref, yaw, q_est)
-        w_ff_ref = reference_rates(r_ref, float(np.linalg.norm(t_ref)), j_ref, yaw, yaw_rate)
+        w_ff_ref = reference_rates(r_ref, vec_norm(t_ref), j_ref, yaw, yaw_rate)
         w_ff = r_est.T @ (r_ref @ w_ff_ref)
 
         w_fb = tilt_prioritised_rates(q_est, rot_to_quat(r_des), cfg.k_att_rp, cfg.k_att_yaw)

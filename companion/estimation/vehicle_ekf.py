@@ -36,6 +36,7 @@ from companion.geometry import (
     quat_to_rot,
     quat_to_rotvec,
     skew,
+    vec_norm,
 )
 from companion.messages import ImuSample, RangeSample, VehicleState, VisualPose
 
@@ -151,7 +152,7 @@ class VehicleEkf:
         if not np.all(np.isfinite(z)):
             self.counters.vio_rejected += 1
             return
-        z[3:] /= np.linalg.norm(z[3:])
+        z[3:] /= vec_norm(z[3:])
         pos_var = np.asarray(pose.pos_var_m2, float)
         att_var = np.asarray(pose.att_var_rad2, float)
         pos_var = np.where(np.isfinite(pos_var), pos_var, 0.0)
@@ -202,7 +203,7 @@ class VehicleEkf:
             t_s=t_s,
             p_m=p,
             v_m_s=v,
-            q_wxyz=q / np.linalg.norm(q),
+            q_wxyz=q / vec_norm(q),
             rates_rad_s=rates,
             accel_m_s2=acc_world,
             pos_std_m=pos_std,

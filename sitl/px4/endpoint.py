@@ -543,6 +543,9 @@ class Px4Endpoint:
         self.last_telemetry = telemetry
         t = telemetry.t_s
         self.signing.advance(t)
+        # the next time anything is due, as ``_earliest_emit_s`` computes it: after this loop every
+        # stream has its next time and no one-shot answer is left
+        earliest = math.inf
         for lk in self.links.values():
             if t >= lk.next_heartbeat_s:
                 lk.send_fields(M.MAVLINK_MSG_ID_HEARTBEAT, self._heartbeat_fields(telemetry))
@@ -550,15 +553,21 @@ class Px4Endpoint:
             for msg_id in lk.one_shot:
                 lk.send_fields(msg_id, self._fields(msg_id, telemetry))
             lk.one_shot = []
+            if lk.next_heartbeat_s < earliest:
+                earliest = lk.next_heartbeat_s
+            next_due = lk.next_due
             for msg_id, rate in lk.rates.items():
                 if rate <= 0.0:
                     continue
-                due = lk.next_due.get(msg_id, t)
+                due = next_due.get(msg_id, t)
                 if t + 1e-9 >= due:
                     lk.send_fields(msg_id, self._fields(msg_id, telemetry))
                     interval = 1.0 / rate
-                    lk.next_due[msg_id] = due + interval if t - due < interval else t + interval
-        self._next_emit_s = self._earliest_emit_s()
+                    due = next_due[msg_id] = due + interval if t - due < interval else t + interval
+                # emit's test is t + 1e-9 >= due: a wider margin keeps the gate conservative
+                if due - 2e-9 < earliest:
+                    earliest = due - 2e-9
+        self._next_emit_s = earliest
 
     # ----------------------------------------------------------------------------- encoding
     @staticmethod

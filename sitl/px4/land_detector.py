@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from companion.geometry import vec_norm
 from sitl.px4.commander import LandFlags
 from sitl.px4.params import ParamStore
 
@@ -78,7 +79,7 @@ class LandDetector:
     def update(self, t_s: float, inp: LandDetectorInputs) -> LandFlags:
         prm = self.params
         trig = float(prm["LNDMC_TRIG_TIME"]) / 3.0
-        freefall_now = float(np.linalg.norm(inp.specific_force_m_s2)) < float(prm["LNDMC_FFALL_THR"])
+        freefall_now = vec_norm(inp.specific_force_m_s2) < float(prm["LNDMC_FFALL_THR"])
         freefall = self._freefall.update(t_s, inp.armed and freefall_now, float(prm["LNDMC_FFALL_TTRI"]))
         if not inp.armed:
             self._contact.state = self._maybe.state = self._landed.state = True
