@@ -45,15 +45,25 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def _finite_or(v: np.ndarray, default: float) -> np.ndarray:
-    v = np.asarray(v, dtype=float)
-    return np.where(np.isfinite(v), v, default)
+    # element by element in floats: np.where / np.isfinite cost more than the arithmetic here
+    vals = np.asarray(v, dtype=float)
+    if vals.ndim != 1:
+        return np.where(np.isfinite(vals), vals, default)
+    return np.array([x if math.isfinite(x) else default for x in vals.tolist()])
 
 
 def clipped_error(ref: np.ndarray, est: np.ndarray, max_xy: float, max_z: float) -> np.ndarray:
     """``ref - est`` clipped per axis to ±max_xy (x, y) and ±max_z (z); NaN axes give 0."""
     err = np.asarray(ref, dtype=float) - np.asarray(est, dtype=float)
-    err = np.clip(err, [-max_xy, -max_xy, -max_z], [max_xy, max_xy, max_z])
-    return np.where(np.isfinite(err), err, 0.0)
+    if err.shape != (3,):
+        err = np.clip(err, [-max_xy, -max_xy, -max_z], [max_xy, max_xy, max_z])
+        return np.where(np.isfinite(err), err, 0.0)
+    out = []
+    # np.clip's min(max(e, lo), hi) in floats: NaN stays NaN (then 0), an infinite error is clipped
+    for e, lim in zip(err.tolist(), (max_xy, max_xy, max_z), strict=True):
+        c = min(max(e, -lim), lim)
+        out.append(c if math.isfinite(c) else 0.0)
+    return np.array(out)
 
 
 def saturate_thrust_vector(t_m_s2: np.ndarray, f_min: float, f_max: float, max_tilt_rad: float) -> np.ndarray:
@@ -162,6 +172,8 @@ class PositionController:
     def __init__(self, cfg: ControlConfig) -> None:
         self.cfg = cfg
         self._max_tilt_rad = math.radians(cfg.max_tilt_deg)
+        self._kp = np.array([cfg.kp_xy, cfg.kp_xy, cfg.kp_z])
+        self._kd = np.array([cfg.kd_xy, cfg.kd_xy, cfg.kd_z])
 
     def update(self, state: VehicleState, ref: Reference, hover_thrust: float | None = None) -> ControlOutput:
         """One control step for ``ref.t_s``.
@@ -179,8 +191,7 @@ class PositionController:
 
         e_p = clipped_error(ref.p_m, state.p_m, cfg.max_pos_error_m, cfg.max_pos_error_z_m)
         e_v = clipped_error(ref.v_m_s, state.v_m_s, cfg.max_vel_error_m_s, cfg.max_vel_error_z_m_s)
-        kp = np.array([cfg.kp_xy, cfg.kp_xy, cfg.kp_z])
-        kd = np.array([cfg.kd_xy, cfg.kd_xy, cfg.kd_z])
+        kp, kd = self._kp, self._kd
         a_ref = _finite_or(ref.a_m_s2, 0.0)
         j_ref = _finite_or(ref.j_m_s3, 0.0)
         yaw = float(ref.yaw_rad)

@@ -35,7 +35,6 @@ from companion.geometry import (
     quat_mul,
     quat_to_rot,
     quat_to_rotvec,
-    skew,
     vec_norm,
 )
 from companion.messages import ImuSample, RangeSample, VehicleState, VisualPose
@@ -113,6 +112,7 @@ class VehicleEkf:
         self._summary_version = -1
         self._summary = (False, math.inf, math.nan)  # (all finite, max position variance, pos std)
         self._q_step = self._q_rate
+        self._state_cache: tuple[float, int, VehicleState] | None = None
 
     # ---------------------------------------------------------------------------------- inputs
 
@@ -183,6 +183,19 @@ class VehicleEkf:
 
     def state(self, t_s: float) -> VehicleState:
         """The estimate predicted to ``t_s`` from the newest IMU sample (the filter is unchanged)."""
+        # the planner and the controller ask for the same instant in one cycle: the second gets
+        # copies of the first answer while the filter has not changed (every change bumps _version)
+        cached = self._state_cache
+        if cached is not None and cached[0] == t_s and cached[1] == self._version:
+            s = cached[2]
+            return VehicleState(s.t_s, s.p_m.copy(), s.v_m_s.copy(), s.q_wxyz.copy(), s.rates_rad_s.copy(),
+                                s.accel_m_s2.copy(), s.pos_std_m, s.estimate_invalid)
+        out = self._state(t_s)
+        self._state_cache = (t_s, self._version, out)
+        return VehicleState(out.t_s, out.p_m.copy(), out.v_m_s.copy(), out.q_wxyz.copy(), out.rates_rad_s.copy(),
+                            out.accel_m_s2.copy(), out.pos_std_m, out.estimate_invalid)
+
+    def _state(self, t_s: float) -> VehicleState:
         health = self.health(t_s)
         if not self._buf:
             nan3 = np.full(3, np.nan)
@@ -296,7 +309,8 @@ class VehicleEkf:
         rot = np.array(((r00, r01, r02), (r10, r11, r12), (r20, r21, r22)))
         acc = np.array((ax, ay, az))
         awx, awy, awz = (rot @ acc + GRAVITY_NED).tolist()
-        ra00, ra01, ra02, ra10, ra11, ra12, ra20, ra21, ra22 = (rot @ skew(acc)).ravel().tolist()
+        skew_acc = np.array(((0.0, -az, ay), (az, 0.0, -ax), (-ay, ax, 0.0)))  # geometry.skew(acc)
+        ra00, ra01, ra02, ra10, ra11, ra12, ra20, ra21, ra22 = (rot @ skew_acc).ravel().tolist()
         dt2 = dt * dt
         # dq = quat_from_rotvec(w * dt)
         tx, ty, tz = (gmx - bgx) * dt, (gmy - bgy) * dt, (gmz - bgz) * dt
