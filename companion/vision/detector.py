@@ -56,6 +56,7 @@ DARK_MARGIN = 16  # gray levels darker than the local mean to count as black
 MIN_INLIER_FRAC = 0.8
 MAX_RMS_PX = 2.5
 SIGMA_FLOOR_PX = 0.3
+CHECK_RMS_PX = 0.8  # circle fits looser than this are also checked by a RANSAC homography
 CIRCLE_POINTS = 32  # per ring boundary
 ICP_ITERATIONS = 2
 MAX_CANDIDATES = 8
@@ -675,10 +676,18 @@ class TagDetector:
         if reproj is None:
             ms["pnp"] += _ms(t0)
             return None
-        inl = fit.point_sq_errors(reproj[0]) < self.cfg.ransac_reproj_px**2
+        sq = fit.point_sq_errors(reproj[0])
+        inl = sq < self.cfg.ransac_reproj_px**2
         if inl.mean() < MIN_INLIER_FRAC:
             ms["pnp"] += _ms(t0)
             return None
+        if float(np.mean(sq)) > CHECK_RMS_PX**2:
+            # a loose fit (a ring decoy of other proportions can be fitted to 1.5 px): the RANSAC
+            # homography on the fit's correspondences must agree too
+            _, mask = cv2.findHomography(all_model[:, :2], all_img, cv2.RANSAC, self.cfg.ransac_reproj_px)
+            if mask is None or mask.mean() < MIN_INLIER_FRAC:
+                ms["pnp"] += _ms(t0)
+                return None
         if not inl.all():
             all_model, all_img = all_model[inl], all_img[inl]
             rot, t, _ = fit.gauss_newton(all_model, all_img, k, rot, t, 1)
