@@ -310,6 +310,15 @@ class CameraRenderer:
         np.clip(work, 0.0, 255.0, out=work)
         return work.astype(np.uint8)
 
+    def skip(self, truth: VehicleTruth, platform: PlatformTruth | None, t_s: float, gain: float | None = None) -> None:
+        """Make the random draws of ``render`` without the image: for a frame nobody will see (a
+        lost frame in the camera worker), so that the frames after it are the ones ``render``
+        would have given."""
+        del truth, platform, t_s
+        if gain is None:
+            self.rng.normal(0.0, self.cfg.exposure_jitter)
+        self.rng.integers(0, self._noise.size - self.width * self.height)
+
     def render_frame(self, truth: VehicleTruth, platform: PlatformTruth | None, t_s: float, seq: int) -> Frame:
         """The frame as the companion receives it: the image and its capture time ``t_s``."""
         return Frame(t_s=t_s, seq=seq, image=self.render(truth, platform, t_s))

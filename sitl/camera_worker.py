@@ -5,7 +5,8 @@ A frame is rendered from the truth at its capture time and its detection is due
 stepping the emulator and the companion. ``CameraWorker`` runs the renderer and the detector in a
 child process (``fork``: the child starts with copies of their random generators and state, and
 builds the renderer itself, so its ground texture is made beside the main process's set-up).
-Jobs are served strictly in submission order and every frame is rendered, lost or not, so the
+Jobs are served strictly in submission order and every frame makes its random draws, lost or not
+(a lost frame only draws, with the factory's ``skip``, or is rendered without one), so the
 renderer's draws are the ones the in-process path makes: a seeded run gives the same frames and the
 same detections either way. ``result`` blocks until the oldest outstanding detection is ready.
 """
@@ -26,7 +27,10 @@ from sitl.truth import VehicleTruth
 
 Render = Callable[[Any, Any, float], np.ndarray]
 Detect = Callable[[np.ndarray, float, int], TagDetection | None]
-Factory = Callable[[], tuple[Render, Detect | None]]
+Skip = Callable[[Any, Any, float], None]
+# (render, detect) or (render, detect, skip): ``skip`` makes a frame's random draws without the
+# image (CameraRenderer.skip), used for the frames that are lost before detection
+Factory = Callable[[], tuple[Render, Detect | None] | tuple[Render, Detect | None, Skip | None]]
 _TRUTH, _PLATFORM = "vehicle_truth", "platform_truth"
 _TRUTH_ARRAYS = ("p_m", "v_m_s", "q_wxyz", "rates_rad_s", "accel_m_s2", "specific_force_m_s2", "motors")
 
@@ -63,7 +67,9 @@ def _serve(conn: Connection, factory: Factory) -> None:
     """The child: (truth, platform, t_s, seq, detect?) jobs in, one detection (or None) per
     detect job out; None ends it. An exception goes back to the parent as the job's result."""
     try:
-        render, detect = factory()
+        made = factory()
+        render, detect = made[0], made[1]
+        skip = made[2] if len(made) > 2 else None
     except Exception as exc:  # reported at the first result instead of a silent hang
         conn.send(("error", f"camera worker set-up failed: {exc!r}"))
         return
@@ -74,6 +80,9 @@ def _serve(conn: Connection, factory: Factory) -> None:
         truth, platform, t_s, seq, want = job
         truth, platform = _unpack_states(truth, platform)
         try:
+            if not want and skip is not None:
+                skip(truth, platform, t_s)
+                continue
             image = render(truth, platform, t_s)
             if want:
                 det = detect(image, t_s, seq) if detect is not None else None

@@ -116,8 +116,9 @@ def simulate(
     if camera and camera_process and faults is None and camera_worker_available():
         # forked first: the child builds the renderer (its ground texture) while this process builds
         # the emulator and the core
-        def make_camera() -> tuple[Any, Any]:
-            return build_renderer(sitl_cfg, cfg, scenario, r_cam).render, build_detector(cfg).detect
+        def make_camera() -> tuple[Any, Any, Any]:
+            renderer = build_renderer(sitl_cfg, cfg, scenario, r_cam)
+            return renderer.render, build_detector(cfg).detect, renderer.skip
 
         worker = CameraWorker(make_camera)
     emulator = Px4Emulator(sitl_cfg, scenario, r_emu)

@@ -55,3 +55,18 @@ def test_distorted_camera_renders_through_the_remap():
     assert r.canvas_w > 752 and r.canvas_h > 480
     img = r.render(make_truth([0.0, 0.0, -3.0]), make_platform(), 0.0)
     assert img.shape == (480, 752) and img.min() < 40 and img.max() > 180
+
+
+def test_skip_draws_what_render_draws():
+    """A frame skipped (lost before detection in the camera worker) leaves the next frames as if
+    it had been rendered."""
+    a, b = make_renderer(seed=5, decoys=5), make_renderer(seed=5, decoys=5)
+    truth, plat = make_truth([0.5, 0.2, -3.0], (0.05, 0.0, 0.2)), make_platform()
+    a.render(truth, plat, 0.0)
+    b.skip(truth, plat, 0.0)
+    state_a, state_b = a.rng.bit_generator.state, b.rng.bit_generator.state
+    assert state_a == state_b
+    np.testing.assert_array_equal(a.render(truth, plat, 0.05), b.render(truth, plat, 0.05))
+    a.render(truth, plat, 0.1, gain=1.2)
+    b.skip(truth, plat, 0.1, gain=1.2)  # a fixed gain draws no exposure jitter
+    assert a.rng.bit_generator.state == b.rng.bit_generator.state

@@ -81,3 +81,30 @@ def test_worker_serves_jobs_in_order_and_reports_failures() -> None:
             worker.result()
     finally:
         worker.close()
+
+
+def test_lost_frames_are_skipped_not_rendered() -> None:
+    def factory() -> tuple[Any, Any, Any]:
+        calls: list[str] = []
+
+        def render(truth: Any, platform: Any, t_s: float) -> np.ndarray:
+            calls.append(f"render {truth}")
+            return np.zeros((2, 2), np.uint8)
+
+        def detect(image: np.ndarray, t_s: float, seq: int) -> Any:
+            return list(calls)
+
+        def skip(truth: Any, platform: Any, t_s: float) -> None:
+            calls.append(f"skip {truth}")
+
+        return render, detect, skip
+
+    worker = CameraWorker(factory)
+    try:
+        worker.submit("a", None, 0.05, 1, detect=True)
+        worker.submit("b", None, 0.10, 2, detect=False)
+        worker.submit("c", None, 0.15, 3, detect=True)
+        assert worker.result() == ["render a"]
+        assert worker.result() == ["render a", "skip b", "render c"]
+    finally:
+        worker.close()
