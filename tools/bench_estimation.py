@@ -147,10 +147,10 @@ def bench_platform() -> list[tuple[str, float]]:
     dets = [f.detection for f in frames if f.detection is not None]
     rows: list[tuple[str, float]] = []
     variants = (
-        ("ctrv, IMM (default)", replace(PlatformEstimationConfig(), model="ctrv")),
-        ("ctrv, one mode", replace(PlatformEstimationConfig(), model="ctrv", imm=False)),
-        ("nonholonomic, IMM", replace(PlatformEstimationConfig(), model="nonholonomic")),
-        ("nonholonomic, one mode (paper)", replace(PlatformEstimationConfig(), model="nonholonomic", imm=False)),
+        ("ctrv, switching (default)", replace(PlatformEstimationConfig(), model="ctrv")),
+        ("ctrv, one mode", replace(PlatformEstimationConfig(), model="ctrv", switching=False)),
+        ("nonholonomic, switching", replace(PlatformEstimationConfig(), model="nonholonomic")),
+        ("nonholonomic, one mode (paper)", replace(PlatformEstimationConfig(), model="nonholonomic", switching=False)),
     )
     times = np.linspace(0.1, 4.0, 200)
     for label, cfg in variants:

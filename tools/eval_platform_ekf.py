@@ -196,7 +196,7 @@ def exact_model_config(base: PlatformEstimationConfig | None = None) -> Platform
     heading (the paper's u = 0), and the simulated detections carry exactly their covariance."""
     return replace(
         base or PlatformEstimationConfig(),
-        imm=False,
+        switching=False,
         accel_noise_m_s2=1e-6,
         heading_noise_rad_s=1e-6,
         ctrv_heading_noise_rad_s=1e-6,
@@ -242,7 +242,7 @@ def nees_straight(
     hi = float(chi2.ppf(0.975, runs * dim_x) / runs)
     return NeesResult(
         model=model,
-        label="default" if cfg.imm else "exact model",
+        label="default" if cfg.switching else "exact model",
         speed_m_s=speed_m_s,
         runs=runs,
         dof=dim_x,

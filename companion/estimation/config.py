@@ -41,19 +41,29 @@ class VehicleEstimationConfig:
 @dataclass(frozen=True)
 class PlatformEstimationConfig:
     model: str = choice("ctrv", ("nonholonomic", "ctrv"))  # the paper's model or constant turn rate
-    accel_noise_m_s2: float = bounded(0.01, 1e-6, 100.0, "m/s^2/sqrt(Hz)")  # tangential speed
-    heading_noise_rad_s: float = bounded(0.01, 1e-6, 100.0, "rad/s/sqrt(Hz)")  # nonholonomic heading
-    turn_accel_noise_rad_s2: float = bounded(0.002, 1e-6, 100.0, "rad/s^2/sqrt(Hz)")  # ctrv turn rate
-    ctrv_heading_noise_rad_s: float = bounded(0.002, 1e-6, 100.0, "rad/s/sqrt(Hz)")
-    # interacting multiple models: a quiet mode with the noise above and a manoeuvre mode with
-    # the noise below, mixed by their likelihoods (a figure-8 flips its turn rate at the centre)
-    imm: bool = True
+    # Quiet mode: the platform holds its speed and turn rate (heading, for the paper's model); the
+    # small white noise below covers only what the closed-form motion leaves out.
+    accel_noise_m_s2: float = bounded(1e-5, 1e-6, 100.0, "m/s^2/sqrt(Hz)")  # tangential speed
+    heading_noise_rad_s: float = bounded(0.1, 1e-6, 100.0, "rad/s/sqrt(Hz)")  # nonholonomic heading (u1)
+    turn_accel_noise_rad_s2: float = bounded(1e-5, 1e-6, 100.0, "rad/s^2/sqrt(Hz)")  # ctrv turn rate
+    ctrv_heading_noise_rad_s: float = bounded(1e-5, 1e-6, 100.0, "rad/s/sqrt(Hz)")
+    # Manoeuvre mode: speed and turn rate (heading) change. A manoeuvre starts with a step (the
+    # onset sigmas: a curvature step of a figure-8 or a hard turn, the start of a brake) and goes on
+    # with the white noise below. ``switching`` off keeps the quiet mode only.
+    switching: bool = True
     maneuver_accel_noise_m_s2: float = bounded(1.0, 1e-6, 100.0, "m/s^2/sqrt(Hz)")
-    maneuver_heading_noise_rad_s: float = bounded(3.0, 1e-6, 100.0, "rad/s/sqrt(Hz)")  # nonholonomic
-    maneuver_turn_accel_noise_rad_s2: float = bounded(3.0, 1e-6, 100.0, "rad/s^2/sqrt(Hz)")  # ctrv
-    quiet_mean_s: float = bounded(300.0, 0.05, 1000.0, "s")  # mean stay in the quiet mode
-    maneuver_mean_s: float = bounded(1.0, 0.05, 1000.0, "s")  # mean stay in the manoeuvre mode
-    z_noise_m: float = bounded(0.005, 1e-6, 10.0, "m/sqrt(s)")  # random walk of the deck height
+    maneuver_heading_noise_rad_s: float = bounded(1.0, 1e-6, 100.0, "rad/s/sqrt(Hz)")  # nonholonomic
+    maneuver_turn_accel_noise_rad_s2: float = bounded(0.3, 1e-6, 100.0, "rad/s^2/sqrt(Hz)")  # ctrv
+    onset_speed_std_m_s: float = bounded(0.3, 0.0, 100.0, "m/s")
+    onset_turn_rate_std_rad_s: float = bounded(1.0, 0.0, 10.0, "rad/s")  # ctrv
+    onset_heading_std_rad: float = bounded(0.1, 0.0, 3.2, "rad")  # nonholonomic
+    # a turn reversed (the lobe change of a figure-8): the same turn rate the other way, to this
+    reversal_std_rad_s: float = bounded(0.1, 0.0, 10.0, "rad/s")  # ctrv
+    quiet_mean_s: float = bounded(60.0, 0.05, 1000.0, "s")  # mean time between manoeuvre onsets
+    maneuver_mean_s: float = bounded(1.0, 0.05, 1000.0, "s")  # mean manoeuvre duration
+    # a mode switch is looked for at each detection of this recent past (a hypothesis each)
+    switch_window_s: float = bounded(0.5, 0.05, 5.0, "s")
+    z_noise_m: float = bounded(1e-4, 1e-6, 10.0, "m/sqrt(s)")  # random walk of the deck height
     gate_chi2: float = bounded(16.27, 1.0, 1000.0)  # 3 dof, p = 0.999
     lost_after_s: float = bounded(3.0, 0.1, 60.0, "s")
     init_detections: int = bounded(3, 2, 20)  # detections fitted for position, speed and heading

@@ -1,4 +1,5 @@
-"""The platform's state from tag detections (paper Sec. II-C), on filterpy's ExtendedKalmanFilter.
+"""The platform's state from tag detections (paper Sec. II-C): an extended Kalman filter that
+switches between a quiet and a manoeuvre mode on the evidence of the detections.
 
 Two motion models, chosen by ``PlatformEstimationConfig.model``:
 
@@ -12,14 +13,26 @@ World NED (metres); heading from north (x) towards east (y), radians; speed m/s 
 negative speed is folded into heading + pi); turn rate rad/s, positive turning right. Measurements
 are the tag centre in the world with its covariance (``TagDetection.p_world_m`` / ``cov_world_m2``),
 gated on the Mahalanobis distance of the innovation. The filter starts from a least-squares line
-through the first ``init_detections`` detections (speed and heading unknown before). ``predict`` and
-``predict_many`` never change the filter.
+through the first ``init_detections`` detections (speed and heading unknown before). ``predict``,
+``estimate`` and ``predict_many`` never change the filter.
 
-With ``imm`` (default) the model runs as two modes, quiet and manoeuvring (larger process noise), in
-an interacting-multiple-model filter (Blom and Bar-Shalom 1988): the figure-8 flips its turn rate at
-the centre, which no single white-noise level follows both quietly and quickly. Each mode is a
-filterpy ExtendedKalmanFilter; the mixing is written here because filterpy's IMMEstimator averages
-the heading as a plain number (wrong across +-pi) and has no gate.
+Modes. A platform mostly holds its speed and turn rate (straight line, circle, a figure-8's lobe)
+and now and then manoeuvres: a figure-8 steps its turn rate from +v/r to -v/r where the lobes meet,
+a hard turn steps it from 0, a brake ramps the speed. The quiet mode has almost no process noise
+(the closed-form motion is exact there, and the covariance says so); the manoeuvre mode starts
+with a step in speed and turn rate (heading, for the paper's model) and has large white noise.
+The filter runs in one mode; at each detection it opens a hypothesis "the other mode began in the
+interval before this detection" and keeps each for ``switch_window_s``, scoring it by its prior
+odds (mean stays ``quiet_mean_s`` / ``maneuver_mean_s``) plus the log-likelihood ratio of the
+detections since against the running filter. A hypothesis more probable than the running filter
+replaces it (a Bayesian switch decision, as in Willsky and Jones' generalised likelihood ratio
+detector). Deciding instead of mixing (an IMM) keeps the covariance of a quiet track as small as
+the quiet model makes it: a mixture's covariance carries the unlikely manoeuvre mode's spread at
+every step, and is then much too pessimistic on a path that never manoeuvres.
+
+The Kalman steps are written here (a few lines of numpy) instead of on filterpy's filter objects:
+the hypotheses are copied and compared at every detection, and the planner predicts the state
+many times per cycle, where filterpy's per-object bookkeeping was most of the cost.
 """
 
 from __future__ import annotations
@@ -28,14 +41,16 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from filterpy.kalman import ExtendedKalmanFilter
 
 from companion.estimation.config import PlatformEstimationConfig
 from companion.messages import PlatformEstimate, TagDetection
 
 _TH, _V, _W = 3, 4, 5  # indices of heading, speed and turn rate
 _SMALL_TURN = 1e-6  # rad: below this the arc is replaced by its straight-line limit
-_MAX_COV_STEP_S = 0.1  # long predictions propagate the covariance in steps of at most this
+_MAX_COV_STEP_S = 0.25  # long predictions propagate the covariance in steps of at most this
+_HOPELESS = -30.0  # log odds below which a switch hypothesis is dropped before its window ends
+_MIN_REVERSAL_RAD_S = 0.05  # turning slower than this, a reversal is no change worth a hypothesis
+QUIET, MANEUVER = 0, 1
 
 
 @dataclass(slots=True)
@@ -46,13 +61,26 @@ class PlatformEkfCounters:
     invalid: int = 0
     out_of_order: int = 0
     inits: int = 0
+    switches: int = 0  # mode switches (quiet -> manoeuvre and back)
 
 
-def _motion(x: np.ndarray, dt: float) -> np.ndarray:
+@dataclass(slots=True)
+class _Track:
+    """One Gaussian over the state, in one mode; for a switch hypothesis, its log odds against the
+    running track (prior odds of the switch plus the log-likelihood ratio since)."""
+
+    x: np.ndarray  # (dim_x,)
+    p: np.ndarray  # (dim_x, dim_x)
+    mode: int
+    log_odds: float = 0.0
+    t_open_s: float = 0.0
+
+
+def _motion(x: list[float], dt: float) -> list[float]:
     """The model's state after ``dt`` seconds (closed form; ``x`` has 5 or 6 entries)."""
-    out = x.copy()
+    out = list(x)
     th, v = x[_TH], x[_V]
-    w = x[_W] if x.shape[0] > 5 else 0.0
+    w = x[_W] if len(x) > 5 else 0.0
     if abs(w * dt) > _SMALL_TURN:
         th1 = th + w * dt
         out[0] += v / w * (math.sin(th1) - math.sin(th))
@@ -66,67 +94,64 @@ def _motion(x: np.ndarray, dt: float) -> np.ndarray:
     return out
 
 
-def _jacobian(x: np.ndarray, dt: float) -> np.ndarray:
+def _jacobian(x: list[float], dt: float) -> np.ndarray:
     """d motion / d x at ``x`` over ``dt``."""
-    n = x.shape[0]
-    f = np.eye(n)
+    n = len(x)
     th, v = x[_TH], x[_V]
     w = x[_W] if n > 5 else 0.0
     if abs(w * dt) > _SMALL_TURN:
         th1 = th + w * dt
-        ds = math.sin(th1) - math.sin(th)
-        dc = math.cos(th) - math.cos(th1)
-        f[0, _TH] = v / w * (math.cos(th1) - math.cos(th))
-        f[1, _TH] = v / w * ds
-        f[0, _V] = ds / w
-        f[1, _V] = dc / w
-        if n > 5:
-            f[0, _W] = v * dt * math.cos(th1) / w - v * ds / (w * w)
-            f[1, _W] = v * dt * math.sin(th1) / w - v * dc / (w * w)
+        s0, c0, s1, c1 = math.sin(th), math.cos(th), math.sin(th1), math.cos(th1)
+        ds, dc = s1 - s0, c0 - c1
+        f0th, f1th = v / w * (c1 - c0), v / w * ds
+        f0v, f1v = ds / w, dc / w
+        f0w = v * dt * c1 / w - v * ds / (w * w)
+        f1w = v * dt * s1 / w - v * dc / (w * w)
     else:
         c, s = math.cos(th), math.sin(th)
-        f[0, _TH] = -v * dt * s
-        f[1, _TH] = v * dt * c
-        f[0, _V] = dt * c
-        f[1, _V] = dt * s
-        if n > 5:
-            f[0, _W] = -0.5 * v * dt * dt * s
-            f[1, _W] = 0.5 * v * dt * dt * c
+        f0th, f1th = -v * dt * s, v * dt * c
+        f0v, f1v = dt * c, dt * s
+        f0w, f1w = -0.5 * v * dt * dt * s, 0.5 * v * dt * dt * c
     if n > 5:
-        f[_TH, _W] = dt
-    return f
+        return np.array(
+            [
+                [1.0, 0.0, 0.0, f0th, f0v, f0w],
+                [0.0, 1.0, 0.0, f1th, f1v, f1w],
+                [0.0, 0.0, 1.0, 0.0, 0.0, 0.0],
+                [0.0, 0.0, 0.0, 1.0, 0.0, dt],
+                [0.0, 0.0, 0.0, 0.0, 1.0, 0.0],
+                [0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
+            ]
+        )
+    return np.array(
+        [
+            [1.0, 0.0, 0.0, f0th, f0v],
+            [0.0, 1.0, 0.0, f1th, f1v],
+            [0.0, 0.0, 1.0, 0.0, 0.0],
+            [0.0, 0.0, 0.0, 1.0, 0.0],
+            [0.0, 0.0, 0.0, 0.0, 1.0],
+        ]
+    )
 
 
-class _ModelFilter(ExtendedKalmanFilter):
-    """filterpy's EKF with the platform's nonlinear motion in place of its linear F x."""
+def _propagate(x: list[float], p: np.ndarray, dt: float, qc: np.ndarray) -> tuple[list[float], np.ndarray]:
+    """State and covariance over ``dt`` (one step). The process noise, continuous white noise of
+    diagonal density ``qc`` on the state, is integrated through the motion by Simpson's rule."""
+    f = _jacobian(x, dt)
+    x_mid = _motion(x, 0.5 * dt)
+    f_mid = _jacobian(x_mid, 0.5 * dt)
+    q = ((f * qc) @ f.T + 4.0 * ((f_mid * qc) @ f_mid.T) + np.diag(qc)) * (abs(dt) / 6.0)
+    return _motion(x, dt), f @ p @ f.T + q
 
-    dt_s: float = 0.0
-    x: np.ndarray  # (dim_x, 1), as filterpy keeps it
-    P: np.ndarray
 
-    def predict_x(self, u=0) -> None:  # filterpy's signature; the platform has no input
-        self.x = _motion(self.x[:, 0], self.dt_s)[:, None]
+def _log_odds(dt: float, mean_stay_s: float) -> float:
+    """Prior log odds that an event with mean interval ``mean_stay_s`` happens within ``dt``."""
+    p = -math.expm1(-dt / mean_stay_s)
+    return math.log(p / (1.0 - p))
 
 
 def _wrap(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
-def _mix(weights: np.ndarray, xs: list[np.ndarray], ps: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """Moment-matched mixture of Gaussians in the state coordinates (heading averaged on the circle)."""
-    ref = xs[int(np.argmax(weights))][_TH]
-    x = np.zeros_like(xs[0])
-    for w, xi in zip(weights, xs, strict=True):
-        d = xi.copy()
-        d[_TH] = ref + _wrap(xi[_TH] - ref)
-        x += w * d
-    p = np.zeros_like(ps[0])
-    for w, xi, pi in zip(weights, xs, ps, strict=True):
-        d = xi - x
-        d[_TH] = _wrap(d[_TH])
-        p += w * (pi + np.outer(d, d))
-    x[_TH] = _wrap(x[_TH])
-    return x, p
 
 
 class PlatformEkf:
@@ -136,24 +161,30 @@ class PlatformEkf:
         self.cfg = cfg
         self.dim_x = 6 if cfg.model == "ctrv" else 5
         self.counters = PlatformEkfCounters()
-        self._modes: list[_ModelFilter] = []
-        self._mu = np.array([1.0])  # mode probabilities (quiet, manoeuvre)
-        self._x = np.zeros(self.dim_x)  # the combined estimate at _t_s
-        self._p = np.eye(self.dim_x)
+        self._main: _Track | None = None
+        self._hypotheses: list[_Track] = []
         self._t_s = -math.inf  # time of the filter's state
         self._t_fused_s = -math.inf  # time of the last fused (or initialising) detection
         self._init_buf: list[tuple[float, np.ndarray, np.ndarray]] = []
         self._reject_streak = 0
-        self._h = np.zeros((3, self.dim_x))
-        self._h[0, 0] = self._h[1, 1] = self._h[2, 2] = 1.0
-        # continuous white-noise densities squared on heading, speed, turn rate; z random walk
-        self._qc = [self._noise(cfg.accel_noise_m_s2, cfg.heading_noise_rad_s, cfg.ctrv_heading_noise_rad_s,
-                                cfg.turn_accel_noise_rad_s2)]
-        if cfg.imm:
-            self._qc.append(
-                self._noise(cfg.maneuver_accel_noise_m_s2, cfg.maneuver_heading_noise_rad_s,
-                            cfg.ctrv_heading_noise_rad_s, cfg.maneuver_turn_accel_noise_rad_s2)
-            )
+        self._revision = 0  # bumped at every change of the state: keys the estimate cache
+        self._cached: tuple[float, int, PlatformEstimate] | None = None
+        # continuous white-noise densities (squared) on the state, per mode
+        self._qc = (
+            self._noise(cfg.accel_noise_m_s2, cfg.heading_noise_rad_s, cfg.ctrv_heading_noise_rad_s,
+                        cfg.turn_accel_noise_rad_s2),
+            self._noise(cfg.maneuver_accel_noise_m_s2, cfg.maneuver_heading_noise_rad_s,
+                        cfg.ctrv_heading_noise_rad_s, cfg.maneuver_turn_accel_noise_rad_s2),
+        )
+        onset = np.zeros(self.dim_x)
+        onset[_V] = cfg.onset_speed_std_m_s**2
+        if self.dim_x > 5:
+            onset[_W] = cfg.onset_turn_rate_std_rad_s**2
+        else:
+            onset[_TH] = cfg.onset_heading_std_rad**2
+        self._onset = np.diag(onset)  # the step that starts a manoeuvre
+        onset[_V] = 0.0
+        self._step = np.diag(onset)  # a step in turn rate (heading) alone
 
     def _noise(self, accel: float, heading_nh: float, heading_ctrv: float, turn: float) -> np.ndarray:
         qd = np.zeros(self.dim_x)
@@ -164,18 +195,18 @@ class PlatformEkf:
             qd[_W] = turn**2
         else:
             qd[_TH] = heading_nh**2
-        return np.diag(qd)
+        return qd
 
     # ------------------------------------------------------------------------------ interface
 
     @property
     def initialised(self) -> bool:
-        return bool(self._modes)
+        return self._main is not None
 
     @property
-    def mode_probabilities(self) -> np.ndarray:
-        """(quiet, manoeuvre) probabilities of the IMM; (1,) without it."""
-        return self._mu.copy()
+    def maneuvering(self) -> bool:
+        """True while the filter runs in its manoeuvre mode."""
+        return self._main is not None and self._main.mode == MANEUVER
 
     def update(self, det: TagDetection) -> bool:
         """Fuse a detection (world tag position and covariance at ``det.t_s``); True if used."""
@@ -185,61 +216,80 @@ class PlatformEkf:
         if z.shape != (3,) or cov.shape != (3, 3) or not (np.all(np.isfinite(z)) and np.all(np.isfinite(cov))):
             self.counters.invalid += 1
             return False
-        cov = 0.5 * (cov + cov.T) + np.eye(3) * self.cfg.meas_std_min_m**2
+        cov = self._floored(cov)
         if det.t_s < max(self._t_s, self._init_buf[-1][0] if self._init_buf else -math.inf):
             self.counters.out_of_order += 1
             return False
         lost = det.t_s - self._t_fused_s > self.cfg.lost_after_s
-        if not self._modes or lost or self._init_buf:
+        if self._main is None or lost or self._init_buf:
             return self._collect_for_init(det.t_s, z, cov)
         dt = det.t_s - self._t_s
-        saved = [(m.x.copy(), m.P.copy()) for m in self._modes]
-        c = self._mix_and_predict(dt)
-        # gate on the best-fitting mode: a manoeuvre is what the second mode is there to accept
-        d2s, logl = [], []
-        for m in self._modes:
-            y = z - m.x[0:3, 0]
-            s = m.P[0:3, 0:3] + cov
-            d2 = float(y @ np.linalg.solve(s, y))
-            d2s.append(d2)
-            logl.append(-0.5 * d2 - 0.5 * math.log(np.linalg.det(s)))
-        if not min(d2s) <= self.cfg.gate_chi2:
-            for m, (x, p) in zip(self._modes, saved, strict=True):
-                m.x, m.P = x, p  # a rejected detection leaves the filter as it was
-            self.counters.gated += 1
+        main = self._predicted(self._main, dt)
+        tracks = [main] + [self._predicted(h, dt) for h in self._hypotheses]
+        if self.cfg.switching:
+            tracks += self._switch_hypotheses(self._main, dt, det.t_s)
+        innovations = [self._innovation(tr, z, cov) for tr in tracks]
+        # gate on the best-fitting track: a manoeuvre is what the switch hypotheses are there to accept
+        if not min(d2 for _, _, d2, _ in innovations) <= self.cfg.gate_chi2:
+            self.counters.gated += 1  # a rejected detection leaves the filter as it was
             self._reject_streak += 1
             if self._reject_streak >= self.cfg.reinit_after_rejections:
                 # the track and the detections disagree for long: start again from the detections
                 self._reject_streak = 0
                 self._init_buf = [(det.t_s, z, cov)]
             return False
-        h = self._h
-        for m in self._modes:
-            m.update(z[:, None], lambda _x: h, lambda x: h @ x, R=cov)  # filterpy keeps x as a column
-            self._normalise(m)
-        ll = np.array(logl)
-        mu = c * np.exp(ll - np.max(ll))
-        self._mu = mu / np.sum(mu)
+        ll_main = innovations[0][3]
+        for tr, (y, s_inv, _, ll) in zip(tracks, innovations, strict=True):
+            self._correct(tr, y, s_inv, cov)
+            tr.log_odds += ll - ll_main
+        kept = [h for h in tracks[1:] if det.t_s - h.t_open_s <= self.cfg.switch_window_s and h.log_odds > _HOPELESS]
+        best = max(tracks[1:], key=lambda h: h.log_odds, default=None)
+        if best is not None and best.log_odds > 0.0:
+            # the event is more probable than none: run on with that hypothesis. The others stay,
+            # now against it: each log odds is against the full history of the running track, so
+            # their differences are the log odds between them (an onset fitted later may still win)
+            # the track run so far stays an alternative too, for the window: a detection in the
+            # tail of its noise may have made a switch look probable that the next ones refute
+            main.t_open_s = det.t_s
+            for h in [*kept, main]:
+                h.log_odds -= best.log_odds
+            kept = [h for h in [*kept, main] if h is not best and h.log_odds > _HOPELESS]
+            best.log_odds = 0.0
+            main = best
+            self.counters.switches += 1
+        self._main, self._hypotheses = main, kept
         self._t_s = det.t_s
-        self._combine()
         self._t_fused_s = det.t_s
         self._reject_streak = 0
+        self._revision += 1
         self.counters.fused += 1
         return True
 
     def predict(self, t_s: float) -> PlatformEstimate | None:
         """The estimate predicted to ``t_s`` (any time; the filter is unchanged); None before init."""
-        if not self._modes:
+        main = self._main
+        if main is None:
             return None
-        x, p = self._x, self._p
-        qc = sum(w * q for w, q in zip(self._mu, self._qc, strict=False))
-        dt = t_s - self._t_s
-        n_steps = max(1, math.ceil(abs(dt) / _MAX_COV_STEP_S))
-        h = dt / n_steps
-        for _ in range(n_steps):
-            p = self._propagate_cov(x, p, h, qc)
-            x = _motion(x, h)
-        return self._as_estimate(t_s, x, p)
+        cached = self._cached
+        if cached is not None and cached[0] == t_s and cached[1] == self._revision:
+            est = cached[2]
+        else:
+            x, p = main.x.tolist(), main.p
+            dt = t_s - self._t_s
+            if dt != 0.0:
+                n_steps = max(1, math.ceil(abs(dt) / _MAX_COV_STEP_S))
+                h = dt / n_steps
+                qc = self._qc[main.mode]
+                for _ in range(n_steps):
+                    x, p = _propagate(x, p, h, qc)
+            est = self._as_estimate(t_s, x, p)
+            self._cached = (t_s, self._revision, est)
+        # a fresh copy of the arrays each call: callers own what they are given
+        return PlatformEstimate(
+            t_s=est.t_s, p_m=est.p_m.copy(), heading_rad=est.heading_rad, speed_m_s=est.speed_m_s,
+            turn_rate_rad_s=est.turn_rate_rad_s, cov=est.cov.copy(), v_m_s=est.v_m_s.copy(),
+            lost=self.lost(t_s),
+        )
 
     def estimate(self, t_s: float) -> PlatformEstimate | None:
         """The estimate for the present time ``t_s`` (the filter predicted there, unchanged)."""
@@ -252,10 +302,10 @@ class PlatformEkf:
         """
         t = np.asarray(times_s, dtype=float).reshape(-1)
         n = t.shape[0]
-        if not self._modes:
+        if self._main is None:
             nan = np.full((n, 3), np.nan)
             return nan, nan.copy(), nan.copy()
-        x = self._x
+        x = self._main.x.tolist()
         th, v = x[_TH], x[_V]
         w = x[_W] if self.dim_x > 5 else 0.0
         dt = t - self._t_s
@@ -282,68 +332,90 @@ class PlatformEkf:
 
     # ------------------------------------------------------------------------------- internals
 
-    def _transition(self, dt: float) -> np.ndarray:
-        """Mode switching probabilities over ``dt`` (rows: from, columns: to)."""
-        p_leave_quiet = 1.0 - math.exp(-dt / self.cfg.quiet_mean_s)
-        p_leave_man = 1.0 - math.exp(-dt / self.cfg.maneuver_mean_s)
-        return np.array([[1.0 - p_leave_quiet, p_leave_quiet], [p_leave_man, 1.0 - p_leave_man]])
+    def _floored(self, cov: np.ndarray) -> np.ndarray:
+        """The detection covariance, symmetric, with no principal sigma below ``meas_std_min_m``."""
+        cov = 0.5 * (cov + cov.T)
+        floor = self.cfg.meas_std_min_m**2
+        eig, vec = np.linalg.eigh(cov)
+        if eig[0] >= floor:
+            return cov
+        return (vec * np.maximum(eig, floor)) @ vec.T
 
-    def _mix_and_predict(self, dt: float) -> np.ndarray:
-        """IMM interaction then each mode's prediction over ``dt``; returns the predicted mode
-        probabilities."""
-        if len(self._modes) > 1:
-            tr = self._transition(max(dt, 0.0))
-            c = tr.T @ self._mu
-            xs = [m.x[:, 0] for m in self._modes]
-            ps = [m.P for m in self._modes]
-            for j, m in enumerate(self._modes):
-                wts = tr[:, j] * self._mu / max(c[j], 1e-300)
-                x0, p0 = _mix(wts, xs, ps)
-                m.x, m.P = x0[:, None], p0
+    def _predicted(self, tr: _Track, dt: float) -> _Track:
+        x, p = tr.x.tolist(), tr.p
+        if dt > 0.0:
+            n_steps = max(1, math.ceil(dt / _MAX_COV_STEP_S))
+            h = dt / n_steps
+            qc = self._qc[tr.mode]
+            for _ in range(n_steps):
+                x, p = _propagate(x, p, h, qc)
+        return _Track(np.array(x), p.copy() if p is tr.p else p, tr.mode, tr.log_odds, tr.t_open_s)
+
+    def _switch_hypotheses(self, start: _Track, dt: float, t_s: float) -> list[_Track]:
+        """What may have begun within the ``dt`` before ``t_s``, at the prior log odds of that
+        event, each predicted to ``t_s``: a step in turn rate (heading) after which the platform
+        holds it again (a hard turn), the turn reversed (a figure-8's lobe change), and the start or
+        the end of a manoeuvre (a step, then changes: a brake).
+
+        The event is placed in the middle of the interval (after a long gap its step has already
+        moved the platform); it happened anywhere in it, which leaves a heading offset of the
+        turn-rate step times the timing error (variance step^2 dt^2 / 12), added to the step."""
+        half = 0.5 * dt
+        mid = self._predicted(start, half)
+        x, p = mid.x, mid.p
+        prior = _log_odds(max(dt, 1e-3), self.cfg.quiet_mean_s)
+        timing = dt * dt / 12.0
+        w_step2 = self.cfg.onset_turn_rate_std_rad_s**2 if self.dim_x > 5 else 0.0
+        stepped = p + self._step
+        stepped[_TH, _TH] += w_step2 * timing
+        hyps = [_Track(x.copy(), stepped, QUIET, prior, t_s)]
+        if start.mode == QUIET:
+            onset = p + self._onset
+            onset[_TH, _TH] += w_step2 * timing
+            hyps.append(_Track(x.copy(), onset, MANEUVER, prior, t_s))
         else:
-            c = np.array([1.0])
-        for m, qc in zip(self._modes, self._qc, strict=True):
-            self._advance(m, dt, qc)
-        return c
-
-    def _combine(self) -> None:
-        self._x, self._p = _mix(self._mu, [m.x[:, 0] for m in self._modes], [m.P for m in self._modes])
-
-    def _propagate_cov(self, x: np.ndarray, p: np.ndarray, dt: float, qc: np.ndarray) -> np.ndarray:
-        f = _jacobian(x, dt)
-        return f @ p @ f.T + self._process_noise(x, dt, qc)
+            hyps.append(_Track(x.copy(), p.copy(), QUIET, _log_odds(max(dt, 1e-3), self.cfg.maneuver_mean_s), t_s))
+        if self.dim_x > 5 and abs(x[_W]) > _MIN_REVERSAL_RAD_S:
+            # the same turn rate the other way, give or take ``reversal_std_rad_s``
+            flip = np.ones(self.dim_x)
+            flip[_W] = -1.0
+            pr = p * np.outer(flip, flip)
+            pr[_W, _W] += self.cfg.reversal_std_rad_s**2
+            pr[_TH, _TH] += (4.0 * x[_W] ** 2 + self.cfg.reversal_std_rad_s**2) * timing
+            hyps.append(_Track(x * flip, pr, QUIET, prior, t_s))
+        return [self._predicted(h, dt - half) for h in hyps]
 
     @staticmethod
-    def _process_noise(x: np.ndarray, dt: float, qc: np.ndarray) -> np.ndarray:
-        # white noise entering uniformly over the step, carried through half of it on average
-        fm = _jacobian(x, 0.5 * dt)
-        return fm @ qc @ fm.T * abs(dt)
+    def _innovation(tr: _Track, z: np.ndarray, cov: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
+        """Innovation, its inverse covariance, squared Mahalanobis distance, log-likelihood."""
+        y = z - tr.x[0:3]
+        s = tr.p[0:3, 0:3] + cov
+        s_inv = np.linalg.inv(s)
+        d2 = float(y @ s_inv @ y)
+        return y, s_inv, d2, -0.5 * d2 - 0.5 * math.log(float(np.linalg.det(s)))
 
-    def _advance(self, kf: _ModelFilter, dt: float, qc: np.ndarray) -> None:
-        if dt <= 0.0:
-            return
-        n_steps = max(1, math.ceil(dt / _MAX_COV_STEP_S))
-        h = dt / n_steps
-        for _ in range(n_steps):
-            x = kf.x[:, 0]
-            kf.F = _jacobian(x, h)
-            kf.Q = self._process_noise(x, h, qc)
-            kf.dt_s = h
-            kf.predict()
-        self._normalise(kf)
+    def _correct(self, tr: _Track, y: np.ndarray, s_inv: np.ndarray, cov: np.ndarray) -> None:
+        """The Kalman update with the position measured (H = [I 0]), in Joseph form."""
+        k = tr.p[:, 0:3] @ s_inv
+        tr.x = tr.x + k @ y
+        i_kh = np.eye(self.dim_x)
+        i_kh[:, 0:3] -= k
+        p = i_kh @ tr.p @ i_kh.T + k @ cov @ k.T
+        tr.p = 0.5 * (p + p.T)
+        self._normalise(tr)
 
-    def _normalise(self, kf: _ModelFilter) -> None:
-        if kf.x[_V, 0] < 0.0:
+    def _normalise(self, tr: _Track) -> None:
+        x = tr.x
+        if x[_V] < 0.0:
             # (heading + pi, -speed, turn rate) is the same motion: keep the speed positive
-            kf.x[_TH, 0] += math.pi
-            kf.x[_V, 0] = -kf.x[_V, 0]
-            kf.P[_V, :] *= -1.0
-            kf.P[:, _V] *= -1.0
-        kf.x[_TH, 0] = _wrap(kf.x[_TH, 0])
+            x[_TH] += math.pi
+            x[_V] = -x[_V]
+            tr.p[_V, :] *= -1.0
+            tr.p[:, _V] *= -1.0
+        x[_TH] = _wrap(float(x[_TH]))
         if self.dim_x > 5:
             lim = self.cfg.max_turn_rate_rad_s
-            kf.x[_W, 0] = min(max(kf.x[_W, 0], -lim), lim)
-        kf.P = 0.5 * (kf.P + kf.P.T)
+            x[_W] = min(max(float(x[_W]), -lim), lim)
 
     def _collect_for_init(self, t_s: float, z: np.ndarray, cov: np.ndarray) -> bool:
         buf = self._init_buf
@@ -397,25 +469,20 @@ class PlatformEkf:
         p0[_TH, _TH] = min(sv / max(speed * speed, 1e-9), math.pi**2)
         if self.dim_x > 5:
             p0[_W, _W] = (0.5 * self.cfg.max_turn_rate_rad_s) ** 2
-        self._modes = []
-        for _ in self._qc:
-            kf = _ModelFilter(dim_x=self.dim_x, dim_z=3)
-            kf.x = x0[:, None].copy()
-            kf.P = p0.copy()
-            self._modes.append(kf)
-        self._mu = np.full(len(self._qc), 1.0 / len(self._qc))
-        self._x, self._p = x0, p0
+        self._main = _Track(x0, p0, QUIET)
+        self._hypotheses = []
         self._t_s = t_now
         self._t_fused_s = t_now
         self._reject_streak = 0
+        self._revision += 1
         self.counters.inits += 1
 
-    def _as_estimate(self, t_s: float, x: np.ndarray, p: np.ndarray) -> PlatformEstimate:
-        th, v = float(x[_TH]), float(x[_V])
-        w = float(x[_W]) if self.dim_x > 5 else 0.0
+    def _as_estimate(self, t_s: float, x: list[float], p: np.ndarray) -> PlatformEstimate:
+        th, v = x[_TH], x[_V]
+        w = x[_W] if self.dim_x > 5 else 0.0
         return PlatformEstimate(
             t_s=t_s,
-            p_m=x[0:3].copy(),
+            p_m=np.array(x[0:3]),
             heading_rad=_wrap(th),
             speed_m_s=v,
             turn_rate_rad_s=w,
@@ -423,3 +490,8 @@ class PlatformEkf:
             v_m_s=np.array([v * math.cos(th), v * math.sin(th), 0.0]),
             lost=self.lost(t_s),
         )
+
+
+
+
+

@@ -10,9 +10,9 @@ import pytest
 
 from companion.config.schema import ConfigError, from_mapping
 from companion.estimation.config import EstimationConfig, PlatformEstimationConfig
-from companion.estimation.platform_ekf import PlatformEkf
+from companion.estimation.platform_ekf import PlatformEkf, _propagate
 from companion.messages import DetectionMethod, TagDetection
-from tools.eval_platform_ekf import make_path
+from tools.eval_platform_ekf import make_path, nees_straight
 
 SIGMA_M = 0.02
 
@@ -176,19 +176,65 @@ def test_speed_stays_positive_when_the_platform_reverses():
     assert est.v_m_s[1] < -0.8
 
 
-def test_imm_mode_probability_rises_in_a_manoeuvre():
+def test_a_sharp_turn_switches_the_mode_and_is_followed():
     ekf = PlatformEkf(PlatformEstimationConfig())
     path, t = track(ekf, "straight", 4.0, 5.0, np.random.default_rng(8))
-    assert ekf.mode_probabilities[0] > 0.9  # quiet
-    # a sharp turn: 1 rad/s from here on
+    assert ekf.counters.switches == 0 and not ekf.maneuvering
+    # a hard turn: 1 rad/s from here on (the curvature steps)
     x0, h0 = path.state(t).p_m, path.state(t).heading_rad
-    peak = 0.0
-    for k in range(1, 12):
+    rng = np.random.default_rng(9)
+    for k in range(1, 21):
         tau = 0.05 * k
         p = x0 + 4.0 * np.array([math.sin(h0 + tau) - math.sin(h0), math.cos(h0) - math.cos(h0 + tau), 0.0])
-        ekf.update(detection(t + tau, p))
-        peak = max(peak, float(ekf.mode_probabilities[1]))
-    assert peak > 0.5
+        ekf.update(detection(t + tau, p + rng.normal(0.0, SIGMA_M, 3)))
+    est = ekf.estimate(t + 1.0)
+    assert ekf.counters.switches >= 1
+    assert abs(est.turn_rate_rad_s - 1.0) < 0.1
+    v_true = 4.0 * np.array([math.cos(h0 + 1.0), math.sin(h0 + 1.0), 0.0])
+    assert np.linalg.norm(est.v_m_s - v_true) < 0.2
+
+
+def test_figure8_lobe_change_is_followed_within_half_a_second():
+    """The turn rate steps from +v/r to -v/r where the lobes meet (sitl.platform)."""
+    ekf = PlatformEkf(PlatformEstimationConfig())
+    speed = 4.2
+    t_change = 2.0 * math.pi * 8.0 / speed  # one lobe
+    path, t = track(ekf, "figure8", speed, t_change + 0.5, np.random.default_rng(10))
+    est, truth = ekf.estimate(t), path.state(t)
+    assert truth.turn_rate_rad_s < 0.0 < ekf.counters.switches
+    assert abs(est.turn_rate_rad_s - truth.turn_rate_rad_s) < 0.1
+    assert np.linalg.norm(est.v_m_s - truth.v_m_s) < 0.2
+    assert ekf.counters.inits == 1 and ekf.counters.gated == 0
+
+
+def test_quiet_track_is_consistent_on_a_straight_line():
+    """The default filter's NEES (run-averaged, 15 short runs) is inside the two-sided 95 %
+    chi-square bounds: its covariance is neither optimistic nor much too pessimistic."""
+    n = nees_straight("ctrv", 4.2, runs=15, duration_s=10.0)
+    assert n.lo <= n.anees <= n.hi
+
+
+def test_long_predictions_match_the_stepped_covariance():
+    """A 3 s prediction (12 covariance steps) agrees with predicting 1.5 s twice over: the process
+    noise integral does not depend on how the horizon is cut."""
+    cfg = replace(PlatformEstimationConfig(), switching=False, turn_accel_noise_rad_s2=0.05, accel_noise_m_s2=0.2)
+    ekf = PlatformEkf(cfg)
+    _, t = track(ekf, "circle", 4.2, 6.0, np.random.default_rng(11))
+    one = ekf.predict(t + 3.0).cov
+    # the same horizon in steps of 0.1 s by hand, from the same state
+    x, p = ekf._main.x.tolist(), ekf._main.p
+    for _ in range(30):
+        x, p = _propagate(x, p, 0.1, ekf._qc[0])
+    assert np.allclose(one, p, rtol=0.02, atol=1e-9)
+
+
+def test_estimate_is_cached_but_callers_get_their_own_arrays():
+    ekf = PlatformEkf(PlatformEstimationConfig())
+    _, t = track(ekf, "circle", 2.5, 3.0, np.random.default_rng(12))
+    a = ekf.estimate(t + 0.02)
+    a.p_m[0] += 100.0
+    b = ekf.estimate(t + 0.02)
+    assert abs(b.p_m[0] - (a.p_m[0] - 100.0)) < 1e-12
 
 
 def test_config_section_is_validated():
