@@ -634,18 +634,14 @@ class TagDetector:
         )
         ring_pts = np.vstack([outer, inner])
         # the two poses of the circle whose image is the outer boundary's ellipse (they differ in
-        # the plane's tilt); the ring's points assigned to their nearest circle points in each, the
-        # better fit (through the perspective of the concentric inner circle) picks the plane
+        # the plane's tilt); the ring's points mapped into each plane, the one where they lie closer
+        # to their circles (through the perspective of the concentric inner circle) is kept
         none3, none2 = np.zeros((0, 3)), np.zeros((0, 2))
         best = None
         inits = fit.circle_poses(cv2.fitEllipseDirect(outer.astype(np.float32)), k, g.ring_outer_radius_m)
-        for rot0, t0_m in inits:
-            fitted = fit.circle_icp(ring_pts, radii, none3, none2, k, rot0, t0_m, 0)
-            if fitted is None:
-                continue
-            model, _, rot, t = fitted
-            err = fit.mean_sq_reprojection(model, ring_pts, k, rot, t)
-            if rot[2, 2] > 0 and (best is None or err < best[0]):
+        for rot, t in inits:
+            err = fit.circle_plane_error(ring_pts, radii, k, rot, t)
+            if rot[2, 2] > 0 and err < math.inf and (best is None or err < best[0]):
                 best = (err, rot, t)
         if best is None:
             ms["pnp"] += _ms(t0)

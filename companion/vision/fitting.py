@@ -100,6 +100,19 @@ def plane_points(img: np.ndarray, k: np.ndarray, r: np.ndarray, t: np.ndarray) -
     return p[:, :2] / w
 
 
+def circle_plane_error(
+    ring_img: np.ndarray, radii: np.ndarray, k: np.ndarray, r: np.ndarray, t: np.ndarray
+) -> float:
+    """Mean squared distance (m^2) of image points, mapped into the plane z = 0 of the pose (R, t),
+    from their circles (``radii``, m); inf when the plane is lost. For comparing poses at one
+    distance it ranks like the reprojection error, at a fraction of the cost."""
+    plane = plane_points(ring_img, k, r, t)
+    if plane is None:
+        return math.inf
+    d = np.hypot(plane[:, 0], plane[:, 1]) - radii
+    return float(d @ d) / len(d)
+
+
 def circle_icp(
     ring_img: np.ndarray,
     radii: np.ndarray,

@@ -126,3 +126,16 @@ def test_reprojection_jacobian_matches_finite_differences():
         assert moved is not None
         np.testing.assert_allclose((moved[0] - res) / eps, jac[:, j], rtol=1e-4, atol=1e-3)
     assert fit.reprojection(model, img, K, r, np.array([0.0, 0.0, -6.0])) is None
+
+
+def test_circle_plane_error_ranks_the_true_pose_first():
+    r_true = fit.exp_so3(np.array([0.3, 0.2, 0.4]))
+    t_true = np.array([1.0, -0.5, 6.0])
+    ring = np.vstack([_project(_circle(0.5, 32), r_true, t_true), _project(_circle(0.4, 32, 0.1), r_true, t_true)])
+    radii = np.r_[np.full(32, 0.5), np.full(32, 0.4)]
+    assert fit.circle_plane_error(ring, radii, K, r_true, t_true) < 1e-20
+    poses = fit.circle_poses(cv2.fitEllipseDirect(ring[:32].astype(np.float32)), K, 0.5)
+    errs = [fit.circle_plane_error(ring, radii, K, r, t) for r, t in poses]
+    best_r = poses[int(np.argmin(errs))][0]
+    np.testing.assert_allclose(best_r[:, 2], r_true[:, 2], atol=1e-3)
+    assert max(errs) > 100 * min(errs)
