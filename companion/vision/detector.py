@@ -170,10 +170,19 @@ class TagDetector:
         ms["quadrangle"] = _ms(t0)
 
         result = None
-        for contour in candidates:
-            found = self._verify(gray, contour * DOWNSAMPLE, calib, ms)
+        tried = 0
+        for contour, box in candidates:
+            t0 = time.perf_counter()
+            bright = self._brighter_than_pad(small, contour, box)
+            ms["quadrangle"] += _ms(t0)
+            if not bright:
+                continue
+            found = self._verify(gray, contour.astype(np.float64) * DOWNSAMPLE, calib, ms)
             if found is not None:
                 result = found
+                break
+            tried += 1
+            if tried == MAX_CANDIDATES:
                 break
         ms["total"] = _ms(t_total)
         self.last_stage_ms = ms
@@ -203,8 +212,11 @@ class TagDetector:
             self._calib_for[(w, h)] = self.calib.scaled_to(w, h)
         return self._calib_for[(w, h)]
 
-    def _quadrangles(self, small: np.ndarray, binary: np.ndarray) -> list[np.ndarray]:
-        """White components that may be the tag's square, largest first (halved-image pixels)."""
+    def _quadrangles(
+        self, small: np.ndarray, binary: np.ndarray
+    ) -> list[tuple[np.ndarray, tuple[int, int, int, int]]]:
+        """White components that may be the tag's square (halved-image pixels) with their bounding
+        boxes: those holding a white region inside a hole first, then largest first."""
         contours, hierarchy = cv2.findContours(binary, cv2.RETR_TREE, cv2.CHAIN_APPROX_SIMPLE)
         if hierarchy is None:
             return []
@@ -240,21 +252,26 @@ class TagDetector:
                 poly = cv2.approxPolyDP(c, 0.04 * cv2.arcLength(c, True), True)
                 if len(poly) != 4 or not cv2.isContourConvex(poly):
                     continue
-            m = 3
-            xa, ya = max(0, x - m), max(0, y - m)
-            xb, yb = min(w, x + bw + m), min(h, y + bh + m)
-            mask = np.zeros((yb - ya, xb - xa), np.uint8)
-            cv2.drawContours(mask, [c], 0, 255, -1, offset=(-xa, -ya))
-            around = cv2.subtract(cv2.dilate(mask, self._around_kernel), mask)
-            if cv2.countNonZero(around) < 8:
-                continue
-            patch = small[ya:yb, xa:xb]
-            # the tag's white square is much brighter than the dark pad around it
-            if cv2.mean(patch, mask)[0] < 1.4 * cv2.mean(patch, around)[0]:
-                continue
-            out.append((nested, area, c.astype(np.float64)))
+            out.append((nested, area, (x, y, bw, bh), c))
         out.sort(key=lambda a: (-a[0], -a[1]))
-        return [c for _, _, c in out[:MAX_CANDIDATES]]
+        return [(c, box) for _, _, box, c in out]
+
+    def _brighter_than_pad(self, small: np.ndarray, c: np.ndarray, box: tuple[int, int, int, int]) -> bool:
+        """Whether the white region ``c`` (halved-image pixels, bounding box ``box``) is much brighter
+        than a 3 px band around it, as the tag's white square is than the dark pad. Tested on the
+        candidates in their order, only until one is verified (it costs a mask per candidate)."""
+        h, w = small.shape
+        x, y, bw, bh = box
+        m = 3
+        xa, ya = max(0, x - m), max(0, y - m)
+        xb, yb = min(w, x + bw + m), min(h, y + bh + m)
+        mask = np.zeros((yb - ya, xb - xa), np.uint8)
+        cv2.drawContours(mask, [c], 0, 255, -1, offset=(-xa, -ya))
+        around = cv2.subtract(cv2.dilate(mask, self._around_kernel), mask)
+        if cv2.countNonZero(around) < 8:
+            return False
+        patch = small[ya:yb, xa:xb]
+        return bool(cv2.mean(patch, mask)[0] >= 1.4 * cv2.mean(patch, around)[0])
 
     @staticmethod
     def _depth(hier: np.ndarray, i: int) -> int:
