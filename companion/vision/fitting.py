@@ -156,7 +156,7 @@ def circle_poses(
     (ex, ey), (a, b), ang = ellipse
     th = math.radians(ang)
     cth, sth = math.cos(th), math.sin(th)
-    fx, fy, cx, cy = k[0, 0], k[1, 1], k[0, 2], k[1, 2]
+    fx, fy, cx, cy = float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2])
     ia, ib = 4.0 / (a * a), 4.0 / (b * b)
     m00 = ia * cth * cth + ib * sth * sth
     m01 = (ia - ib) * cth * sth
@@ -171,38 +171,41 @@ def circle_poses(
     ok, lam, vec = cv2.eigen(q)  # descending, rows are eigenvectors
     if not ok:
         return []
-    lam = lam.ravel()
-    if lam[1] < 0:
-        lam, vec = -lam[::-1], vec[::-1]
-    l1, l2, l3 = lam
+    l1, l2, l3 = lam.ravel().tolist()
+    rows = vec.tolist()
+    if l2 < 0:  # the conic's sign is arbitrary: make two eigenvalues positive
+        l1, l2, l3, rows = -l3, -l2, -l1, rows[::-1]
     if not (l3 < 0 < l2 <= l1):
         return []
-    e1, e3 = vec[0], vec[2]
+    (e10, e11, e12), (e30, e31, e32) = rows[0], rows[2]
     # the two normals and centre directions: e1, e3 mixed with the signs of the two solutions
+    # (3-vectors on Python floats: numpy's call overhead would cost more than the arithmetic)
     g = math.sqrt((l1 - l2) / (l1 - l3))
     h = math.sqrt((l2 - l3) / (l1 - l3))
     ha, hb = 0.5 * a, 0.5 * b
     # the axis ends as rays; their distance from the centre on the plane n.X = 1 scales the pose
-    ends = np.array(
-        [[ex + ha * cth, ey + ha * sth], [ex - ha * cth, ey - ha * sth], [ex - hb * sth, ey + hb * cth],
-         [ex + hb * sth, ey - hb * cth]]
+    ends = (
+        (ex + ha * cth, ey + ha * sth), (ex - ha * cth, ey - ha * sth), (ex - hb * sth, ey + hb * cth),
+        (ex + hb * sth, ey - hb * cth),
     )  # fmt: skip
-    rays = np.ones((4, 3))
-    rays[:, 0] = (ends[:, 0] - cx) / fx
-    rays[:, 1] = (ends[:, 1] - cy) / fy
+    rays = [((u - cx) / fx, (v - cy) / fy) for u, v in ends]
     out = []
     for s2 in (1.0, -1.0):
-        n = s2 * g * e1 - h * e3
-        d = s2 * (l3 / l2) * g * e1 - (l1 / l2) * h * e3
-        if d[2] < 0:
-            d = -d
-        if n @ d < 0:
-            n = -n
-        c1 = d / (n @ d)  # the centre on the plane n.X = 1
-        p = rays / (rays @ n)[:, None] - c1
-        rho1 = float(np.mean(np.sqrt(np.sum(p * p, axis=1))))
-        t = c1 * (radius_m / rho1)
-        n0, n1, n2 = n.tolist()
+        gn, gd, hd = s2 * g, s2 * (l3 / l2) * g, (l1 / l2) * h
+        n0, n1, n2 = gn * e10 - h * e30, gn * e11 - h * e31, gn * e12 - h * e32
+        d0, d1, d2 = gd * e10 - hd * e30, gd * e11 - hd * e31, gd * e12 - hd * e32
+        if d2 < 0:
+            d0, d1, d2 = -d0, -d1, -d2
+        nd = n0 * d0 + n1 * d1 + n2 * d2
+        if nd < 0:
+            n0, n1, n2, nd = -n0, -n1, -n2, -nd
+        c0, c1, c2 = d0 / nd, d1 / nd, d2 / nd  # the centre on the plane n.X = 1
+        rho1 = 0.0
+        for rx, ry in rays:
+            w = n0 * rx + n1 * ry + n2
+            rho1 += math.sqrt((rx / w - c0) ** 2 + (ry / w - c1) ** 2 + (1.0 / w - c2) ** 2)
+        scale = radius_m / (0.25 * rho1)
+        t = np.array([c0 * scale, c1 * scale, c2 * scale])
         x0, x1, x2 = 1.0 - n0 * n0, -n0 * n1, -n0 * n2
         s = 1.0 / math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
         x0, x1, x2 = x0 * s, x1 * s, x2 * s
