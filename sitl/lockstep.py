@@ -155,6 +155,11 @@ class Lockstep:
         self._step += 1
         t = self._step * self.dt_s
         self.clock.set(t)
+        camera_due = self._step % self._every_camera == 0
+        # the worker gets the frame before the companion digests this step's packets (a visual
+        # pose can cost it a few hundred us), so the detection is more often ready when due; the
+        # job enters the schedule at its old place, after the packets
+        detect_job = camera_due and self.camera_worker is not None and self._camera_job(t)
         for pkt in self.emulator.drain("api"):
             if self.faults is not None:
                 self._faulty_link("down", "rx", pkt, t)
@@ -162,11 +167,12 @@ class Lockstep:
                 self._schedule(t + self.rates.link_latency_s, "rx", pkt)
             else:
                 self.companion.receive(pkt, t)
-        if self._step % self._every_camera == 0:
-            if self.camera_worker is not None:
-                self._camera_job(t)
-            elif self.render is not None:
-                self._camera(t)
+        if detect_job:
+            # every detect job is scheduled; one without a detection delivers nothing (the in-process
+            # path schedules only real detections, the order among the delivered ones is the same)
+            self._schedule(t + self.rates.detector_latency_s, "job", t)
+        elif camera_due and self.camera_worker is None and self.render is not None:
+            self._camera(t)
         while self._pending and self._pending[0][0] <= t + 1e-12:
             _, _, kind, payload = heapq.heappop(self._pending)
             if kind == "rx":
@@ -218,8 +224,9 @@ class Lockstep:
             self.t_first_detection_s = t
         self._schedule(t + self.rates.detector_latency_s, "det", det)
 
-    def _camera_job(self, t: float) -> None:
-        """The worker path of ``_camera``: the same counters and draws, the detection collected when due."""
+    def _camera_job(self, t: float) -> bool:
+        """The worker path of ``_camera``: the same counters and draws; True when the frame goes to
+        detection (the caller schedules its collection, ``detector_latency_s`` later)."""
         assert self.camera_worker is not None
         if self.on_frame is not None:
             raise RuntimeError("on_frame needs the image in this process: run the camera without a worker")
@@ -229,10 +236,7 @@ class Lockstep:
         if lost:
             self.frames_lost += 1
         self.camera_worker.submit(self.emulator.truth, self.emulator.platform_truth, t, seq, detect=not lost)
-        if not lost:
-            # every detect job is scheduled; one without a detection delivers nothing (the in-process
-            # path schedules only real detections, the order among the delivered ones is the same)
-            self._schedule(t + self.rates.detector_latency_s, "job", t)
+        return not lost
 
     def _collect(self, t_capture_s: float) -> TagDetection | None:
         assert self.camera_worker is not None
