@@ -36,7 +36,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--frames", type=int, default=500)
     parser.add_argument("--seed", type=int, default=2)
-    parser.add_argument("--repeats", type=int, default=3, help="runs per frame (the fastest is kept)")
+    parser.add_argument("--repeats", type=int, default=5, help="runs per frame (the fastest is kept)")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/vision.md"))
     args = parser.parse_args(argv)
     cv2.setNumThreads(1)

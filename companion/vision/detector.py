@@ -5,7 +5,9 @@
    the white square even at close range, stay white; the dark pad border, ring and cross turn black.
 2. quadrangle: white regions with holes; candidates are convex quadrangles (or regions cut by the
    image border: the tag partly out of view) clearly brighter than the pad around them, largest
-   first, those holding a white region inside a hole (the inner disk in the ring) before the others.
+   first, those holding a white region inside a hole (the inner disk in the ring) before the others;
+   last, white elliptical disks holding a cross-sized hole (the ring's inner disk, when the square
+   and the ring are cut by the image border).
 3. circle: in the candidate at full resolution (enlarged twice below 120 px; an Otsu threshold
    inside the candidate puts the edges at the mid level between white and black; if that fails on a
    small candidate, a threshold against the local mean), the ring: a dark ellipse holding a white
@@ -251,7 +253,15 @@ class TagDetector:
             if not cut:
                 poly = cv2.approxPolyDP(c, 0.04 * cv2.arcLength(c, True), True)
                 if len(poly) != 4 or not cv2.isContourConvex(poly):
-                    continue
+                    # not a quadrangle; it may be the ring's inner disk holding the cross (the
+                    # square and ring cut by the image border): tried after the quadrangles, where
+                    # the cross alone can give the pose
+                    if not (len(c) >= 5 and 0.1 < biggest_hole / area < 0.5):
+                        continue
+                    fill, _ = _ellipse_fill(c)
+                    if not 0.9 < fill < 1.1:
+                        continue
+                    nested = -1.0
             out.append((nested, area, (x, y, bw, bh), c))
         out.sort(key=lambda a: (-a[0], -a[1]))
         return [(c, box) for _, _, box, c in out]
@@ -321,7 +331,7 @@ class TagDetector:
             local = cv2.adaptiveThreshold(roi, 255, cv2.ADAPTIVE_THRESH_MEAN_C, cv2.THRESH_BINARY, block, 2)
             local = cv2.bitwise_and(local, mask)
             ms["circle"] += _ms(t0)
-            found = self._pattern_pose(gray, local, frame, calib, ms, cross_alone=False)
+            found = self._pattern_pose(gray, local, frame, calib, ms, cross_alone=True)
         if found is not None:
             return found
         t0 = time.perf_counter()

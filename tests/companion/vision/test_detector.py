@@ -73,6 +73,18 @@ def test_cross_used_when_the_ring_is_cut(renderer, detector):
     assert np.linalg.norm(det.t_cam_m - true) / np.linalg.norm(true) < 0.03
 
 
+def test_inner_disk_and_cross_used_when_square_and_ring_are_cut(renderer, detector):
+    # at 5.45 m the ring's outer radius is 38.5 px and its inner one 31 px: with the tag centre 36 px
+    # from the left edge, square and ring are cut and the inner disk holding the cross is whole
+    depth_m = 6.0 - 0.05 - 0.5
+    truth = make_truth([0.0, (375.5 - 36.0) * depth_m / 420.0, -6.0])
+    plat = make_platform((0.0, 0.0), heading=0.0)
+    det = detector.detect(renderer.render(truth, plat, 0.0, gain=1.0), 0.0, 0)
+    assert det is not None and det.method is DetectionMethod.CROSS
+    true = true_t_cam(renderer, truth, plat)
+    assert np.linalg.norm(det.t_cam_m - true) / np.linalg.norm(true) < 0.03
+
+
 def test_distorted_lens_detected_through_the_calibration():
     from companion.vision.config import CameraConfig
     from companion.vision.tag import TagGeometry
