@@ -164,9 +164,10 @@ def simulate(
         if record_references and core.reference is not None and lock.step_count % 8 == 0:
             run.references.append((t, core.reference.p_m.copy()))
         truth = emulator.truth
-        tds = emulator.touchdowns
-        if state["touchdown"] is None and tds:
-            state["touchdown"] = tds[0]
+        if state["touchdown"] is None:  # (the touchdown list is copied on each read: read it until one)
+            tds = emulator.touchdowns
+            if tds:
+                state["touchdown"] = tds[0]
         td = state["touchdown"]
         if td is not None:
             handed = core.command is not None and core.command.state in HANDOVER_STATES
@@ -189,7 +190,7 @@ def simulate(
                 return None
             state["reason"] = "touched down on the ground"
             return "landed_off_platform"
-        if math.degrees(tilt_rad(truth.q_wxyz)) > 90.0 and -truth.p_m[2] < 0.3:
+        if -truth.p_m[2] < 0.3 and math.degrees(tilt_rad(truth.q_wxyz)) > 90.0:
             state["reason"] = "upside down near the ground"
             return "crashed"
         x, y = truth.p_m[0], truth.p_m[1]

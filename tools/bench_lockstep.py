@@ -4,8 +4,9 @@ Run: ``.venv/bin/python -m tools.bench_lockstep [--repeat N] [--only fly|default
 the best of ``--repeat`` (3): ``deckland fly``'s check flight (no camera, seed 7) and
 ``deckland sim --scenario default`` (the figure-8 landing with the rendered camera). Wall time is
 the whole call (construction included: the renderer's ground texture, JSBSim's model load), CPU
-time is this process's alone (a camera worker process's time is not in it), and the real-time
-factor is simulated seconds per wall second. The machine is shared, so the 1-minute load average
+time is this process's alone (a camera worker process's time is not in it), the camera wait is the
+wall time this process was blocked on the worker's detections, and the real-time factor is
+simulated seconds per wall second. The machine is shared, so the 1-minute load average
 is printed before each run.
 """
 
@@ -28,13 +29,31 @@ class Timing:
     sim_s: float
     outcome: str
     load_1min: float
+    camera_wait_s: float  # wall time this process spent blocked on the camera worker's detections
 
 
 def _time(run: Callable[[], tuple[float, str]]) -> Timing:
+    from sitl.camera_worker import CameraWorker
+
+    waited = [0.0]
+    result = CameraWorker.result
+
+    def timed_result(self: CameraWorker) -> object:
+        w = time.perf_counter()
+        try:
+            return result(self)
+        finally:
+            waited[0] += time.perf_counter() - w
+
     load = os.getloadavg()[0]
-    w0, c0 = time.perf_counter(), time.process_time()
-    sim_s, outcome = run()
-    return Timing(time.perf_counter() - w0, time.process_time() - c0, sim_s, outcome, load)
+    CameraWorker.result = timed_result  # type: ignore[method-assign,assignment]
+    try:
+        w0, c0 = time.perf_counter(), time.process_time()
+        sim_s, outcome = run()
+        wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+    finally:
+        CameraWorker.result = result  # type: ignore[method-assign]
+    return Timing(wall, cpu, sim_s, outcome, load, waited[0])
 
 
 def _fly() -> tuple[float, str]:
@@ -72,8 +91,8 @@ def main(argv: list[str] | None = None) -> None:
         for i in range(args.repeat):
             t = _time(run)
             timings.append(t)
-            print(f"{name} #{i + 1}: wall {t.wall_s:.2f} s, cpu {t.cpu_s:.2f} s, sim {t.sim_s:.2f} s, "
-                  f"{t.sim_s / t.wall_s:.1f}x, {t.outcome}, load {t.load_1min:.2f}", flush=True)
+            print(f"{name} #{i + 1}: wall {t.wall_s:.2f} s, cpu {t.cpu_s:.2f} s, camera wait {t.camera_wait_s:.2f} s, "
+                  f"sim {t.sim_s:.2f} s, {t.sim_s / t.wall_s:.1f}x, {t.outcome}, load {t.load_1min:.2f}", flush=True)
         best = min(timings, key=lambda t: t.wall_s)
         rows.append((label, best, timings))
     lines = [
@@ -84,15 +103,19 @@ def main(argv: list[str] | None = None) -> None:
         f"`.venv/bin/python -m tools.bench_lockstep`.",
         "",
         f"Best of {args.repeat} by wall time (construction included). CPU is the main process only; "
-        "load is the 1-minute load average when that run started (2 means both cores busy).",
+        "camera wait is the wall time it spent blocked on the camera worker's detections; "
+        "load is the 1-minute load average when that run started (2 means both cores busy); "
+        "min cpu is the least main-process CPU time of the repeats (the least load-dependent number).",
         "",
-        "| run | outcome | sim s | wall s | cpu s | x real time | load | all wall s |",
-        "|---|---|---|---|---|---|---|---|",
+        "| run | outcome | sim s | wall s | cpu s | camera wait s | x real time | load | all wall s | min cpu s |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for label, best, timings in rows:
         walls = ", ".join(f"{t.wall_s:.2f}" for t in timings)
+        min_cpu = min(t.cpu_s for t in timings)
         lines.append(f"| {label} | {best.outcome} | {best.sim_s:.2f} | {best.wall_s:.2f} | {best.cpu_s:.2f} | "
-                     f"{best.sim_s / best.wall_s:.1f} | {best.load_1min:.2f} | {walls} |")
+                     f"{best.camera_wait_s:.2f} | {best.sim_s / best.wall_s:.1f} | {best.load_1min:.2f} | {walls} | "
+                     f"{min_cpu:.2f} |")
     text = "\n".join(lines) + "\n"
     print(text)
     if not args.no_write:

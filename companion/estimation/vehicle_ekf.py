@@ -43,6 +43,10 @@ _P, _V, _TH, _BA, _BG = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), sli
 _IDX_POSE = np.array([0, 1, 2, 6, 7, 8])
 _IDX_Z = np.array([2])
 _EYE3 = np.eye(3)
+_EYE15 = np.eye(15)
+# the (rows, columns) index grids of the measured states, made once (np.ix_ per update costs more
+# than the 6x6 inverse)
+_IX_POSE, _IX_Z = np.ix_(_IDX_POSE, _IDX_POSE), np.ix_(_IDX_Z, _IDX_Z)
 # where _propagate writes into the 15x15 transition matrix, in its order: dp/dv, dp/dtheta, dp/dba,
 # dv/dtheta, dv/dba, dtheta/dtheta, dtheta/dbg (the rest stays the identity or zero)
 _F_FLAT = np.array(
@@ -452,7 +456,8 @@ class VehicleEkf:
         x: np.ndarray, p: np.ndarray, idx: np.ndarray, resid: np.ndarray, r: np.ndarray, gate_sigma: float
     ) -> bool:
         """Gated update with a selection Jacobian H = I[idx]; x and p are changed in place."""
-        s = p[np.ix_(idx, idx)] + r
+        grid = _IX_POSE if idx is _IDX_POSE else _IX_Z if idx is _IDX_Z else np.ix_(idx, idx)
+        s = p[grid] + r
         s_inv = np.linalg.inv(s)
         d2 = float(resid @ s_inv @ resid)
         if not d2 <= gate_sigma * gate_sigma:
@@ -460,7 +465,7 @@ class VehicleEkf:
         k = p[:, idx] @ s_inv
         dx = k @ resid
         # Joseph form keeps P symmetric positive definite with the gated, sub-optimal updates
-        ikh = np.eye(15)
+        ikh = _EYE15.copy()
         ikh[:, idx] -= k
         p[:, :] = ikh @ p @ ikh.T + k @ r @ k.T
         x[0:6] += dx[0:6]
