@@ -75,9 +75,9 @@ def main(argv: list[str] | None = None) -> int:
             if rep == 0:
                 found_tag += d is not None
                 found_april += d_at is not None
-        for key, v in runs.items():
-            first[key].append(v[0])
-            best[key].append(min(v))
+        for key, times in runs.items():
+            first[key].append(times[0])
+            best[key].append(min(times))
         for s in STAGES:
             stages[s].append(fastest_stages[s])
     med = {key: float(np.median(v)) for key, v in first.items()}
@@ -122,13 +122,13 @@ def main(argv: list[str] | None = None) -> int:
     rows = (("tag", "tag (Algorithm 1)", f"{found_tag}/{len(frames)}"), ("april", "AprilTag 36h11, same frames", "-"),
             ("own", "AprilTag 36h11, same poses with the AprilTag pad", f"{found_april}/{len(frames)}"))  # fmt: skip
     for key, label, found in rows:
-        v = best[key]
-        lines.append(f"| {label} | {np.median(v):.3f} | {np.mean(v):.3f} | {np.percentile(v, 95):.3f} | {found} |")
+        b = best[key]
+        lines.append(f"| {label} | {np.median(b):.3f} | {np.mean(b):.3f} | {np.percentile(b, 95):.3f} | {found} |")
     lines += ["", "First run of each frame:", "", "| detector | median [ms] | mean [ms] | 95th pct [ms] |"]
     lines.append("|---|---|---|---|")
     for key, label, _ in rows:
-        v = first[key]
-        lines.append(f"| {label} | {np.median(v):.3f} | {np.mean(v):.3f} | {np.percentile(v, 95):.3f} |")
+        f1 = first[key]
+        lines.append(f"| {label} | {np.median(f1):.3f} | {np.mean(f1):.3f} | {np.percentile(f1, 95):.3f} |")
     lines += [
         "",
         f"Ratio of medians, tag / AprilTag on the same frames: **{med_best['tag'] / med_best['april']:.3f}** "

@@ -226,7 +226,7 @@ class TagDetector:
         h, w = small.shape
         min_area = 0.5 * (self.cfg.min_tag_px / DOWNSAMPLE) ** 2
         side_min = 0.5 * self.cfg.min_tag_px / DOWNSAMPLE
-        out: list[tuple[float, float, np.ndarray]] = []
+        out: list[tuple[float, float, tuple[int, int, int, int], np.ndarray]] = []
         # only contours with something inside can hold the pattern (most are texture speckle); the
         # cheap tests (size, nesting, holes) come before the polygon and the brightness ones
         for i in np.flatnonzero(hier[:, 2] != -1).tolist():
@@ -622,10 +622,11 @@ class TagDetector:
         inliers = np.ones(len(pts), bool)
         if len(pts) > 4:
             rot, t, _ = fit.gauss_newton(model, pts, k, rot, t, 1)
-            inliers = self._inliers(model, pts, k, rot, t)
-            if inliers is None:
+            consensus = self._inliers(model, pts, k, rot, t)
+            if consensus is None:
                 ms["pnp"] += _ms(t0)
                 return None
+            inliers = consensus
         rot, t, _ = fit.gauss_newton(model[inliers], pts[inliers], k, rot, t, 2)
         out = self._finish(method, model[inliers], pts[inliers], k, rot, t)
         ms["pnp"] += _ms(t0)

@@ -7,6 +7,7 @@ Pixels are undistorted image pixels unless stated; poses map {P} (metres) into t
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import cv2
 import numpy as np
@@ -145,7 +146,7 @@ def circle_icp(
 
 
 def circle_poses(
-    ellipse: tuple[tuple[float, float], tuple[float, float], float], k: np.ndarray, radius_m: float
+    ellipse: tuple[Sequence[float], Sequence[float], float], k: np.ndarray, radius_m: float
 ) -> list[tuple[np.ndarray, np.ndarray]]:
     """The two poses (R, t) of a circle of ``radius_m`` in the plane z = 0 whose image is
     ``ellipse`` (cv2.fitEllipse's centre, full axes and angle in degrees; undistorted pixels),
