@@ -177,7 +177,20 @@ def bench_platform() -> list[tuple[str, float]]:
                 ekf.predict_many(t + times)
             return 500
 
+        def run_estimate_new(ekf=ekf, t=t) -> int:
+            for k in range(500):
+                ekf.estimate(t + 0.02 + 1e-5 * k)
+            return 500
+
+        def run_estimate_same(ekf=ekf, t=t) -> int:
+            for _ in range(500):
+                ekf.estimate(t + 0.02)
+            return 500
+
         rows.append((f"PlatformEkf.predict(t + 1 s) with covariance [{label}]", best_us(run_predict)))
+        rows.append((f"PlatformEkf.estimate(t + 20 ms), a new time each call [{label}]", best_us(run_estimate_new)))
+        rows.append((f"PlatformEkf.estimate(t + 20 ms), again at the same time (cached) [{label}]",
+                     best_us(run_estimate_same)))
         rows.append((f"PlatformEkf.predict_many(200 times) [{label}]", best_us(run_many)))
     return rows
 

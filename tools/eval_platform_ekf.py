@@ -14,7 +14,9 @@ Metrics, on the 20 Hz frame grid from 1 s after the filter's initialisation on:
 - 1 s prediction error: RMS of |predict(t + 1 s) - truth(t + 1 s)| over the same frames;
 - occlusion end: |estimate - truth| at the end of the 2 s occlusion (prediction through it);
 - NEES: 40 Monte Carlo runs on the straight path; the average NEES over the runs at each frame is
-  compared with the two-sided 95 % chi-square bounds for 40 x n degrees of freedom.
+  compared with the two-sided 95 % chi-square bounds for 40 x n degrees of freedom, and the
+  average over the frames too (ANEES).
+- switches: how often the filter changed its running hypothesis (steps, reversals, manoeuvres).
 """
 
 from __future__ import annotations
@@ -122,6 +124,7 @@ class CaseResult:
     gated: int
     fused: int
     inits: int
+    switches: int
 
 
 def state_error(est_x: np.ndarray, path: PlatformPath, t_s: float, dim_x: int) -> np.ndarray:
@@ -175,6 +178,7 @@ def run_case(
         gated=ekf.counters.gated,
         fused=ekf.counters.fused,
         inits=ekf.counters.inits,
+        switches=ekf.counters.switches,
     )
 
 
@@ -192,8 +196,9 @@ class NeesResult:
 
 
 def exact_model_config(base: PlatformEstimationConfig | None = None) -> PlatformEstimationConfig:
-    """One mode and (almost) no process noise: the straight path's truth has constant speed and
-    heading (the paper's u = 0), and the simulated detections carry exactly their covariance."""
+    """The quiet mode alone and (almost) no process noise: the straight path's truth has constant
+    speed and heading (the paper's u = 0), and the simulated detections carry exactly their
+    covariance."""
     return replace(
         base or PlatformEstimationConfig(),
         switching=False,
@@ -285,13 +290,14 @@ def main(argv: list[str] | None = None) -> int:
         "the 2 s occlusion. Default configuration (companion/estimation/config.py), seed "
         f"{args.seed}.",
         "",
-        "| path | speed m/s | model | pos RMSE m | vel RMSE m/s | pred 1 s m | occl. end m | gated | inits |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| path | speed m/s | model | pos RMSE m | vel RMSE m/s | pred 1 s m | occl. end m | gated | inits "
+        "| switches |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in results:
         lines.append(
             f"| {r.path} | {r.speed_m_s:.1f} | {r.model} | {r.pos_rmse_m:.3f} | {r.vel_rmse_m_s:.3f} | "
-            f"{r.pred1_rms_m:.3f} | {r.occlusion_end_err_m:.3f} | {r.gated} | {r.inits} |"
+            f"{r.pred1_rms_m:.3f} | {r.occlusion_end_err_m:.3f} | {r.gated} | {r.inits} | {r.switches} |"
         )
     lines += ["", "## 1 s prediction error, constant turn rate against the paper's model", ""]
     lines += ["| path | speed m/s | nonholonomic m | ctrv m | ratio |", "|---|---|---|---|---|"]
@@ -306,12 +312,15 @@ def main(argv: list[str] | None = None) -> int:
         "## NEES on the straight path",
         "",
         "Average NEES over the runs at each frame (from 2 s after initialisation, 30 s runs), "
-        "against the two-sided 95 % chi-square bounds; no occlusion, no outliers. `default` is the "
-        "configuration above: its process noise and its manoeuvre mode describe changes the "
-        "straight path never makes, so it is conservative (NEES below the dof) by design. "
-        "`exact model` is the same filter with one mode and no process noise, i.e. told the truth "
-        "about this path: it checks the filter's own covariance bookkeeping (Jacobians, "
-        "initialisation, updates).",
+        "against the two-sided 95 % chi-square bounds for the run-averaged NEES at one frame; no "
+        "occlusion, no outliers. `default` is the configuration above: its quiet mode has almost "
+        "no process noise (the closed-form motion is exact on these paths) and it switches to a "
+        "step, a turn reversal or a manoeuvre only on the detections' evidence, so on a path that "
+        "never manoeuvres its covariance is the quiet model's. `exact model` is the quiet mode "
+        "alone with no process noise, i.e. told the truth about this path: it checks the filter's "
+        "own covariance bookkeeping (Jacobians, initialisation, updates). `frames inside` is the "
+        "share of frames whose run-averaged NEES is inside the bounds (the frames of one run are "
+        "strongly correlated, so this share moves in large steps).",
         "",
         "| filter | model | speed m/s | runs | dof | ANEES | 95 % bounds | frames inside |",
         "|---|---|---|---|---|---|---|---|",

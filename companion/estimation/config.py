@@ -44,12 +44,13 @@ class PlatformEstimationConfig:
     # Quiet mode: the platform holds its speed and turn rate (heading, for the paper's model); the
     # small white noise below covers only what the closed-form motion leaves out.
     accel_noise_m_s2: float = bounded(1e-5, 1e-6, 100.0, "m/s^2/sqrt(Hz)")  # tangential speed
-    heading_noise_rad_s: float = bounded(0.1, 1e-6, 100.0, "rad/s/sqrt(Hz)")  # nonholonomic heading (u1)
+    heading_noise_rad_s: float = bounded(0.03, 1e-6, 100.0, "rad/s/sqrt(Hz)")  # nonholonomic heading (u1)
     turn_accel_noise_rad_s2: float = bounded(1e-5, 1e-6, 100.0, "rad/s^2/sqrt(Hz)")  # ctrv turn rate
     ctrv_heading_noise_rad_s: float = bounded(1e-5, 1e-6, 100.0, "rad/s/sqrt(Hz)")
-    # Manoeuvre mode: speed and turn rate (heading) change. A manoeuvre starts with a step (the
-    # onset sigmas: a curvature step of a figure-8 or a hard turn, the start of a brake) and goes on
-    # with the white noise below. ``switching`` off keeps the quiet mode only.
+    # Switches (see platform_ekf.py): at each detection the filter weighs what may have happened
+    # since the last one: a step in turn rate (heading) by about ``onset_*``, the turn reversed, a
+    # manoeuvre begun (a step in speed and turn rate, then the manoeuvre mode's white noise below)
+    # or ended. ``switching`` off keeps the quiet mode only.
     switching: bool = True
     maneuver_accel_noise_m_s2: float = bounded(1.0, 1e-6, 100.0, "m/s^2/sqrt(Hz)")
     maneuver_heading_noise_rad_s: float = bounded(1.0, 1e-6, 100.0, "rad/s/sqrt(Hz)")  # nonholonomic
@@ -59,9 +60,9 @@ class PlatformEstimationConfig:
     onset_heading_std_rad: float = bounded(0.1, 0.0, 3.2, "rad")  # nonholonomic
     # a turn reversed (the lobe change of a figure-8): the same turn rate the other way, to this
     reversal_std_rad_s: float = bounded(0.1, 0.0, 10.0, "rad/s")  # ctrv
-    quiet_mean_s: float = bounded(60.0, 0.05, 1000.0, "s")  # mean time between manoeuvre onsets
+    quiet_mean_s: float = bounded(60.0, 0.05, 1000.0, "s")  # mean time between steps (reversals, onsets)
     maneuver_mean_s: float = bounded(1.0, 0.05, 1000.0, "s")  # mean manoeuvre duration
-    # a mode switch is looked for at each detection of this recent past (a hypothesis each)
+    # each detection of this recent past keeps its hypotheses open
     switch_window_s: float = bounded(0.5, 0.05, 5.0, "s")
     z_noise_m: float = bounded(1e-4, 1e-6, 10.0, "m/sqrt(s)")  # random walk of the deck height
     gate_chi2: float = bounded(16.27, 1.0, 1000.0)  # 3 dof, p = 0.999

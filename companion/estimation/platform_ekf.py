@@ -16,23 +16,28 @@ gated on the Mahalanobis distance of the innovation. The filter starts from a le
 through the first ``init_detections`` detections (speed and heading unknown before). ``predict``,
 ``estimate`` and ``predict_many`` never change the filter.
 
-Modes. A platform mostly holds its speed and turn rate (straight line, circle, a figure-8's lobe)
-and now and then manoeuvres: a figure-8 steps its turn rate from +v/r to -v/r where the lobes meet,
-a hard turn steps it from 0, a brake ramps the speed. The quiet mode has almost no process noise
-(the closed-form motion is exact there, and the covariance says so); the manoeuvre mode starts
-with a step in speed and turn rate (heading, for the paper's model) and has large white noise.
-The filter runs in one mode; at each detection it opens a hypothesis "the other mode began in the
-interval before this detection" and keeps each for ``switch_window_s``, scoring it by its prior
-odds (mean stays ``quiet_mean_s`` / ``maneuver_mean_s``) plus the log-likelihood ratio of the
-detections since against the running filter. A hypothesis more probable than the running filter
-replaces it (a Bayesian switch decision, as in Willsky and Jones' generalised likelihood ratio
-detector). Deciding instead of mixing (an IMM) keeps the covariance of a quiet track as small as
-the quiet model makes it: a mixture's covariance carries the unlikely manoeuvre mode's spread at
-every step, and is then much too pessimistic on a path that never manoeuvres.
+Modes and switches. A platform mostly holds its speed and turn rate (straight line, circle, a
+figure-8's lobe) and now and then changes them: a figure-8 reverses its turn rate (+v/r to -v/r)
+where the lobes meet, a hard turn steps it from 0, a brake ramps the speed. The quiet mode has
+almost no process noise (the closed-form motion is exact there, and the covariance says so); the
+manoeuvre mode has large white noise on speed and turn rate (heading, for the paper's model). The
+filter runs one track in one mode. At each detection it opens hypotheses of what may have
+happened in the interval before it, branched off the running track in the middle of the interval:
+a step in turn rate (heading) then quiet again, the turn reversed, the start (with a step) or the
+end of a manoeuvre. Each is kept for ``switch_window_s`` and scored by its log odds against the
+running track: the prior odds of the event (mean interval ``quiet_mean_s`` / ``maneuver_mean_s``)
+plus the log-likelihood ratio of the detections since. The most probable hypothesis replaces the
+running track once it is more probable than it (a Bayesian decision among jump times, as in
+Willsky and Jones' generalised likelihood ratio detector of abrupt changes); the replaced track
+and the other hypotheses stay open as alternatives until their window ends. Deciding instead of
+mixing (an IMM) keeps the covariance of a quiet track as small as the quiet model makes it: a
+mixture's covariance carries the unlikely manoeuvre mode's spread at every step and is then much
+too pessimistic on a path that never manoeuvres.
 
-The Kalman steps are written here (a few lines of numpy) instead of on filterpy's filter objects:
-the hypotheses are copied and compared at every detection, and the planner predicts the state
-many times per cycle, where filterpy's per-object bookkeeping was most of the cost.
+The Kalman steps are written here (numpy, the hypotheses stacked so that one detection costs a
+few array operations however many are open) instead of on filterpy's filter objects, which would
+be copied and stepped one by one; the running track's prediction, which the planner asks for many
+times per cycle, is done in plain floats and cached per (time, filter revision).
 """
 
 from __future__ import annotations
@@ -61,19 +66,33 @@ class PlatformEkfCounters:
     invalid: int = 0
     out_of_order: int = 0
     inits: int = 0
-    switches: int = 0  # mode switches (quiet -> manoeuvre and back)
+    switches: int = 0  # times a switch hypothesis replaced the running track
 
 
 @dataclass(slots=True)
 class _Track:
-    """One Gaussian over the state, in one mode; for a switch hypothesis, its log odds against the
-    running track (prior odds of the switch plus the log-likelihood ratio since)."""
+    """The running track: one Gaussian over the state, in one mode."""
 
     x: np.ndarray  # (dim_x,)
     p: np.ndarray  # (dim_x, dim_x)
     mode: int
-    log_odds: float = 0.0
-    t_open_s: float = 0.0
+
+
+@dataclass(slots=True)
+class _Bank:
+    """The open switch hypotheses, stacked: states, covariances, modes, log odds against the
+    running track, and when each was opened."""
+
+    x: np.ndarray  # (m, dim_x)
+    p: np.ndarray  # (m, dim_x, dim_x)
+    mode: np.ndarray  # (m,) int
+    log_odds: np.ndarray  # (m,)
+    t_open_s: np.ndarray  # (m,)
+
+    @staticmethod
+    def empty(dim_x: int) -> _Bank:
+        return _Bank(np.zeros((0, dim_x)), np.zeros((0, dim_x, dim_x)), np.zeros(0, dtype=int), np.zeros(0),
+                     np.zeros(0))
 
 
 def _motion(x: list[float], dt: float) -> list[float]:
@@ -144,6 +163,69 @@ def _propagate(x: list[float], p: np.ndarray, dt: float, qc: np.ndarray) -> tupl
     return _motion(x, dt), f @ p @ f.T + q
 
 
+def _motion_batch(x: np.ndarray, dt: float) -> np.ndarray:
+    """``_motion`` for a stack of states ``x`` (n, dim_x)."""
+    out = x.copy()
+    th, v = x[:, _TH], x[:, _V]
+    w = x[:, _W] if x.shape[1] > 5 else np.zeros_like(th)
+    turning = np.abs(w * dt) > _SMALL_TURN
+    w_safe = np.where(turning, w, 1.0)
+    th1 = th + w * dt
+    s0, c0, s1, c1 = np.sin(th), np.cos(th), np.sin(th1), np.cos(th1)
+    out[:, 0] += np.where(turning, v / w_safe * (s1 - s0), v * dt * c0 - 0.5 * v * w * dt * dt * s0)
+    out[:, 1] += np.where(turning, v / w_safe * (c0 - c1), v * dt * s0 + 0.5 * v * w * dt * dt * c0)
+    out[:, _TH] = th1
+    return out
+
+
+def _jacobian_batch(x: np.ndarray, dt: float | np.ndarray) -> np.ndarray:
+    """``_jacobian`` for a stack of states ``x`` (n, dim_x), each over its own ``dt`` (scalar or
+    (n,)): (n, dim_x, dim_x)."""
+    n, d = x.shape
+    th, v = x[:, _TH], x[:, _V]
+    w = x[:, _W] if d > 5 else np.zeros_like(th)
+    turning = np.abs(w * dt) > _SMALL_TURN
+    w_safe = np.where(turning, w, 1.0)
+    th1 = th + w * dt
+    s0, c0, s1, c1 = np.sin(th), np.cos(th), np.sin(th1), np.cos(th1)
+    ds, dc = s1 - s0, c0 - c1
+    f = np.zeros((n, d, d))
+    f[:, range(d), range(d)] = 1.0
+    f[:, 0, _TH] = np.where(turning, v / w_safe * (c1 - c0), -v * dt * s0)
+    f[:, 1, _TH] = np.where(turning, v / w_safe * ds, v * dt * c0)
+    f[:, 0, _V] = np.where(turning, ds / w_safe, dt * c0)
+    f[:, 1, _V] = np.where(turning, dc / w_safe, dt * s0)
+    if d > 5:
+        f[:, 0, _W] = np.where(turning, v * dt * c1 / w_safe - v * ds / (w_safe * w_safe), -0.5 * v * dt * dt * s0)
+        f[:, 1, _W] = np.where(turning, v * dt * s1 / w_safe - v * dc / (w_safe * w_safe), 0.5 * v * dt * dt * c0)
+        f[:, _TH, _W] = dt
+    return f
+
+
+def _propagate_batch(x: np.ndarray, p: np.ndarray, dt: float, qc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``_propagate`` for stacks: states (n, d), covariances (n, d, d), noise densities (n, d);
+    long intervals in steps of at most ``_MAX_COV_STEP_S``."""
+    if dt <= 0.0:
+        return x.copy(), p.copy()
+    n_steps = max(1, math.ceil(dt / _MAX_COV_STEP_S))
+    h = dt / n_steps
+    qd = np.zeros_like(p)
+    d = x.shape[1]
+    qd[:, range(d), range(d)] = qc
+    n = x.shape[0]
+    qrow = np.concatenate([qc, 4.0 * qc])[:, None, :]  # Simpson's weights: 1 at the start, 4 mid-step
+    spans = np.concatenate([np.full(n, h), np.full(n, 0.5 * h)])
+    for _ in range(n_steps):
+        # the Jacobians from the start and from mid-step to the end of the step, in one stack
+        f2 = _jacobian_batch(np.concatenate([x, _motion_batch(x, 0.5 * h)]), spans)
+        fq = (f2 * qrow) @ f2.transpose(0, 2, 1)
+        q = (fq[:n] + fq[n:] + qd) * (h / 6.0)
+        f = f2[:n]
+        x = _motion_batch(x, h)
+        p = f @ p @ f.transpose(0, 2, 1) + q
+    return x, p
+
+
 def _log_odds(dt: float, mean_stay_s: float) -> float:
     """Prior log odds that an event with mean interval ``mean_stay_s`` happens within ``dt``."""
     p = -math.expm1(-dt / mean_stay_s)
@@ -162,20 +244,20 @@ class PlatformEkf:
         self.dim_x = 6 if cfg.model == "ctrv" else 5
         self.counters = PlatformEkfCounters()
         self._main: _Track | None = None
-        self._hypotheses: list[_Track] = []
+        self._bank = _Bank.empty(self.dim_x)
         self._t_s = -math.inf  # time of the filter's state
         self._t_fused_s = -math.inf  # time of the last fused (or initialising) detection
         self._init_buf: list[tuple[float, np.ndarray, np.ndarray]] = []
         self._reject_streak = 0
         self._revision = 0  # bumped at every change of the state: keys the estimate cache
         self._cached: tuple[float, int, PlatformEstimate] | None = None
-        # continuous white-noise densities (squared) on the state, per mode
-        self._qc = (
+        # continuous white-noise densities (squared) on the state, per mode (rows)
+        self._qc = np.array([
             self._noise(cfg.accel_noise_m_s2, cfg.heading_noise_rad_s, cfg.ctrv_heading_noise_rad_s,
                         cfg.turn_accel_noise_rad_s2),
             self._noise(cfg.maneuver_accel_noise_m_s2, cfg.maneuver_heading_noise_rad_s,
                         cfg.ctrv_heading_noise_rad_s, cfg.maneuver_turn_accel_noise_rad_s2),
-        )
+        ])
         onset = np.zeros(self.dim_x)
         onset[_V] = cfg.onset_speed_std_m_s**2
         if self.dim_x > 5:
@@ -224,13 +306,27 @@ class PlatformEkf:
         if self._main is None or lost or self._init_buf:
             return self._collect_for_init(det.t_s, z, cov)
         dt = det.t_s - self._t_s
-        main = self._predicted(self._main, dt)
-        tracks = [main] + [self._predicted(h, dt) for h in self._hypotheses]
+        half = 0.5 * dt
+        main, bank = self._main, self._bank
+        xs = np.concatenate([main.x[None, :], bank.x])
+        ps = np.concatenate([main.p[None, :, :], bank.p])
+        modes = np.concatenate([[main.mode], bank.mode])
+        odds = np.concatenate([[0.0], bank.log_odds])
+        opened = np.concatenate([[self._t_s], bank.t_open_s])
+        # every track to the middle of the interval, where the new switch hypotheses branch off
+        xs, ps = _propagate_batch(xs, ps, half, self._qc[modes])
         if self.cfg.switching:
-            tracks += self._switch_hypotheses(self._main, dt, det.t_s)
-        innovations = [self._innovation(tr, z, cov) for tr in tracks]
+            hx, hp, hm, ho = self._switch_hypotheses(xs[0], ps[0], main.mode, dt)
+            xs, ps = np.concatenate([xs, hx]), np.concatenate([ps, hp])
+            modes, odds = np.concatenate([modes, hm]), np.concatenate([odds, ho])
+            opened = np.concatenate([opened, np.full(hm.shape[0], det.t_s)])
+        xs, ps = _propagate_batch(xs, ps, dt - half, self._qc[modes])
+        # innovations of all tracks at once (the position is measured: H = [I 0])
+        y = z[None, :] - xs[:, 0:3]
+        s_inv = np.linalg.inv(ps[:, 0:3, 0:3] + cov)
+        d2 = np.einsum("ni,nij,nj->n", y, s_inv, y)
         # gate on the best-fitting track: a manoeuvre is what the switch hypotheses are there to accept
-        if not min(d2 for _, _, d2, _ in innovations) <= self.cfg.gate_chi2:
+        if not float(np.min(d2)) <= self.cfg.gate_chi2:
             self.counters.gated += 1  # a rejected detection leaves the filter as it was
             self._reject_streak += 1
             if self._reject_streak >= self.cfg.reinit_after_rejections:
@@ -238,26 +334,30 @@ class PlatformEkf:
                 self._reject_streak = 0
                 self._init_buf = [(det.t_s, z, cov)]
             return False
-        ll_main = innovations[0][3]
-        for tr, (y, s_inv, _, ll) in zip(tracks, innovations, strict=True):
-            self._correct(tr, y, s_inv, cov)
-            tr.log_odds += ll - ll_main
-        kept = [h for h in tracks[1:] if det.t_s - h.t_open_s <= self.cfg.switch_window_s and h.log_odds > _HOPELESS]
-        best = max(tracks[1:], key=lambda h: h.log_odds, default=None)
-        if best is not None and best.log_odds > 0.0:
-            # the event is more probable than none: run on with that hypothesis. The others stay,
-            # now against it: each log odds is against the full history of the running track, so
-            # their differences are the log odds between them (an onset fitted later may still win)
-            # the track run so far stays an alternative too, for the window: a detection in the
-            # tail of its noise may have made a switch look probable that the next ones refute
-            main.t_open_s = det.t_s
-            for h in [*kept, main]:
-                h.log_odds -= best.log_odds
-            kept = [h for h in [*kept, main] if h is not best and h.log_odds > _HOPELESS]
-            best.log_odds = 0.0
-            main = best
-            self.counters.switches += 1
-        self._main, self._hypotheses = main, kept
+        ll = -0.5 * d2 + 0.5 * np.log(np.linalg.det(s_inv))
+        xs, ps = self._corrected(xs, ps, y, s_inv, cov)
+        odds = odds + (ll - ll[0])
+        n = xs.shape[0]
+        keep = (det.t_s - opened <= self.cfg.switch_window_s) & (odds > _HOPELESS)
+        keep[0] = False
+        chosen = 0
+        if n > 1:
+            best = 1 + int(np.argmax(odds[1:]))
+            if odds[best] > 0.0:
+                # the event is more probable than none: run on with that hypothesis. The others
+                # stay, now against it: each log odds is against the full history of the running
+                # track, so their differences are the log odds between them (an onset fitted
+                # later may still win). The track run so far stays an alternative too, for the
+                # window: a detection in the tail of its noise may have made a switch look probable
+                # that the next ones refute.
+                odds = odds - odds[best]
+                opened[0] = det.t_s
+                keep = (det.t_s - opened <= self.cfg.switch_window_s) & (odds > _HOPELESS)
+                keep[best] = False
+                chosen = best
+                self.counters.switches += 1
+        self._main = _Track(xs[chosen].copy(), ps[chosen].copy(), int(modes[chosen]))
+        self._bank = _Bank(xs[keep], ps[keep], modes[keep], odds[keep], opened[keep])
         self._t_s = det.t_s
         self._t_fused_s = det.t_s
         self._reject_streak = 0
@@ -341,40 +441,36 @@ class PlatformEkf:
             return cov
         return (vec * np.maximum(eig, floor)) @ vec.T
 
-    def _predicted(self, tr: _Track, dt: float) -> _Track:
-        x, p = tr.x.tolist(), tr.p
-        if dt > 0.0:
-            n_steps = max(1, math.ceil(dt / _MAX_COV_STEP_S))
-            h = dt / n_steps
-            qc = self._qc[tr.mode]
-            for _ in range(n_steps):
-                x, p = _propagate(x, p, h, qc)
-        return _Track(np.array(x), p.copy() if p is tr.p else p, tr.mode, tr.log_odds, tr.t_open_s)
+    def _switch_hypotheses(
+        self, x: np.ndarray, p: np.ndarray, mode: int, dt: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """What may have begun within the interval ``dt`` before this detection, branched off the
+        running track (``x``, ``p`` in ``mode``) in the middle of the interval, at the prior log
+        odds of that event: a step in turn rate (heading) after which the platform holds it again
+        (a hard turn), the turn reversed (a figure-8's lobe change), and the start or the end of a
+        manoeuvre (a step, then changes: a brake). States, covariances, modes, log odds.
 
-    def _switch_hypotheses(self, start: _Track, dt: float, t_s: float) -> list[_Track]:
-        """What may have begun within the ``dt`` before ``t_s``, at the prior log odds of that
-        event, each predicted to ``t_s``: a step in turn rate (heading) after which the platform
-        holds it again (a hard turn), the turn reversed (a figure-8's lobe change), and the start or
-        the end of a manoeuvre (a step, then changes: a brake).
-
-        The event is placed in the middle of the interval (after a long gap its step has already
-        moved the platform); it happened anywhere in it, which leaves a heading offset of the
+        Placed in the middle of the interval (after a long gap a step has already moved the
+        platform), the event happened anywhere in it, which leaves a heading offset of the
         turn-rate step times the timing error (variance step^2 dt^2 / 12), added to the step."""
-        half = 0.5 * dt
-        mid = self._predicted(start, half)
-        x, p = mid.x, mid.p
         prior = _log_odds(max(dt, 1e-3), self.cfg.quiet_mean_s)
         timing = dt * dt / 12.0
         w_step2 = self.cfg.onset_turn_rate_std_rad_s**2 if self.dim_x > 5 else 0.0
         stepped = p + self._step
         stepped[_TH, _TH] += w_step2 * timing
-        hyps = [_Track(x.copy(), stepped, QUIET, prior, t_s)]
-        if start.mode == QUIET:
+        xs, ps, modes, odds = [x], [stepped], [QUIET], [prior]
+        if mode == QUIET:
             onset = p + self._onset
             onset[_TH, _TH] += w_step2 * timing
-            hyps.append(_Track(x.copy(), onset, MANEUVER, prior, t_s))
+            xs.append(x)
+            ps.append(onset)
+            modes.append(MANEUVER)
+            odds.append(prior)
         else:
-            hyps.append(_Track(x.copy(), p.copy(), QUIET, _log_odds(max(dt, 1e-3), self.cfg.maneuver_mean_s), t_s))
+            xs.append(x)
+            ps.append(p)
+            modes.append(QUIET)
+            odds.append(_log_odds(max(dt, 1e-3), self.cfg.maneuver_mean_s))
         if self.dim_x > 5 and abs(x[_W]) > _MIN_REVERSAL_RAD_S:
             # the same turn rate the other way, give or take ``reversal_std_rad_s``
             flip = np.ones(self.dim_x)
@@ -382,40 +478,35 @@ class PlatformEkf:
             pr = p * np.outer(flip, flip)
             pr[_W, _W] += self.cfg.reversal_std_rad_s**2
             pr[_TH, _TH] += (4.0 * x[_W] ** 2 + self.cfg.reversal_std_rad_s**2) * timing
-            hyps.append(_Track(x * flip, pr, QUIET, prior, t_s))
-        return [self._predicted(h, dt - half) for h in hyps]
+            xs.append(x * flip)
+            ps.append(pr)
+            modes.append(QUIET)
+            odds.append(prior)
+        return np.array(xs), np.array(ps), np.array(modes), np.array(odds)
 
-    @staticmethod
-    def _innovation(tr: _Track, z: np.ndarray, cov: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
-        """Innovation, its inverse covariance, squared Mahalanobis distance, log-likelihood."""
-        y = z - tr.x[0:3]
-        s = tr.p[0:3, 0:3] + cov
-        s_inv = np.linalg.inv(s)
-        d2 = float(y @ s_inv @ y)
-        return y, s_inv, d2, -0.5 * d2 - 0.5 * math.log(float(np.linalg.det(s)))
-
-    def _correct(self, tr: _Track, y: np.ndarray, s_inv: np.ndarray, cov: np.ndarray) -> None:
-        """The Kalman update with the position measured (H = [I 0]), in Joseph form."""
-        k = tr.p[:, 0:3] @ s_inv
-        tr.x = tr.x + k @ y
-        i_kh = np.eye(self.dim_x)
-        i_kh[:, 0:3] -= k
-        p = i_kh @ tr.p @ i_kh.T + k @ cov @ k.T
-        tr.p = 0.5 * (p + p.T)
-        self._normalise(tr)
-
-    def _normalise(self, tr: _Track) -> None:
-        x = tr.x
-        if x[_V] < 0.0:
+    def _corrected(
+        self, xs: np.ndarray, ps: np.ndarray, y: np.ndarray, s_inv: np.ndarray, cov: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The Kalman update of every track with the measured position (H = [I 0]), Joseph form,
+        then speed kept positive, heading wrapped and turn rate clipped."""
+        k = ps[:, :, 0:3] @ s_inv  # (n, d, 3)
+        xs = xs + np.einsum("nij,nj->ni", k, y)
+        i_kh = np.broadcast_to(np.eye(self.dim_x), ps.shape).copy()
+        i_kh[:, :, 0:3] -= k
+        ps = i_kh @ ps @ i_kh.transpose(0, 2, 1) + k @ cov @ k.transpose(0, 2, 1)
+        ps = 0.5 * (ps + ps.transpose(0, 2, 1))
+        back = xs[:, _V] < 0.0
+        if np.any(back):
             # (heading + pi, -speed, turn rate) is the same motion: keep the speed positive
-            x[_TH] += math.pi
-            x[_V] = -x[_V]
-            tr.p[_V, :] *= -1.0
-            tr.p[:, _V] *= -1.0
-        x[_TH] = _wrap(float(x[_TH]))
+            xs[back, _TH] += math.pi
+            xs[back, _V] *= -1.0
+            ps[back, _V, :] *= -1.0
+            ps[back, :, _V] *= -1.0
+        xs[:, _TH] = (xs[:, _TH] + math.pi) % (2.0 * math.pi) - math.pi
         if self.dim_x > 5:
             lim = self.cfg.max_turn_rate_rad_s
-            x[_W] = min(max(float(x[_W]), -lim), lim)
+            xs[:, _W] = np.clip(xs[:, _W], -lim, lim)
+        return xs, ps
 
     def _collect_for_init(self, t_s: float, z: np.ndarray, cov: np.ndarray) -> bool:
         buf = self._init_buf
@@ -470,7 +561,7 @@ class PlatformEkf:
         if self.dim_x > 5:
             p0[_W, _W] = (0.5 * self.cfg.max_turn_rate_rad_s) ** 2
         self._main = _Track(x0, p0, QUIET)
-        self._hypotheses = []
+        self._bank = _Bank.empty(self.dim_x)
         self._t_s = t_now
         self._t_fused_s = t_now
         self._reject_streak = 0

@@ -10,7 +10,7 @@ import pytest
 
 from companion.config.schema import ConfigError, from_mapping
 from companion.estimation.config import EstimationConfig, PlatformEstimationConfig
-from companion.estimation.platform_ekf import PlatformEkf, _propagate
+from companion.estimation.platform_ekf import PlatformEkf, _propagate, _propagate_batch
 from companion.messages import DetectionMethod, TagDetection
 from tools.eval_platform_ekf import make_path, nees_straight
 
@@ -226,6 +226,23 @@ def test_long_predictions_match_the_stepped_covariance():
     for _ in range(30):
         x, p = _propagate(x, p, 0.1, ekf._qc[0])
     assert np.allclose(one, p, rtol=0.02, atol=1e-9)
+
+
+@pytest.mark.parametrize("dim_x", [5, 6])
+def test_stacked_and_single_track_propagation_agree(dim_x):
+    """The filter propagates its hypotheses stacked and its running track alone: same numbers."""
+    rng = np.random.default_rng(13)
+    xs = rng.normal(0.0, 1.0, (4, dim_x))
+    xs[:, 4] = np.abs(xs[:, 4]) + 1.0
+    if dim_x > 5:
+        xs[0, 5] = 0.0  # the straight-line limit
+    a = rng.normal(0.0, 0.1, (4, dim_x, dim_x))
+    ps = a @ a.transpose(0, 2, 1) + np.eye(dim_x) * 1e-3
+    qc = np.abs(rng.normal(0.0, 0.1, (4, dim_x)))
+    xb, pb = _propagate_batch(xs, ps, 0.2, qc)
+    for i in range(4):
+        x1, p1 = _propagate(xs[i].tolist(), ps[i], 0.2, qc[i])
+        assert np.allclose(xb[i], x1, atol=1e-12) and np.allclose(pb[i], p1, atol=1e-12)
 
 
 def test_estimate_is_cached_but_callers_get_their_own_arrays():

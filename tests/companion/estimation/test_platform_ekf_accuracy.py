@@ -31,13 +31,10 @@ def results():
 def test_default_model_rmse(results, kind, speed):
     r = results[(kind, speed, "ctrv")]
     assert r.pos_rmse_m <= 0.10
-    if (kind, speed) == ("figure8", 6.0):
-        # the turn rate flips from +0.75 to -0.75 rad/s at the centre crossing: no causal filter
-        # sees that before the lateral error builds up; this case misses the 0.20 m/s target
-        assert r.vel_rmse_m_s <= 0.30
-    else:
-        assert r.vel_rmse_m_s <= 0.20
+    assert r.vel_rmse_m_s <= 0.20
     assert r.inits <= 2  # the occlusion and the outliers do not break the track
+    if kind == "figure8":
+        assert r.switches >= 1  # it follows the lobe changes (one in 60 s at 1 m/s) by switching
 
 
 @pytest.mark.parametrize("kind", ["circle", "figure8"])
@@ -49,14 +46,15 @@ def test_constant_turn_rate_halves_the_one_second_prediction_error(results, kind
 
 
 @pytest.mark.parametrize("speed", [1.0, 4.2])
-def test_nees_consistent_on_the_straight_path_with_the_exact_model(speed):
-    """One mode, no process noise: the straight path's truth. The run-averaged NEES stays inside
-    the 95 % chi-square bounds (the default configuration is conservative there by design)."""
-    n = nees_straight("nonholonomic", speed, runs=40, duration_s=30.0, cfg=exact_model_config())
+def test_default_filter_is_consistent_on_the_straight_path(speed):
+    """The default configuration's ANEES (40 runs of 30 s, as in the committed table) is inside the
+    two-sided 95 % chi-square bounds: neither optimistic nor pessimistic."""
+    n = nees_straight("ctrv", speed, runs=40, duration_s=30.0)
+    assert n.lo <= n.anees <= n.hi
+
+
+def test_nees_consistent_on_the_straight_path_with_the_exact_model():
+    """The quiet mode alone, no process noise: the straight path's truth (the paper's model)."""
+    n = nees_straight("nonholonomic", 4.2, runs=40, duration_s=30.0, cfg=exact_model_config())
     assert n.lo <= n.anees <= n.hi
     assert n.frac_inside >= 0.8
-
-
-def test_default_configuration_is_conservative_not_optimistic_on_the_straight_path():
-    n = nees_straight("ctrv", 4.2, runs=20, duration_s=15.0)
-    assert n.anees <= n.hi
