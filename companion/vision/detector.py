@@ -129,6 +129,7 @@ class TagDetector:
         self.calib = calib
         self.geometry = geometry or TagGeometry.from_config(vision_cfg)
         self._around_kernel = np.ones((7, 7), np.uint8)  # 3 px of surround on the halved image
+        self._dilate5 = np.ones((5, 5), np.uint8)
         self._calib_for: dict[tuple[int, int], CameraCalibration] = {}
         self._distorted: dict[int, bool] = {}  # has_distortion of the calibrations in use, by id
         self.last_stage_ms: dict[str, float] = {}
@@ -313,7 +314,7 @@ class TagDetector:
             roi = cv2.resize(roi, (roi.shape[1] // 2, roi.shape[0] // 2), interpolation=cv2.INTER_AREA)
         mask: np.ndarray = np.zeros(roi.shape, np.uint8)
         cv2.drawContours(mask, [np.round(frame.to_roi(contour)).astype(np.int32)], 0, 255, -1)
-        mask = cv2.dilate(mask, np.ones((5, 5), np.uint8))
+        mask = cv2.dilate(mask, self._dilate5)
         values = roi[mask > 0]
         if values.size < 16:
             return None
@@ -336,7 +337,7 @@ class TagDetector:
             return found
         t0 = time.perf_counter()
         contours, hierarchy = cv2.findContours(binary, cv2.RETR_TREE, cv2.CHAIN_APPROX_NONE)
-        hier = hierarchy[0] if hierarchy is not None else np.zeros((0, 4), np.int32)
+        hier = hierarchy[0].tolist() if hierarchy is not None else []
         quad = self._find_quad(gray, contours, hier, contour, w, h, frame)
         ms["quadrangle"] += _ms(t0)
         if quad is not None:
@@ -355,7 +356,7 @@ class TagDetector:
         if hierarchy is None:
             ms["circle"] += _ms(t0)
             return None
-        hier = hierarchy[0]
+        hier = hierarchy[0].tolist()  # nested lists: element access on them is several times faster
         ring = self._find_ring(contours, hier, w, h, frame)
         ms["circle"] += _ms(t0)
         t0 = time.perf_counter()
@@ -387,7 +388,7 @@ class TagDetector:
 
     # ------------------------------------------------------------------ pattern
     def _find_ring(
-        self, contours: Any, hier: np.ndarray, w: int, h: int, frame: fit.RoiFrame
+        self, contours: Any, hier: list[list[int]], w: int, h: int, frame: fit.RoiFrame
     ) -> tuple[np.ndarray, np.ndarray | None] | None:
         """The ring's outer and inner boundaries (full-image pixels) when the ring is whole; the inner
         one is None when the cross, blurred, joins the ring."""
@@ -408,7 +409,7 @@ class TagDetector:
                 continue
             a_out = cv2.contourArea(c)
             j = hier[i][2]
-            inner, a_in, a_white, n_white = None, 0.0, 0.0, 0
+            inner, a_in, a_white, n_white = -1, 0.0, 0.0, 0
             while j != -1:
                 a = cv2.contourArea(contours[j])
                 a_white += a
@@ -416,7 +417,7 @@ class TagDetector:
                 if a > a_in:
                     inner, a_in = j, a
                 j = hier[j][0]
-            whole_inner = inner is not None and len(contours[inner]) >= 12 and 0.45 < a_in / max(a_out, 1e-9) < 0.85
+            whole_inner = inner >= 0 and len(contours[inner]) >= 12 and 0.45 < a_in / max(a_out, 1e-9) < 0.85
             split_inner = 2 <= n_white <= 4 and 0.25 < a_white / max(a_out, 1e-9) < 0.7
             if not (whole_inner or split_inner):
                 continue  # anything else inside the ring is not the tag (tested before the fits)
@@ -472,7 +473,7 @@ class TagDetector:
         self,
         gray: np.ndarray,
         contours: Any,
-        hier: np.ndarray,
+        hier: list[list[int]],
         w: int,
         h: int,
         frame: fit.RoiFrame,
@@ -539,7 +540,7 @@ class TagDetector:
         self,
         gray: np.ndarray,
         contours: Any,
-        hier: np.ndarray,
+        hier: list[list[int]],
         candidate: np.ndarray,
         w: int,
         h: int,
