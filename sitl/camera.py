@@ -54,19 +54,30 @@ class Decoy:
 
 
 def _value_noise(shape: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
-    """Multi-octave value noise in [-1, 1] (float32), for an asphalt / grass-like ground."""
+    """Multi-octave value noise in [-1, 1] (float32), for an asphalt / grass-like ground.
+
+    The texture is ~20 M texels and made while a run starts, so the arithmetic is in place in one
+    scratch buffer and the fine noise is drawn in row blocks (the same draws in the same order as
+    one draw of the whole shape): the values are those of the plain expressions, with less memory
+    traffic."""
     h, w = shape
     out = np.zeros(shape, np.float32)
+    buf = np.empty(shape, np.float32)
     amp_total = 0.0
     for cells, amp in ((6, 1.0), (25, 0.6), (100, 0.45), (400, 0.35), (1600, 0.3)):
         gh, gw = max(2, h * cells // max(h, w)), max(2, w * cells // max(h, w))
         grid = rng.standard_normal((gh, gw)).astype(np.float32)
-        out += amp * cv2.resize(grid, (w, h), interpolation=cv2.INTER_CUBIC)
+        cv2.resize(grid, (w, h), dst=buf, interpolation=cv2.INTER_CUBIC)
+        np.multiply(buf, amp, out=buf)
+        out += buf
         amp_total += amp
-    fine = rng.standard_normal(shape).astype(np.float32)
-    out += 0.25 * fine
+    block = max(1, (1 << 20) // max(w, 1))
+    for r0 in range(0, h, block):
+        fine = rng.standard_normal((min(block, h - r0), w)).astype(np.float32)
+        fine *= 0.25
+        out[r0 : r0 + fine.shape[0]] += fine
     out /= amp_total
-    return np.clip(out, -1.0, 1.0)
+    return np.clip(out, -1.0, 1.0, out=out)
 
 
 def _pyramid(img: np.ndarray, min_size: int) -> list[np.ndarray]:
@@ -194,9 +205,11 @@ class CameraRenderer:
 
     def _make_ground(self, shape: tuple[int, int]) -> np.ndarray:
         rng = self.rng
-        noise = _value_noise(shape, rng)
-        ground = (0.34 + 0.10 * noise) * FULL_SCALE
-        ground_u8 = np.clip(ground, 0, 255).astype(np.uint8)
+        ground = _value_noise(shape, rng)
+        ground *= 0.10  # (0.34 + 0.10 * noise) * FULL_SCALE, in place
+        ground += 0.34
+        ground *= FULL_SCALE
+        ground_u8 = np.clip(ground, 0, 255, out=ground).astype(np.uint8)
         x0, y0 = self._ground_origin
         h, w = shape
         kinds = ("square", "disk", "square_dot", "stripe", "dashes", "zebra", "ring")
