@@ -209,6 +209,12 @@ def _propagate_batch(x: np.ndarray, p: np.ndarray, dt: float, qc: np.ndarray) ->
         return x.copy(), p.copy()
     n_steps = max(1, math.ceil(dt / _MAX_COV_STEP_S))
     h = dt / n_steps
+    if x.shape[0] == 1:
+        # one track (no hypotheses open): plain floats cost less than the stacked array operations
+        x1, p1 = x[0].tolist(), p[0]
+        for _ in range(n_steps):
+            x1, p1 = _propagate(x1, p1, h, qc[0])
+        return np.array([x1]), p1[None, :, :]
     qd = np.zeros_like(p)
     d = x.shape[1]
     qd[:, range(d), range(d)] = qc
@@ -313,14 +319,16 @@ class PlatformEkf:
         modes = np.concatenate([[main.mode], bank.mode])
         odds = np.concatenate([[0.0], bank.log_odds])
         opened = np.concatenate([[self._t_s], bank.t_open_s])
-        # every track to the middle of the interval, where the new switch hypotheses branch off
-        xs, ps = _propagate_batch(xs, ps, half, self._qc[modes])
         if self.cfg.switching:
+            # every track to the middle of the interval, where the new switch hypotheses branch off
+            xs, ps = _propagate_batch(xs, ps, half, self._qc[modes])
             hx, hp, hm, ho = self._switch_hypotheses(xs[0], ps[0], main.mode, dt)
             xs, ps = np.concatenate([xs, hx]), np.concatenate([ps, hp])
             modes, odds = np.concatenate([modes, hm]), np.concatenate([odds, ho])
             opened = np.concatenate([opened, np.full(hm.shape[0], det.t_s)])
-        xs, ps = _propagate_batch(xs, ps, dt - half, self._qc[modes])
+            xs, ps = _propagate_batch(xs, ps, dt - half, self._qc[modes])
+        else:
+            xs, ps = _propagate_batch(xs, ps, dt, self._qc[modes])
         # innovations of all tracks at once (the position is measured: H = [I 0])
         y = z[None, :] - xs[:, 0:3]
         s_inv = np.linalg.inv(ps[:, 0:3, 0:3] + cov)
