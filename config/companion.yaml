@@ -20,6 +20,6 @@ planning:
 control:
   rate_hz: 100
 mission:
-  exploration_height_m: 8.0
+  exploration_height_m: 11.0
 log:
   directory: logs

@@ -31,9 +31,13 @@ from sitl.config import SitlConfig, load_sitl_config
 from sitl.emulator import Px4Emulator
 from sitl.faults import FaultInjector, FaultSpec
 from sitl.lockstep import Lockstep, LockstepRates, SimResult, classify_touchdown
+from sitl.px4.commander import NavState
 from sitl.scenario import Scenario
 
 HANDOVER_STATES = (MissionState.PX4_LAND, MissionState.PX4_HOLD, MissionState.PILOT)
+# a mission handed to PX4 that PX4 has held in the air this long is over (nobody takes it back in
+# lockstep): the run ends as aborted instead of hovering to the time limit
+HOLD_END_S = 10.0
 
 
 @dataclass
@@ -156,7 +160,7 @@ def simulate(
         faults.attach(emulator, renderer)
         lock.faults = faults
     run = SimRun(SimResult("timeout", None, None, None, None, None, 0.0, 0.0), emulator, core, lock, faults=faults)
-    state: dict[str, Any] = {"touchdown": None, "settle_until": None, "reason": ""}
+    state: dict[str, Any] = {"touchdown": None, "settle_until": None, "reason": "", "held_since": None}
     margin = cfg.mission.area_margin_m + 10.0
 
     def until(t: float) -> str | None:
@@ -188,6 +192,18 @@ def simulate(
                 return None
             state["reason"] = "touched down on the ground"
             return "landed_off_platform"
+        mission_state = core.command.state if core.command is not None else None
+        held = emulator.output.armed and emulator.output.nav_state == NavState.AUTO_LOITER
+        if policy is None and held and mission_state in (MissionState.PX4_HOLD, MissionState.PILOT):
+            if state["held_since"] is None:
+                state["held_since"] = t
+            elif t - state["held_since"] >= HOLD_END_S:
+                history = getattr(core.policy, "history", [])
+                why = history[-1].reason if history else mission_state.value
+                state["reason"] = f"handed to PX4 ({why}); PX4 held it for {HOLD_END_S:.0f} s"
+                return "aborted"
+        else:
+            state["held_since"] = None
         if math.degrees(tilt_rad(truth.q_wxyz)) > 90.0 and -truth.p_m[2] < 0.3:
             state["reason"] = "upside down near the ground"
             return "crashed"

@@ -100,6 +100,28 @@ class AutopilotStatus:
     texts: list[StatusText] = field(default_factory=list)
 
 
+def _leg_goal(
+    p0_m: np.ndarray, waypoint_m: np.ndarray, speed_m_s: float, horizon_s: float
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """The end state and duration of one planning cycle towards a waypoint (world NED, m, m/s, s).
+
+    Near the waypoint (within what one horizon's rest-to-rest primitive covers at the set speed): the
+    waypoint itself, at rest, with the rest-to-rest duration (minimum jerk peaks at 1.875 x the mean
+    speed). Farther: a point one horizon ahead along the straight line to it, reached at the set speed
+    along that line. A single primitive over the whole of a long leg would take tens of seconds, and
+    a minimum-jerk polynomial that long turns the start's velocity and acceleration across the leg
+    into a swing of tens of metres (an 68 m lawnmower lane flown 30 m off its line, out of the area).
+    """
+    speed = max(speed_m_s, 0.1)
+    d = waypoint_m - p0_m
+    dist = float(np.linalg.norm(d))
+    reach_m = speed * horizon_s / 1.875
+    if dist <= reach_m:
+        return waypoint_m, np.zeros(3), max(1.0, 1.875 * dist / speed)
+    u = d / dist
+    return p0_m + u * (speed * horizon_s), u * speed, horizon_s
+
+
 def _hold_reference(t_s: float, p_m: np.ndarray, yaw_rad: float) -> Reference:
     z = np.zeros(3)
     return Reference(t_s, np.asarray(p_m, float), z, z, z, yaw_rad)
@@ -380,12 +402,13 @@ class CompanionCore:
         if isinstance(target, (HoldPoint, Waypoint)):
             # rest-to-rest minimum jerk peaks at 1.875 x the mean speed: the nominal duration flies at
             # the set speed; longer ones are fallbacks when the nominal one is not feasible
-            dist = float(np.linalg.norm(np.asarray(target.p_m) - p0))
-            speed = target.speed_m_s if isinstance(target, Waypoint) else 2.0
-            t_nominal = max(1.0, 1.875 * dist / max(speed, 0.1))
+            goal, goal_v, t_nominal = _leg_goal(
+                p0, np.asarray(target.p_m, float),
+                target.speed_m_s if isinstance(target, Waypoint) else 2.0, self.cfg.planning.horizon_max_s,
+            )
             for stretch in (1.0, 1.5, 2.5):
                 result = self.planner.plan_to_waypoint(
-                    t_s, p0, v0, a0, np.asarray(target.p_m, float), floor, GRAVITY_NED, target.yaw_rad,
+                    t_s, p0, v0, a0, goal, floor, GRAVITY_NED, target.yaw_rad, waypoint_v_m_s=goal_v,
                     durations_s=np.array([stretch * t_nominal]),
                 )
                 if result.best is not None:

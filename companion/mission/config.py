@@ -11,8 +11,8 @@ from companion.config.schema import bounded, choice
 class MissionConfig:
     takeoff_height_m: float = bounded(2.0, 0.5, 50.0, "m")
     takeoff_time_s: float = bounded(4.0, 0.5, 60.0, "s")
-    exploration_height_m: float = bounded(8.0, 1.0, 50.0, "m")
-    exploration_speed_m_s: float = bounded(5.0, 0.2, 20.0, "m/s")
+    exploration_height_m: float = bounded(11.0, 1.0, 50.0, "m")
+    exploration_speed_m_s: float = bounded(7.0, 0.2, 20.0, "m/s")
     tracking_height_m: float = bounded(3.0, 0.5, 20.0, "m")  # above the deck
     landing_descent_m_s: float = bounded(0.6, 0.05, 3.0, "m/s")
     final_approach_height_m: float = bounded(0.6, 0.0, 5.0, "m")  # rangefinder, above the deck
@@ -31,6 +31,8 @@ class MissionConfig:
     commit_height_m: float = bounded(0.6, 0.0, 5.0, "m")
     lost_predict_s: float = bounded(2.0, 0.0, 30.0, "s")
     search_time_s: float = bounded(10.0, 0.0, 300.0, "s")
+    # the search follows the platform's prediction while its horizontal std is within this, then stays
+    search_centre_std_m: float = bounded(4.0, 0.1, 100.0, "m")
     battery_low_frac: float = bounded(0.2, 0.0, 1.0)
     area_margin_m: float = bounded(10.0, 0.0, 100.0, "m")
     # the link to PX4 slower than this (data age or round trip): PX4 holds the vehicle (fault injection

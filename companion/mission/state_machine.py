@@ -105,6 +105,7 @@ class MissionStateMachine:
         self._matched_since_t_s = math.nan
         self._lost_t_s = math.nan
         self._last_platform: PlatformEstimate | None = None
+        self._search_centre_m: np.ndarray | None = None  # SEARCH: the spiral's centre, world NED
         self._handover_confirmed = False
         self._slow_link_since_t_s = math.nan  # since when the link has been slower than allowed
         self._deck_missing_since_t_s = math.nan  # since when the rangefinder has seen no deck below
@@ -182,6 +183,7 @@ class MissionStateMachine:
         elif state is S.LOST:
             self._lost_t_s = inp.t_s
         elif state is S.SEARCH:
+            self._search_centre_m = None
             self._pattern = [(o, self._yaw_rad) for o in search_spiral(self.lane_spacing_m)]
             self._pattern_index = 0
         elif state is S.LANDED and inp.armed:
@@ -378,7 +380,7 @@ class MissionStateMachine:
         if self._in_state_s(inp) >= cfg.search_time_s:
             return self._go(S.EXPLORATION, inp, f"not found in {cfg.search_time_s:.0f} s of search")
         p = np.asarray(inp.vehicle.p_m, dtype=float)
-        centre = p if self._last_platform is None else platform_position_at(self._last_platform, inp.t_s)
+        centre = self._search_centre(inp, p)
         height = np.array([0.0, 0.0, self._ground_z_m - cfg.exploration_height_m])
         offset, yaw = self._pattern[self._pattern_index]
         wp = np.array([centre[0], centre[1], 0.0]) + offset + height
@@ -387,6 +389,23 @@ class MissionStateMachine:
             offset, yaw = self._pattern[self._pattern_index]
             wp = np.array([centre[0], centre[1], 0.0]) + offset + height
         return Waypoint(wp, yaw, cfg.exploration_speed_m_s), True
+
+    def _search_centre(self, inp: MissionInputs, p_m: np.ndarray) -> np.ndarray:
+        """Where the search spiral is centred (world NED): the platform filter's prediction while its
+        horizontal standard deviation is within ``search_centre_std_m``, then the last prediction that
+        was. A fit to a few detections extrapolated for the whole search would drag the spiral tens of
+        metres along a tangent away from a platform that turns."""
+        platform = inp.platform
+        if platform is not None and np.all(np.isfinite(platform.p_m)):
+            cov = np.asarray(platform.cov, dtype=float)
+            std_m = math.sqrt(max(0.0, float(cov[0, 0] + cov[1, 1]))) if cov.shape[0] >= 2 else math.inf
+            if std_m <= self.cfg.search_centre_std_m or self._search_centre_m is None:
+                self._search_centre_m = np.asarray(platform.p_m, dtype=float).copy()
+        elif self._search_centre_m is None:
+            self._search_centre_m = (
+                p_m.copy() if self._last_platform is None else platform_position_at(self._last_platform, inp.t_s)
+            )
+        return self._search_centre_m
 
     def _landed(self, inp: MissionInputs) -> tuple[Target, bool]:
         if inp.armed:

@@ -58,6 +58,8 @@ class FlightScript:
     platform_visible: bool = False
     tracking_offset_m: np.ndarray = field(default_factory=lambda: np.zeros(3))  # tracking error, by hand
     last_detection_t_s: float = math.nan
+    # the estimate's position std grows this fast after the last detection (0: a perfect prediction)
+    platform_std_growth_m_s: float = 0.0
     area_m: tuple[float, float, float, float] = AREA_M
     log: list[MissionCommand] = field(default_factory=list)
     requests: list[tuple[float, CommandKind]] = field(default_factory=list)
@@ -93,7 +95,7 @@ class FlightScript:
             heading_rad=self.platform_heading_rad,
             speed_m_s=self.platform_speed_m_s,
             turn_rate_rad_s=0.0,
-            cov=np.eye(4) * 0.01,
+            cov=np.eye(4) * (0.01 + (self.platform_std_growth_m_s * (self.t_s - self.last_detection_t_s)) ** 2),
             lost=self.t_s - self.last_detection_t_s > 0.5,
         )
 

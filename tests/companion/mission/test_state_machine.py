@@ -334,6 +334,30 @@ def test_platform_lost_predict_then_search_then_exploration() -> None:
     assert f.states()[-4:] == [S.TRACKING, S.LOST, S.SEARCH, S.EXPLORATION]
 
 
+def test_search_follows_the_prediction_only_while_it_is_certain_enough() -> None:
+    f = FlightScript(platform_std_growth_m_s=0.5)  # per axis: the 4 m bound is crossed 5.66 s after the last detection
+    _tracking(f)
+    f.tracking_offset_m = np.array([5.0, 0.0, 0.0])
+    f.advance(1.0)
+    f.platform_visible = False
+    t_hidden = f.t_s
+    f.run_until(S.SEARCH, 5.0)
+    centres = []
+    while f.machine.state is S.SEARCH and f.t_s - t_hidden < 9.0:
+        f.tick()
+        centres.append((f.t_s, f.machine._search_centre_m.copy()))
+    assert f.machine.state is S.SEARCH
+    std_at = {t: 0.5 * math.sqrt(2.0) * (t - f.last_detection_t_s) for t, _ in centres}
+    moving = [c for t, c in centres if std_at[t] <= f.cfg.search_centre_std_m - 0.1]
+    frozen = [c for t, c in centres if std_at[t] >= f.cfg.search_centre_std_m + 0.1]
+    assert len(moving) >= 5 and len(frozen) >= 20
+    # followed the (straight, 2 m/s) prediction, then stayed where the prediction last meant something
+    assert np.linalg.norm(moving[-1][:2] - moving[0][:2]) > 0.5
+    assert all(np.allclose(c, frozen[0]) for c in frozen)
+    t_freeze = f.last_detection_t_s + f.cfg.search_centre_std_m / (0.5 * math.sqrt(2.0))
+    assert np.allclose(frozen[0][:2], f.platform_p_m(t_freeze)[:2], atol=f.platform_speed_m_s * f.dt_s + 1e-6)
+
+
 @pytest.mark.parametrize("seen_in", [S.LOST, S.SEARCH])
 def test_platform_seen_again_resumes_tracking(seen_in: MissionState) -> None:
     f = FlightScript()
@@ -388,9 +412,13 @@ def test_without_rangefinder_and_battery_reading_the_mission_still_lands_on_the_
 
 
 def test_exploration_flies_the_lawnmower_and_sweeps_again() -> None:
-    f = FlightScript()
+    # at 8 m the spiral's last point does not coincide with the lawnmower's first corner (which would
+    # merge two targets into one in the list below)
+    f = FlightScript(cfg=replace(MissionConfig(), exploration_height_m=8.0))
     f.run_until(S.EXPLORATION, 20.0)
-    expected = lawnmower(AREA_M, -f.cfg.exploration_height_m, f.machine.lane_spacing_m, np.zeros(2))
+    # the lawnmower starts at the corner nearest to where exploration began (a tie at the centre
+    # goes to the side the vehicle is on by a hair, so use its actual position)
+    expected = lawnmower(AREA_M, -f.cfg.exploration_height_m, f.machine.lane_spacing_m, f.p_m[:2].copy())
     flown: list[np.ndarray] = []
     for _ in range(int(300.0 / f.dt_s)):
         target = f.tick().target
@@ -408,9 +436,11 @@ def test_exploration_flies_the_lawnmower_and_sweeps_again() -> None:
     assert len(flown) > n + 2  # a second sweep has begun
     for got, (want, _) in zip(flown[:n], expected, strict=True):
         np.testing.assert_allclose(got, want)
-    # the second sweep starts at the corner where the first ended (already reached), going back
-    np.testing.assert_allclose(flown[n], expected[-2][0])
-    np.testing.assert_allclose(flown[n + 1], expected[-3][0])
+    # the second sweep starts at the corner where the first ended (already reached, so not flown again)
+    second = lawnmower(AREA_M, -f.cfg.exploration_height_m, f.machine.lane_spacing_m, expected[-1][0][:2])
+    np.testing.assert_allclose(second[0][0], expected[-1][0])
+    np.testing.assert_allclose(flown[n], second[1][0])
+    np.testing.assert_allclose(flown[n + 1], second[2][0])
 
 
 def test_config_bounds_and_cross_checks() -> None:
