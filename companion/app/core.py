@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
 
 import numpy as np
@@ -157,6 +157,7 @@ class CompanionCore:
         )
         self.platform = PlatformEkf(cfg.estimation.platform)
         self.planner = CandidateSearch(cfg.planning, rng)
+        self._unsure_limits = replace(self.planner.limits, f_max_m_s2=cfg.planning.unsure_f_max_m_s2)
         self.controller = PositionController(cfg.control)
         self.hover = HoverThrustModel(cfg.control)
         self.policy: MissionPolicy = policy or MissionStateMachine(cfg.mission, image_width_px, fx_px)
@@ -423,9 +424,17 @@ class CompanionCore:
             height, durations, predictor, weight = self._tracking_plan(target, t_s, state)
             goal = offset_target(predictor, np.array([0.0, 0.0, -height]))
             yaw = self._yaw_hold(state)
-            result = self.planner.plan(t_s, p0, v0, a0, goal, floor, GRAVITY_NED, yaw, durations, weight)
+            # while unsure, a gentler thrust bound: a hard intercept tilts the camera off the platform
+            limits = None if weight is None else self._unsure_limits
+            result = self.planner.plan(
+                t_s, p0, v0, a0, goal, floor, GRAVITY_NED, yaw, durations, weight, limits=limits
+            )
             if result.best is None:  # nothing feasible that soon: look over the whole horizon
-                result = self.planner.plan(t_s, p0, v0, a0, goal, floor, GRAVITY_NED, yaw, time_weight=weight)
+                result = self.planner.plan(
+                    t_s, p0, v0, a0, goal, floor, GRAVITY_NED, yaw, time_weight=weight, limits=limits
+                )
+                if result.best is None and limits is not None:  # nor gently: whatever is feasible
+                    result = self.planner.plan(t_s, p0, v0, a0, goal, floor, GRAVITY_NED, yaw, time_weight=weight)
         else:
             return
         self.counters["plans"] += 1

@@ -24,6 +24,9 @@ class PlanningConfig:
     # intercept within this horizon (time weighted heavily), to get over the platform while in view
     unsure_horizon_s: float = bounded(3.5, 0.05, 60.0, "s")
     unsure_time_weight: float = bounded(300.0, 0.0, 1e9, "m^2/s^6")
+    # ... and with at most this mass-normalised thrust, so that the intercept does not tilt the camera
+    # off the platform (11.5 m/s^2: 31 degrees in level flight; 14 m/s^2 would allow 45)
+    unsure_f_max_m_s2: float = bounded(11.5, 0.0, 100.0, "m/s^2")
     floor_clearance_m: float = bounded(0.5, 0.0, 20.0, "m")  # above the deck until landing
     # how the n durations cover [horizon_min_s, horizon_max_s]: one uniform draw in each of n equal
     # bins (stratified), the bins' centres (grid), or n independent uniform draws (random)
@@ -32,6 +35,8 @@ class PlanningConfig:
     def validate(self) -> str:
         if self.f_min_m_s2 >= self.f_max_m_s2:
             return "f_min_m_s2: must be below f_max_m_s2"
+        if not self.f_min_m_s2 < self.unsure_f_max_m_s2 <= self.f_max_m_s2:
+            return "unsure_f_max_m_s2: must be above f_min_m_s2 and at most f_max_m_s2"
         if self.horizon_min_s >= self.horizon_max_s:
             return "horizon_min_s: must be below horizon_max_s"
         return ""

@@ -186,10 +186,13 @@ class CandidateSearch:
         yaw_rad: float = 0.0,
         durations_s: np.ndarray | None = None,
         time_weight: float | None = None,
+        limits: InputLimits | None = None,
     ) -> SearchResult:
         """One planning cycle from the state at ``t_s`` towards ``target``.
 
-        ``time_weight`` overrides ``cfg.time_weight`` for this cycle (see ``cheapest_feasible``).
+        ``time_weight`` overrides ``cfg.time_weight`` for this cycle (see ``cheapest_feasible``);
+        ``limits`` overrides the configured input limits (a tighter thrust bound keeps the tilt, and
+        so the camera's view, in bounds).
 
         ``p0`` (m), ``v0`` (m/s), ``a0`` (m/s^2): the start state, world NED (usually the running
         reference at ``t_s``); ``target(times_s)`` gives the end states at the absolute times
@@ -200,7 +203,8 @@ class CandidateSearch:
         durations = self.durations_s() if durations_s is None else np.asarray(durations_s, dtype=float)
         end_p, end_v, end_a = target(t_s + durations)
         batch = evaluate_candidates(
-            t_s, p0, v0, a0, durations, end_p, end_v, end_a, self.limits, floor, gravity
+            t_s, p0, v0, a0, durations, end_p, end_v, end_a, self.limits if limits is None else limits, floor,
+            gravity,
         )
         return self._select(batch, yaw_rad, self.cfg.time_weight if time_weight is None else time_weight)
 

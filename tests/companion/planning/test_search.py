@@ -225,3 +225,27 @@ def test_time_weight_buys_an_earlier_intercept() -> None:
     assert hurried.chosen.duration_s < plain.chosen.duration_s
     # best_cost stays the jerk integral of the chosen primitive
     assert hurried.best_cost == hurried.chosen.cost >= plain.best_cost
+
+
+def test_a_tighter_thrust_bound_for_one_cycle_gives_a_later_gentler_intercept() -> None:
+    """The hurried intercept while the platform estimate is young: with the configured 14 m/s^2 it
+    tilts the camera up to 45 degrees; the cycle's tighter bound keeps the thrust, so the tilt, lower."""
+    s = search(n_candidates=100, duration_sampling="grid", time_weight=300.0, horizon_max_s=8.0)
+    hard = s.plan(0.0, P0, V0, A0, TARGET, FLOOR)
+    gentle_limits = dataclasses.replace(s.limits, f_max_m_s2=11.5)
+    gentle = search(n_candidates=100, duration_sampling="grid", time_weight=300.0, horizon_max_s=8.0).plan(
+        0.0, P0, V0, A0, TARGET, FLOOR, limits=gentle_limits)
+    assert hard.chosen is not None and gentle.chosen is not None
+    assert gentle.chosen.duration_s > hard.chosen.duration_s
+
+    def peak_thrust(traj) -> float:
+        ts = np.linspace(traj.t0_s, traj.end_time_s, 400)
+        return max(float(np.linalg.norm(traj.sample(t).a_m_s2 - GRAVITY_NED)) for t in ts)
+
+    assert peak_thrust(hard.chosen) > 11.5 >= peak_thrust(gentle.chosen)
+    assert s.limits.f_max_m_s2 == 14.0  # the override was for that cycle only
+
+
+def test_the_gentle_bound_must_lie_between_the_thrust_limits() -> None:
+    with pytest.raises(ConfigError, match="unsure_f_max_m_s2"):
+        from_mapping(PlanningConfig, {"unsure_f_max_m_s2": 15.0}, "companion.yaml", prefix="planning")
