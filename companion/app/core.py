@@ -435,6 +435,14 @@ class CompanionCore:
                 )
                 if result.best is None and limits is not None:  # nor gently: whatever is feasible
                     result = self.planner.plan(t_s, p0, v0, a0, goal, floor, GRAVITY_NED, yaw, time_weight=weight)
+                if result.best is None:
+                    # too far behind for any intercept within the horizon: a longer chase, rather than
+                    # flying on along the previous plan (an exploration leg) away from the platform
+                    hmax = self.cfg.planning.horizon_max_s
+                    chase = self.planner.durations_s(self.cfg.planning.n_candidates, (hmax, 3.0 * hmax))
+                    result = self.planner.plan(
+                        t_s, p0, v0, a0, goal, floor, GRAVITY_NED, yaw, chase, time_weight=weight
+                    )
         else:
             return
         self.counters["plans"] += 1
@@ -478,16 +486,24 @@ class CompanionCore:
         Until the platform estimate is confident the vehicle keeps (at most) its current height, so
         that the platform stays in the camera's wider view, and aims at where the platform will be
         within a short horizon on a straight line (a turn rate fitted to a few detections predicts
-        a turning platform worse than no turn at all); once confident it descends to the mission's
-        tracking height and plans over the full horizon with the filter's own model."""
+        a turning platform worse than no turn at all; the filter's turning prediction once its turn
+        rate is known); once confident it descends to the chase height and plans over the full
+        horizon with the filter's own model, until the lock takes it down to the tracking height."""
         cfg = self.cfg.planning
         n = cfg.n_candidates
         est = self.platform.estimate(t_s)
         if est is None or self._platform_confident(t_s):
-            return target.height_above_deck_m, self.planner.durations_s(n), self.platform.predict_many, None
+            height = max(target.height_above_deck_m, self.cfg.mission.chase_height_m)
+            return height, self.planner.durations_s(n), self.platform.predict_many, None
         current = float(est.p_m[2] - state.p_m[2])
         height = max(target.height_above_deck_m, min(current, self.cfg.mission.exploration_height_m))
         short = (cfg.horizon_min_s, max(cfg.horizon_min_s * 1.01, min(cfg.horizon_max_s, cfg.unsure_horizon_s)))
+        durations = self.planner.durations_s(n, short)
+        cov = np.asarray(est.cov)
+        if cov.shape[0] >= 6 and math.sqrt(max(0.0, float(cov[5, 5]))) < cfg.unsure_turn_std_rad_s:
+            # the turn rate is already known well enough (a circle or a figure-8 at speed): a straight
+            # line would aim at the tangent and leave the vehicle chasing the platform round its turn
+            return height, durations, self.platform.predict_many, cfg.unsure_time_weight
         p_est = np.asarray(est.p_m, float)
         v_est = np.asarray(est.v_m_s, float)
 
@@ -496,7 +512,7 @@ class CompanionCore:
             k = dt.shape[0]
             return p_est + v_est * dt, np.broadcast_to(v_est, (k, 3)).copy(), np.zeros((k, 3))
 
-        return height, self.planner.durations_s(n, short), straight, cfg.unsure_time_weight
+        return height, durations, straight, cfg.unsure_time_weight
 
     def _yaw_hold(self, state: VehicleState) -> float:
         """The heading kept while tracking and landing: the one the vehicle had when tracking began
@@ -615,7 +631,7 @@ class CompanionCore:
             else:
                 ref = self._reference_source(t_s)
                 self.reference = ref
-                out = self.controller.update(state, ref, self.hover.hover_thrust)
+                out = self.controller.update(state, ref, self.hover.hover_thrust, self._flare_tilt_rad(t_s, state))
                 # the hover-thrust filter learns only from unsaturated, moderately tilted flight: at
                 # the thrust limit the commanded thrust is not what the vehicle produces
                 in_air = self.status.landed_state is LandedState.IN_AIR
@@ -629,6 +645,21 @@ class CompanionCore:
         self.link.tick(t_s, healthy)
         if self.log is not None:
             self.log.maybe_flush(t_s)
+
+    def _flare_tilt_rad(self, t_s: float, state: VehicleState) -> float | None:
+        """The tilt limit of the flare (rad): landing, with the rangefinder's vertical distance to the
+        deck within ``flare_height_m`` of the motor-off height; None otherwise. Following a platform
+        round a tight turn tilts the vehicle by 20 to 30 degrees; levelled for the last few
+        centimetres it touches down within the tilt a landing allows, drifting only a few
+        centimetres in that time."""
+        cmd, m = self.command, self.cfg.mission
+        rng = self.status.range
+        if cmd is None or cmd.state is not MissionState.LANDING or rng is None or t_s - rng.t_s >= 0.3:
+            return None
+        vertical_m = float(rng.distance_m) * math.cos(tilt_rad(state.q_wxyz))
+        if math.isfinite(vertical_m) and vertical_m < m.motor_off_height_m + m.flare_height_m:
+            return math.radians(m.flare_tilt_deg)
+        return None
 
     # ------------------------------------------------------------------------------ the app's own
 

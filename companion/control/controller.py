@@ -163,11 +163,14 @@ class PositionController:
         self.cfg = cfg
         self._max_tilt_rad = math.radians(cfg.max_tilt_deg)
 
-    def update(self, state: VehicleState, ref: Reference, hover_thrust: float | None = None) -> ControlOutput:
+    def update(
+        self, state: VehicleState, ref: Reference, hover_thrust: float | None = None, max_tilt_rad: float | None = None
+    ) -> ControlOutput:
         """One control step for ``ref.t_s``.
 
         ``hover_thrust`` is the PX4 0..1 command that holds hover (from ``HoverThrustModel``);
-        None uses ``cfg.hover_thrust_init``. The output time is the reference's time.
+        None uses ``cfg.hover_thrust_init``. ``max_tilt_rad`` tightens the configured tilt limit for
+        this step (the flare just before touchdown). The output time is the reference's time.
         """
         cfg = self.cfg
         q_est = np.asarray(state.q_wxyz, dtype=float)
@@ -189,7 +192,8 @@ class PositionController:
         yaw_rate = float(ref.yaw_rate_rad_s) if math.isfinite(ref.yaw_rate_rad_s) else 0.0
 
         t_des = saturate_thrust_vector(
-            kp * e_p + kd * e_v + a_ref - GRAVITY_NED, cfg.min_thrust_m_s2, cfg.max_thrust_m_s2, self._max_tilt_rad
+            kp * e_p + kd * e_v + a_ref - GRAVITY_NED, cfg.min_thrust_m_s2, cfg.max_thrust_m_s2,
+            self._max_tilt_rad if max_tilt_rad is None else min(self._max_tilt_rad, max_tilt_rad),
         )
         r_des = attitude_from_thrust(t_des, yaw, q_est)
         # thrust on the axis the vehicle has now, so a tilt error does not push sideways at full thrust

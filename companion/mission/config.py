@@ -18,9 +18,16 @@ class MissionConfig:
     final_approach_height_m: float = bounded(0.6, 0.0, 5.0, "m")  # rangefinder, above the deck
     final_descent_m_s: float = bounded(0.25, 0.05, 3.0, "m/s")
     motor_off_height_m: float = bounded(0.235, 0.05, 2.0, "m")  # rangefinder, above the deck
+    # the flare: this far above the motor-off height the tilt is limited to flare_tilt_deg, so that a
+    # vehicle leaning into the platform's turn touches down nearly level
+    flare_height_m: float = bounded(0.15, 0.0, 1.0, "m")
+    flare_tilt_deg: float = bounded(17.0, 1.0, 85.0, "deg")
     # tracking locks onto the platform's predicted motion once the intercept reference is this close
-    lock_position_m: float = bounded(1.0, 0.0, 10.0, "m")
-    lock_velocity_m_s: float = bounded(1.0, 0.0, 10.0, "m/s")
+    lock_position_m: float = bounded(2.0, 0.0, 10.0, "m")
+    lock_velocity_m_s: float = bounded(1.5, 0.0, 10.0, "m/s")
+    # above the deck while the estimate is confident but the vehicle not yet locked on: high enough that
+    # the platform stays in view (6 m: a 10.7 m x 6.9 m footprint) while the intercept catches up
+    chase_height_m: float = bounded(6.0, 0.5, 50.0, "m")
     lock_descent_m_s: float = bounded(1.0, 0.05, 5.0, "m/s")  # from the lock height to the tracking height
     # started with the vehicle already flying (a companion restart): resume the mission when PX4 holds
     # or lands it after the offboard loss, or leave the landing to PX4; a pilot's mode is never taken

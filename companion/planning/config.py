@@ -27,6 +27,9 @@ class PlanningConfig:
     # ... and with at most this mass-normalised thrust, so that the intercept does not tilt the camera
     # off the platform (11.5 m/s^2: 31 degrees in level flight; 14 m/s^2 would allow 45)
     unsure_f_max_m_s2: float = bounded(11.5, 0.0, 100.0, "m/s^2")
+    # ... aiming at the filter's own (turning) prediction once its turn rate's std is below this, at a
+    # straight-line one before (a turn rate fitted to a few detections predicts worse than none)
+    unsure_turn_std_rad_s: float = bounded(0.2, 0.0, 10.0, "rad/s")
     floor_clearance_m: float = bounded(0.5, 0.0, 20.0, "m")  # above the deck until landing
     # how the n durations cover [horizon_min_s, horizon_max_s]: one uniform draw in each of n equal
     # bins (stratified), the bins' centres (grid), or n independent uniform draws (random)
