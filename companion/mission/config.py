@@ -11,16 +11,23 @@ from companion.config.schema import bounded, choice
 class MissionConfig:
     takeoff_height_m: float = bounded(2.0, 0.5, 50.0, "m")
     takeoff_time_s: float = bounded(4.0, 0.5, 60.0, "s")
-    exploration_height_m: float = bounded(8.0, 1.0, 50.0, "m")
-    exploration_speed_m_s: float = bounded(5.0, 0.2, 20.0, "m/s")
+    exploration_height_m: float = bounded(11.0, 1.0, 50.0, "m")
+    exploration_speed_m_s: float = bounded(7.0, 0.2, 20.0, "m/s")
     tracking_height_m: float = bounded(3.0, 0.5, 20.0, "m")  # above the deck
     landing_descent_m_s: float = bounded(0.6, 0.05, 3.0, "m/s")
     final_approach_height_m: float = bounded(0.6, 0.0, 5.0, "m")  # rangefinder, above the deck
     final_descent_m_s: float = bounded(0.25, 0.05, 3.0, "m/s")
     motor_off_height_m: float = bounded(0.235, 0.05, 2.0, "m")  # rangefinder, above the deck
+    # the flare: this far above the motor-off height the tilt is limited to flare_tilt_deg, so that a
+    # vehicle leaning into the platform's turn touches down nearly level
+    flare_height_m: float = bounded(0.15, 0.0, 1.0, "m")
+    flare_tilt_deg: float = bounded(17.0, 1.0, 85.0, "deg")
     # tracking locks onto the platform's predicted motion once the intercept reference is this close
-    lock_position_m: float = bounded(1.0, 0.0, 10.0, "m")
-    lock_velocity_m_s: float = bounded(1.0, 0.0, 10.0, "m/s")
+    lock_position_m: float = bounded(2.0, 0.0, 10.0, "m")
+    lock_velocity_m_s: float = bounded(1.5, 0.0, 10.0, "m/s")
+    # above the deck while the estimate is confident but the vehicle not yet locked on: high enough that
+    # the platform stays in view (6 m: a 10.7 m x 6.9 m footprint) while the intercept catches up
+    chase_height_m: float = bounded(6.0, 0.5, 50.0, "m")
     lock_descent_m_s: float = bounded(1.0, 0.05, 5.0, "m/s")  # from the lock height to the tracking height
     # started with the vehicle already flying (a companion restart): resume the mission when PX4 holds
     # or lands it after the offboard loss, or leave the landing to PX4; a pilot's mode is never taken
@@ -31,6 +38,8 @@ class MissionConfig:
     commit_height_m: float = bounded(0.6, 0.0, 5.0, "m")
     lost_predict_s: float = bounded(2.0, 0.0, 30.0, "s")
     search_time_s: float = bounded(10.0, 0.0, 300.0, "s")
+    # the search follows the platform's prediction while its horizontal std is within this, then stays
+    search_centre_std_m: float = bounded(4.0, 0.1, 100.0, "m")
     battery_low_frac: float = bounded(0.2, 0.0, 1.0)
     area_margin_m: float = bounded(10.0, 0.0, 100.0, "m")
     # the link to PX4 slower than this (data age or round trip): PX4 holds the vehicle (fault injection
