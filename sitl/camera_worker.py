@@ -48,8 +48,8 @@ def _pack_states(truth: Any, platform: Any) -> tuple[Any, Any]:
 
 def _unpack_states(truth: Any, platform: Any) -> tuple[Any, Any]:
     if type(truth) is tuple and truth and truth[0] == _TRUTH:
-        arrays = [np.array(v, dtype=np.float64) for v in truth[2:-1]]
-        truth = VehicleTruth(truth[1], *arrays, truth[-1])
+        p, v, q, w, a, f, motors = (np.array(x, dtype=np.float64) for x in truth[2:-1])
+        truth = VehicleTruth(truth[1], p, v, q, w, a, f, motors, truth[-1])
     if type(platform) is tuple and platform and platform[0] == _PLATFORM:
         _, t_s, p, v, a, heading, speed, turn = platform
         platform = PlatformTruth(t_s, np.array(p, dtype=np.float64), np.array(v, dtype=np.float64),
