@@ -52,8 +52,8 @@ from companion.vision.calibration import CameraCalibration
 from companion.vision.config import VisionConfig
 from companion.vision.tag import TagGeometry
 
-DOWNSAMPLE = 3
-BLOCK_PX = 35  # adaptive threshold block on the halved image (102 px at full resolution)
+DOWNSAMPLE = 2
+BLOCK_PX = 51  # adaptive threshold block on the halved image (102 px at full resolution)
 DARK_MARGIN = 16  # gray levels darker than the local mean to count as black
 MIN_INLIER_FRAC = 0.8
 MAX_RMS_PX = 2.5
@@ -128,7 +128,7 @@ class TagDetector:
         self.cfg = vision_cfg
         self.calib = calib
         self.geometry = geometry or TagGeometry.from_config(vision_cfg)
-        self._around_kernel = np.ones((5, 5), np.uint8)  # 3 px of surround on the halved image
+        self._around_kernel = np.ones((7, 7), np.uint8)  # 3 px of surround on the halved image
         self._dilate5 = np.ones((5, 5), np.uint8)
         self._calib_for: dict[tuple[int, int], CameraCalibration] = {}
         self._distorted: dict[int, bool] = {}  # has_distortion of the calibrations in use, by id
@@ -162,7 +162,7 @@ class TagDetector:
         calib = self._calibration(w, h)
 
         t0 = time.perf_counter()
-        small = cv2.resize(gray, (w // DOWNSAMPLE, h // DOWNSAMPLE), interpolation=cv2.INTER_AREA)
+        small = cv2.pyrDown(gray, dstsize=(w // DOWNSAMPLE, h // DOWNSAMPLE))
         binary = cv2.adaptiveThreshold(
             small, 255, cv2.ADAPTIVE_THRESH_MEAN_C, cv2.THRESH_BINARY, BLOCK_PX, DARK_MARGIN
         )
