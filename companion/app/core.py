@@ -403,13 +403,13 @@ class CompanionCore:
         if isinstance(target, (HoldPoint, Waypoint)):
             # rest-to-rest minimum jerk peaks at 1.875 x the mean speed: the nominal duration flies at
             # the set speed; longer ones are fallbacks when the nominal one is not feasible
-            goal, goal_v, t_nominal = _leg_goal(
+            leg_end_m, leg_end_v, t_nominal = _leg_goal(
                 p0, np.asarray(target.p_m, float),
                 target.speed_m_s if isinstance(target, Waypoint) else 2.0, self.cfg.planning.horizon_max_s,
             )
             for stretch in (1.0, 1.5, 2.5):
                 result = self.planner.plan_to_waypoint(
-                    t_s, p0, v0, a0, goal, floor, GRAVITY_NED, target.yaw_rad, waypoint_v_m_s=goal_v,
+                    t_s, p0, v0, a0, leg_end_m, floor, GRAVITY_NED, target.yaw_rad, waypoint_v_m_s=leg_end_v,
                     durations_s=np.array([stretch * t_nominal]),
                 )
                 if result.best is not None:
