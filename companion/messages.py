@@ -202,11 +202,16 @@ class CommandAck:
 
 @dataclass(frozen=True, slots=True, eq=False)
 class RateSetpoint:
-    """SET_ATTITUDE_TARGET with type_mask 128: body rates (FRD) and normalised thrust 0..1."""
+    """SET_ATTITUDE_TARGET with type_mask 128: body rates (FRD) and normalised thrust 0..1.
+
+    With ``q_wxyz`` (body to world NED, w x y z) it is an attitude setpoint instead (type_mask 3:
+    attitude, the yaw rate as feed-forward, thrust): PX4's own attitude loop then holds the vehicle
+    between setpoints, which a slow or lossy link needs."""
 
     t_s: float
     rates_rad_s: Vec3
     thrust_norm: float
+    q_wxyz: Vec3 | None = None
 
 
 class CommandKind(enum.Enum):
@@ -287,6 +292,7 @@ class ControlOutput:
     thrust_m_s2: float  # along -z body, mass-normalised
     rates_rad_s: Vec3  # FRD
     thrust_norm: float  # the same thrust on PX4's 0..1 scale (hover-thrust model)
+    attitude_wxyz: Vec3 | None = None  # the desired attitude (body to world NED) the rates steer to
 
 
 @dataclass(frozen=True, slots=True, eq=False)

@@ -81,6 +81,7 @@ _UINT16_MAX = 65535
 MAV_STATE_ACTIVE = mavlink.MAV_STATE_ACTIVE
 MAV_STATE_CRITICAL = mavlink.MAV_STATE_CRITICAL
 TYPE_MASK_BODY_RATES = 128  # ATTITUDE_IGNORE: rates and thrust used
+TYPE_MASK_ATTITUDE = 3  # ROLL_RATE_IGNORE | PITCH_RATE_IGNORE: attitude, yaw rate and thrust used
 VIO_MAX_AGE_S = 5.0  # a VIO stamp this far from the autopilot's boot time is on another clock
 
 # ODOMETRY frames PX4 uses for its local (world) frame: NED, or FRD when it has no heading reference.
@@ -596,13 +597,20 @@ class MavlinkCodec:
     def encode_rate_setpoint(
         self, sp: RateSetpoint, target_system: int, target_component: int
     ) -> bytes | None:
-        """SET_ATTITUDE_TARGET, type_mask 128: body rates FRD (rad/s), thrust 0..1.
+        """SET_ATTITUDE_TARGET, type_mask 128: body rates FRD (rad/s), thrust 0..1; with the
+        setpoint's attitude, type_mask 3 (attitude, yaw rate, thrust).
 
         ``time_boot_ms`` is the setpoint's time on the companion clock. Non-finite values are not
         sent (None, counted): a missing setpoint is PX4's offboard loss, a NaN one is undefined.
         """
         rates = sp.rates_rad_s
-        if not (math.isfinite(sp.thrust_norm) and all(math.isfinite(float(r)) for r in rates)):
+        q = (1.0, 0.0, 0.0, 0.0) if sp.q_wxyz is None else tuple(float(c) for c in sp.q_wxyz)
+        if not (
+            math.isfinite(sp.thrust_norm)
+            and all(math.isfinite(float(r)) for r in rates)
+            and all(math.isfinite(c) for c in q)
+            and sum(c * c for c in q) > 0.5
+        ):
             self.stats["setpoint_not_finite"] += 1
             return None
         thrust = min(max(float(sp.thrust_norm), 0.0), 1.0)
@@ -611,8 +619,8 @@ class MavlinkCodec:
                 int(sp.t_s * 1000.0) & 0xFFFFFFFF,
                 target_system,
                 target_component,
-                TYPE_MASK_BODY_RATES,
-                (1.0, 0.0, 0.0, 0.0),
+                TYPE_MASK_BODY_RATES if sp.q_wxyz is None else TYPE_MASK_ATTITUDE,
+                q,
                 float(rates[0]),
                 float(rates[1]),
                 float(rates[2]),

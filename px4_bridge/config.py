@@ -38,7 +38,8 @@ class BridgeConfig:
     offboard_warmup_s: float = bounded(1.5, 1.0, 10.0, "s")  # setpoint streaming before OFFBOARD (PX4: >1 s)
     time_offset_window_s: float = bounded(10.0, 0.5, 600.0, "s")  # running-minimum window of the offset
     time_reboot_backstep_s: float = bounded(0.5, 0.01, 60.0, "s")  # boot time going back this far = reboot
-    timesync_rate_hz: float = bounded(1.0, 0.0, 50.0, "Hz")  # two-way TIMESYNC requests; 0 = off
+    # two-way TIMESYNC requests (0 = off); 10 Hz as MAVROS: the answers also tell the uplink's health
+    timesync_rate_hz: float = bounded(10.0, 0.0, 50.0, "Hz")
     tcp_reconnect_s: float = bounded(1.0, 0.05, 60.0, "s")
     service_rate_hz: float = bounded(20.0, 1.0, 200.0, "Hz")  # Bridge: command retries / stream requests
     # MAVLink 2 signing (px4_bridge/signing.py): the 0600 key file shared with the autopilot; "" = off.

@@ -101,16 +101,18 @@ class AutopilotStatus:
 
 
 def _leg_goal(
-    p0_m: np.ndarray, waypoint_m: np.ndarray, speed_m_s: float, horizon_s: float
+    p0_m: np.ndarray, waypoint_m: np.ndarray, speed_m_s: float, horizon_s: float, v0_m_s: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray, float]:
     """The end state and duration of one planning cycle towards a waypoint (world NED, m, m/s, s).
 
     Near the waypoint (within what one horizon's rest-to-rest primitive covers at the set speed): the
     waypoint itself, at rest, with the rest-to-rest duration (minimum jerk peaks at 1.875 x the mean
-    speed). Farther: a point one horizon ahead along the straight line to it, reached at the set speed
-    along that line. A single primitive over the whole of a long leg would take tens of seconds, and
-    a minimum-jerk polynomial that long turns the start's velocity and acceleration across the leg
-    into a swing of tens of metres (an 68 m lawnmower lane flown 30 m off its line, out of the area).
+    speed). Farther: a point on the straight line to it, reached at the set speed along that line one
+    horizon from now, as far along as the mean of the speed along the line now (``v0_m_s``) and the
+    set speed carries it (a gentle start from rest, a cruise once at speed). A single primitive
+    over the whole of a long leg would take tens of seconds, and a minimum-jerk polynomial that long
+    turns the start's velocity and acceleration across the leg into a swing of tens of metres (a
+    68 m lawnmower lane flown 30 m off its line, out of the area).
     """
     speed = max(speed_m_s, 0.1)
     d = waypoint_m - p0_m
@@ -119,7 +121,8 @@ def _leg_goal(
     if dist <= reach_m:
         return waypoint_m, np.zeros(3), max(1.0, 1.875 * dist / speed)
     u = d / dist
-    return p0_m + u * (speed * horizon_s), u * speed, horizon_s
+    v_along = 0.0 if v0_m_s is None else min(max(float(np.dot(v0_m_s, u)), 0.0), speed)
+    return p0_m + u * (0.5 * (v_along + speed) * horizon_s), u * speed, horizon_s
 
 
 def _hold_reference(t_s: float, p_m: np.ndarray, yaw_rad: float) -> Reference:
@@ -185,6 +188,10 @@ class CompanionCore:
         self.counters["detections_frozen"] = 0
         self._last_detection_key: bytes | None = None
         self._t_newest_input_s = -math.inf  # the newest IMU / estimate sample (companion clock)
+        self.counters["attitude_setpoints"] = 0
+        self._timesync_answers = 0  # TIMESYNC answers seen, and when the newest one came
+        self._t_timesync_answer_s = math.nan
+        self._degraded_until_s = -math.inf  # attitude setpoints until then (a slow or lossy link)
 
     # ------------------------------------------------------------------------------ inputs
 
@@ -318,6 +325,23 @@ class CompanionCore:
         rtt = self.link.codec.clock.last_round_trip_s
         return max(age, rtt) if math.isfinite(rtt) else age
 
+    def _link_degraded(self, t_s: float) -> bool:
+        """True while setpoints should be attitudes: the link's data or round trip later than
+        ``attitude_fallback_delay_s``, or no TIMESYNC answer for ``attitude_fallback_silence_s``
+        (the uplink losing requests: the companion sees its own losses only this way), and for
+        ``attitude_fallback_hold_s`` after either."""
+        c = self.cfg.control
+        if not c.attitude_fallback:
+            return False
+        clock = self.link.codec.clock
+        if clock.round_trips != self._timesync_answers:
+            self._timesync_answers = clock.round_trips
+            self._t_timesync_answer_s = t_s
+        silent_s = t_s - self._t_timesync_answer_s  # NaN before the first answer: not evidence
+        if self.link_delay_s(t_s) > c.attitude_fallback_delay_s or silent_s > c.attitude_fallback_silence_s:
+            self._degraded_until_s = t_s + c.attitude_fallback_hold_s
+        return t_s < self._degraded_until_s
+
     def _sink_error_m_s(self, state: VehicleState) -> float:
         """How much faster the vehicle goes down than its reference does (m/s, NED z; 0 without a
         reference or an estimate). Only descent counts: lagging a climb is tracking, not sinking."""
@@ -405,7 +429,7 @@ class CompanionCore:
             # the set speed; longer ones are fallbacks when the nominal one is not feasible
             leg_end_m, leg_end_v, t_nominal = _leg_goal(
                 p0, np.asarray(target.p_m, float),
-                target.speed_m_s if isinstance(target, Waypoint) else 2.0, self.cfg.planning.horizon_max_s,
+                target.speed_m_s if isinstance(target, Waypoint) else 2.0, self.cfg.planning.horizon_max_s, v0,
             )
             for stretch in (1.0, 1.5, 2.5):
                 result = self.planner.plan_to_waypoint(
@@ -637,11 +661,17 @@ class CompanionCore:
                 in_air = self.status.landed_state is LandedState.IN_AIR
                 learn = in_air and 0.05 < out.thrust_norm < 0.95 and tilt_rad(state.q_wxyz) < math.radians(35.0)
                 self.hover.update(t_s, out.thrust_norm, state.q_wxyz, state.accel_m_s2, learn)
-                sp = RateSetpoint(t_s, out.rates_rad_s, out.thrust_norm)
+                attitude = out.attitude_wxyz if self._link_degraded(t_s) else None
+                sp = RateSetpoint(t_s, out.rates_rad_s, out.thrust_norm, attitude)
+                if attitude is not None:
+                    self.counters["attitude_setpoints"] += 1
             self.link.send_setpoint(sp)
             self._last_sp = sp
             if self.log is not None:
-                self.log.event(t_s, "sp", w=sp.rates_rad_s, f=sp.thrust_norm)
+                if sp.q_wxyz is None:
+                    self.log.event(t_s, "sp", w=sp.rates_rad_s, f=sp.thrust_norm)
+                else:
+                    self.log.event(t_s, "sp", w=sp.rates_rad_s, f=sp.thrust_norm, q=sp.q_wxyz)
         self.link.tick(t_s, healthy)
         if self.log is not None:
             self.log.maybe_flush(t_s)

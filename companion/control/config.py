@@ -10,6 +10,14 @@ from companion.config.schema import bounded
 @dataclass(frozen=True)
 class ControlConfig:
     rate_hz: float = bounded(100.0, 20.0, 500.0, "Hz")
+    # a slow or lossy link: attitude setpoints instead of body rates, so that PX4's attitude loop
+    # holds the vehicle between late or lost setpoints (body rates held for 0.3 s flip it). The link
+    # counts as degraded when its data or TIMESYNC round trip are later than attitude_fallback_delay_s
+    # or no TIMESYNC answer came for attitude_fallback_silence_s; and stays so for the hold time after
+    attitude_fallback: bool = True
+    attitude_fallback_delay_s: float = bounded(0.06, 0.005, 10.0, "s")
+    attitude_fallback_silence_s: float = bounded(0.35, 0.05, 10.0, "s")
+    attitude_fallback_hold_s: float = bounded(2.0, 0.0, 60.0, "s")
     kp_xy: float = bounded(6.0, 0.0, 50.0, "1/s^2")
     kd_xy: float = bounded(4.0, 0.0, 50.0, "1/s")
     kp_z: float = bounded(8.0, 0.0, 50.0, "1/s^2")

@@ -216,7 +216,11 @@ class PositionController:
         w_ff_ref = reference_rates(r_ref, vec_norm(t_ref), j_ref, yaw, yaw_rate)
         w_ff = r_est.T @ (r_ref @ w_ff_ref)
 
-        w_fb = tilt_prioritised_rates(q_est, rot_to_quat(r_des), cfg.k_att_rp, cfg.k_att_yaw)
+        q_des = rot_to_quat(r_des)
+        w_fb = tilt_prioritised_rates(q_est, q_des, cfg.k_att_rp, cfg.k_att_yaw)
         rates = saturate_rates(w_ff + w_fb, cfg.max_rate_rp_rad_s, cfg.max_rate_yaw_rad_s)
         h = cfg.hover_thrust_init if hover_thrust is None else hover_thrust
-        return ControlOutput(t_s=ref.t_s, thrust_m_s2=thrust, rates_rad_s=rates, thrust_norm=thrust_to_norm(thrust, h))
+        return ControlOutput(
+            t_s=ref.t_s, thrust_m_s2=thrust, rates_rad_s=rates, thrust_norm=thrust_to_norm(thrust, h),
+            attitude_wxyz=q_des,
+        )

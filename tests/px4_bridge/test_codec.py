@@ -301,6 +301,21 @@ def test_encode_rate_setpoint():
     assert c.stats["setpoint_not_finite"] == 1
 
 
+def test_encode_attitude_setpoint_for_a_degraded_link():
+    c = codec()
+    q = np.array([math.cos(0.2), math.sin(0.2), 0.0, 0.0])  # 23 deg of roll
+    sp = RateSetpoint(1.0, np.array([0.5, -0.4, 0.3]), 0.6, q)
+    (m,) = parse(c.encode_rate_setpoint(sp, 1, 1))
+    # roll and pitch rates ignored: PX4 flies the attitude, with the yaw rate fed forward
+    assert m.type_mask == 3
+    assert list(m.q) == pytest.approx(list(q)) and m.body_yaw_rate == pytest.approx(0.3)
+    assert m.thrust == pytest.approx(0.6)
+    bad = RateSetpoint(1.0, np.zeros(3), 0.6, np.array([math.nan, 0.0, 0.0, 0.0]))
+    assert c.encode_rate_setpoint(bad, 1, 1) is None
+    assert c.encode_rate_setpoint(RateSetpoint(1.0, np.zeros(3), 0.6, np.zeros(4)), 1, 1) is None
+    assert c.stats["setpoint_not_finite"] == 2
+
+
 def test_encode_command_long_and_interval_and_sequence_numbers():
     c = codec()
     a = c.encode_command_long(400, (0, 21196, 0, 0, 0, 0, 0), 1, 1, confirmation=2)

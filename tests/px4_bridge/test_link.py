@@ -189,7 +189,7 @@ def test_in_progress_ack_through_the_link():
 
 
 def test_timesync_requests_and_answers():
-    ls = Lockstep()
+    ls = Lockstep(BridgeConfig(timesync_rate_hz=1.0))
     ls.boot_t0 = -100.0  # the autopilot booted 100 s before the companion's clock origin
     ls.run(3.0)
     reqs = ls.sent_of("TIMESYNC")

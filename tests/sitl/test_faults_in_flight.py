@@ -25,3 +25,36 @@ def test_a_downlink_outage_in_flight_hands_to_px4_land_and_is_classified() -> No
     assert run.result.contract()["outcome"] == "timeout"  # the CONTRACTS outcome set is unchanged
     assert injector.counts["link_outage_down"] > 100  # packets dropped at the byte path
     assert run.emulator.output.nav_state == NavState.AUTO_LAND  # PX4 got the request after the outage
+
+
+def test_a_lossy_uplink_switches_to_attitude_setpoints_and_the_vehicle_flies_on() -> None:
+    """80 % of the companion's packets lost for 5 s: body rates held between the few that arrive
+    flipped the vehicle (the fault campaign's crash); the companion sees its TIMESYNC requests go
+    unanswered, sends attitude setpoints, and PX4's attitude loop keeps it level."""
+    import math
+
+    from companion.geometry import tilt_rad
+    from sitl.lockstep import Lockstep
+
+    scenario = load_scenario("paper_fig9", {"time_limit_s": 13.0})
+    injector = FaultInjector(FaultSpec(), np.random.default_rng(1))
+    injector.trigger("link_loss_up", 7.0, probability=0.8, duration_s=5.0)
+    tilts: list[float] = []
+    step = Lockstep.step
+
+    def watched(self: Lockstep) -> float:
+        t = step(self)
+        tilts.append(math.degrees(tilt_rad(self.emulator.truth.q_wxyz)))
+        return t
+
+    Lockstep.step = watched  # type: ignore[method-assign]
+    try:
+        run = simulate(scenario, camera=False, faults=injector)
+    finally:
+        Lockstep.step = step  # type: ignore[method-assign]
+    assert injector.counts["link_loss_up"] > 100
+    assert run.core.counters["attitude_setpoints"] > 300  # most of the 5 s at 100 Hz
+    assert run.result.outcome != "crashed"
+    assert run.emulator.output.armed and run.emulator.output.nav_state == NavState.OFFBOARD
+    assert max(tilts) < 45.0  # it flipped (86 deg) with body rates
+    assert run.emulator.truth.p_m[2] < -5.0  # still up at the exploration height, not in the ground

@@ -23,10 +23,15 @@ def test_a_near_waypoint_is_the_goal_at_rest_with_the_rest_to_rest_duration() ->
 def test_a_far_waypoint_gives_a_point_one_horizon_ahead_on_the_line_at_the_set_speed() -> None:
     p0 = np.array([34.3, -23.7, -8.2])
     wp = np.array([-34.3, -22.85, -8.2])
-    goal, v, t = _leg_goal(p0, wp, 5.0, 4.0)
     u = (wp - p0) / np.linalg.norm(wp - p0)
+    goal, v, t = _leg_goal(p0, wp, 5.0, 4.0, 5.0 * u)  # cruising: one horizon at the set speed
     assert t == 4.0
     assert np.allclose(goal, p0 + 20.0 * u) and np.allclose(v, 5.0 * u)
+    # from rest (or moving across the line): the mean of 0 and the set speed, a gentle start
+    goal, v, t = _leg_goal(p0, wp, 5.0, 4.0, np.zeros(3))
+    assert np.allclose(goal, p0 + 10.0 * u) and np.allclose(v, 5.0 * u)
+    goal, _, _ = _leg_goal(p0, wp, 5.0, 4.0, -3.0 * u)  # moving away from it counts as at rest
+    assert np.allclose(goal, p0 + 10.0 * u)
 
 
 def test_a_long_lane_started_with_sideways_motion_stays_on_its_line() -> None:
@@ -44,7 +49,7 @@ def test_a_long_lane_started_with_sideways_motion_stays_on_its_line() -> None:
     worst_off_line_m, t = 0.0, 0.0
     ref = None
     for _ in range(int(40.0 / dt)):
-        goal, goal_v, duration = _leg_goal(p, wp, 5.0, cfg.planning.horizon_max_s)
+        goal, goal_v, duration = _leg_goal(p, wp, 5.0, cfg.planning.horizon_max_s, v)
         result = planner.plan_to_waypoint(
             t, p, v, a, goal, yaw_rad=math.pi, waypoint_v_m_s=goal_v, durations_s=np.array([duration])
         )
