@@ -517,8 +517,10 @@ class CompanionCore:
         n = cfg.n_candidates
         est = self.platform.estimate(t_s)
         if est is None or self._platform_confident(t_s):
+            # the earliest intercept here too: a jerk-optimal one takes the longest duration every
+            # cycle, its end recedes each cycle and the vehicle trails a fast platform by metres
             height = max(target.height_above_deck_m, self.cfg.mission.chase_height_m)
-            return height, self.planner.durations_s(n), self.platform.predict_many, None
+            return height, self.planner.durations_s(n), self.platform.predict_many, cfg.unsure_time_weight
         current = float(est.p_m[2] - state.p_m[2])
         height = max(target.height_above_deck_m, min(current, self.cfg.mission.exploration_height_m))
         short = (cfg.horizon_min_s, max(cfg.horizon_min_s * 1.01, min(cfg.horizon_max_s, cfg.unsure_horizon_s)))
