@@ -679,18 +679,26 @@ class CompanionCore:
             self.log.maybe_flush(t_s)
 
     def _flare_tilt_rad(self, t_s: float, state: VehicleState) -> float | None:
-        """The tilt limit of the flare (rad): landing, with the rangefinder's vertical distance to the
-        deck within ``flare_height_m`` of the motor-off height; None otherwise. Following a platform
-        round a tight turn tilts the vehicle by 20 to 30 degrees; levelled for the last few
-        centimetres it touches down within the tilt a landing allows, drifting only a few
-        centimetres in that time."""
+        """The tilt limit near the deck (rad), None elsewhere. The flare: landing, with the
+        rangefinder's vertical distance to the deck within ``flare_height_m`` of the motor-off height,
+        ``flare_tilt_deg``: following a platform round a tight turn tilts the vehicle by 20 to 30
+        degrees; levelled for the last few centimetres it touches down within the tilt a landing
+        allows, drifting only a few centimetres in that time. Landing or tracking lower than
+        ``deck_tilt_height_m``: ``deck_tilt_deg``, so that chasing a turn reversal close above the
+        deck never rolls the vehicle so far that it loses height (an abort is the answer there)."""
         cmd, m = self.command, self.cfg.mission
         rng = self.status.range
-        if cmd is None or cmd.state is not MissionState.LANDING or rng is None or t_s - rng.t_s >= 0.3:
+        if cmd is None or cmd.state not in (MissionState.LANDING, MissionState.TRACKING):
+            return None
+        if rng is None or t_s - rng.t_s >= 0.3:
             return None
         vertical_m = float(rng.distance_m) * math.cos(tilt_rad(state.q_wxyz))
-        if math.isfinite(vertical_m) and vertical_m < m.motor_off_height_m + m.flare_height_m:
+        if not math.isfinite(vertical_m):
+            return None
+        if cmd.state is MissionState.LANDING and vertical_m < m.motor_off_height_m + m.flare_height_m:
             return math.radians(m.flare_tilt_deg)
+        if vertical_m < m.deck_tilt_height_m:
+            return math.radians(m.deck_tilt_deg)
         return None
 
     # ------------------------------------------------------------------------------ the app's own

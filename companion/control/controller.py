@@ -207,8 +207,14 @@ class PositionController:
             self._max_tilt_rad if max_tilt_rad is None else min(self._max_tilt_rad, max_tilt_rad),
         )
         r_des = attitude_from_thrust(t_des, yaw, q_est)
-        # thrust on the axis the vehicle has now, so a tilt error does not push sideways at full thrust
+        # thrust on the axis the vehicle has now, so a tilt error does not push sideways at full thrust;
+        # but never less than what holds the desired vertical thrust at the tilt it has now: rolling
+        # through a large attitude change (a platform's turn reversing) would otherwise cut the thrust
+        # to a third and drop the vehicle at the deck
         thrust = float(t_des @ -r_est[:, 2])
+        cos_tilt = float(r_est[2, 2])
+        if cos_tilt > 0.5:
+            thrust = max(thrust, -float(t_des[2]) / cos_tilt)
         thrust = min(max(thrust, cfg.min_thrust_m_s2), cfg.max_thrust_m_s2)
 
         t_ref = a_ref - GRAVITY_NED

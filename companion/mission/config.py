@@ -16,12 +16,17 @@ class MissionConfig:
     tracking_height_m: float = bounded(3.0, 0.5, 20.0, "m")  # above the deck
     landing_descent_m_s: float = bounded(0.6, 0.05, 3.0, "m/s")
     final_approach_height_m: float = bounded(0.6, 0.0, 5.0, "m")  # rangefinder, above the deck
-    final_descent_m_s: float = bounded(0.25, 0.05, 3.0, "m/s")
-    motor_off_height_m: float = bounded(0.235, 0.05, 2.0, "m")  # rangefinder, above the deck
+    # 0.4 m/s: gentle at touchdown, and short below the height where the camera loses the tag
+    final_descent_m_s: float = bounded(0.4, 0.05, 3.0, "m/s")
+    motor_off_height_m: float = bounded(0.25, 0.05, 2.0, "m")  # rangefinder, above the deck
+    motor_off_confirm_s: float = bounded(0.03, 0.0, 1.0, "s")  # below it this long (not one spike)
     # the flare: this far above the motor-off height the tilt is limited to flare_tilt_deg, so that a
     # vehicle leaning into the platform's turn touches down nearly level
     flare_height_m: float = bounded(0.15, 0.0, 1.0, "m")
     flare_tilt_deg: float = bounded(17.0, 1.0, 85.0, "deg")
+    # landing or tracking this low above what the rangefinder sees: the tilt limited to deck_tilt_deg
+    deck_tilt_height_m: float = bounded(3.5, 0.0, 50.0, "m")
+    deck_tilt_deg: float = bounded(35.0, 1.0, 85.0, "deg")
     # tracking locks onto the platform's predicted motion once the intercept reference is this close
     lock_position_m: float = bounded(2.0, 0.0, 10.0, "m")
     lock_velocity_m_s: float = bounded(1.5, 0.0, 10.0, "m/s")

@@ -106,6 +106,7 @@ class MissionStateMachine:
         self._lost_t_s = math.nan
         self._last_platform: PlatformEstimate | None = None
         self._search_centre_m: np.ndarray | None = None  # SEARCH: the spiral's centre, world NED
+        self._below_motor_off_since_t_s = math.nan  # LANDING: since when below the motor-off height
         self._handover_confirmed = False
         self._slow_link_since_t_s = math.nan  # since when the link has been slower than allowed
         self._deck_missing_since_t_s = math.nan  # since when the rangefinder has seen no deck below
@@ -180,6 +181,7 @@ class MissionStateMachine:
             self._matched_since_t_s = math.nan
         elif state is S.LANDING:
             self._deck_missing_since_t_s = math.nan
+            self._below_motor_off_since_t_s = math.nan
         elif state is S.LOST:
             self._lost_t_s = inp.t_s
         elif state is S.SEARCH:
@@ -354,9 +356,7 @@ class MissionStateMachine:
         elif self._deck_missing_s(inp) >= cfg.deck_mismatch_time_s - _TIME_EPS_S:
             # a false detection (a look-alike on the ground) or the deck gone from under the vehicle
             self._transition(S.TRACKING, inp.t_s, "landing aborted: the rangefinder sees no deck below")
-        elif height < cfg.motor_off_height_m and not (
-            self._estimated_height_above_deck_m(inp) > cfg.motor_off_height_m + cfg.deck_mismatch_m
-        ):  # a short rangefinder spike where the estimate puts the deck well below does not stop the motors
+        elif self._below_motor_off_s(inp, height) >= cfg.motor_off_confirm_s - _TIME_EPS_S:
             self._transition(S.LANDED, inp.t_s, f"{height:.2f} m above the deck: motors off")
         elif platform is not None and not committed:
             e_xy, _ = self._match_errors(inp, platform)
@@ -365,6 +365,21 @@ class MissionStateMachine:
         # the last decimetres slower, so that the drop after the motors stop stays gentle
         final = height <= cfg.final_approach_height_m
         return Descend(cfg.final_descent_m_s if final else cfg.landing_descent_m_s), True
+
+    def _below_motor_off_s(self, inp: MissionInputs, height_m: float) -> float:
+        """For how long the height above the deck has been below the motor-off height (-inf when it
+        is not). A single short rangefinder reading is a spike, not the deck: the motors stop only
+        when it stays for ``motor_off_confirm_s``; nor where the estimate puts the deck well below."""
+        cfg = self.cfg
+        below = height_m < cfg.motor_off_height_m and not (
+            self._estimated_height_above_deck_m(inp) > cfg.motor_off_height_m + cfg.deck_mismatch_m
+        )
+        if not below:
+            self._below_motor_off_since_t_s = math.nan
+            return -math.inf
+        if math.isnan(self._below_motor_off_since_t_s):
+            self._below_motor_off_since_t_s = inp.t_s
+        return inp.t_s - self._below_motor_off_since_t_s
 
     def _lost(self, inp: MissionInputs) -> tuple[Target, bool]:
         if self._platform_seen(inp, since_t_s=self._lost_t_s):
