@@ -60,6 +60,7 @@ class FlightScript:
     last_detection_t_s: float = math.nan
     # the estimate's position std grows this fast after the last detection (0: a perfect prediction)
     platform_std_growth_m_s: float = 0.0
+    range_override_m: float | None = None  # the rangefinder reads this while set (a spike, by hand)
     area_m: tuple[float, float, float, float] = AREA_M
     log: list[MissionCommand] = field(default_factory=list)
     requests: list[tuple[float, CommandKind]] = field(default_factory=list)
@@ -78,6 +79,8 @@ class FlightScript:
         return self.platform_speed_m_s * np.array([math.cos(h), math.sin(h), 0.0])
 
     def range_m(self) -> float:
+        if self.range_override_m is not None:
+            return self.range_override_m
         d = self.p_m - self.platform_p_m(self.t_s)
         surface_z = DECK_Z_M if max(abs(d[0]), abs(d[1])) < PAD_HALF_M else 0.0
         r = surface_z - self.p_m[2]

@@ -334,6 +334,26 @@ def test_platform_lost_predict_then_search_then_exploration() -> None:
     assert f.states()[-4:] == [S.TRACKING, S.LOST, S.SEARCH, S.EXPLORATION]
 
 
+def test_one_short_rangefinder_reading_does_not_stop_the_motors() -> None:
+    f = FlightScript()
+    _landing(f)
+    while f.range_m() > 0.5:
+        f.tick()
+    f.range_override_m = 0.15  # a spike: one tick only
+    f.tick()
+    f.range_override_m = None
+    f.tick()
+    assert f.machine.state is S.LANDING and f.armed
+    # the real deck below the motor-off height, for the confirmation time: motors off
+    while f.range_m() >= f.cfg.motor_off_height_m:
+        f.tick()
+    t_below = f.t_s
+    t_landed = f.run_until(S.LANDED, 5.0)
+    assert f.cfg.motor_off_confirm_s - 1e-9 <= t_landed - t_below <= f.cfg.motor_off_confirm_s + 2 * f.dt_s
+    assert f.requests[-1] == (t_landed, K.FORCE_DISARM)
+    assert f.machine.history[-1].reason.endswith("motors off")
+
+
 def test_search_follows_the_prediction_only_while_it_is_certain_enough() -> None:
     f = FlightScript(platform_std_growth_m_s=0.5)  # per axis: the 4 m bound is crossed 5.66 s after the last detection
     _tracking(f)
