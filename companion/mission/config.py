@@ -42,9 +42,9 @@ class MissionConfig:
     abort_error_m: float = bounded(0.8, 0.05, 5.0, "m")
     commit_height_m: float = bounded(0.6, 0.0, 5.0, "m")
     lost_predict_s: float = bounded(2.0, 0.0, 30.0, "s")
-    search_time_s: float = bounded(10.0, 0.0, 300.0, "s")
+    search_time_s: float = bounded(25.0, 0.0, 300.0, "s")
     # the search follows the platform's prediction while its horizontal std is within this, then stays
-    search_centre_std_m: float = bounded(4.0, 0.1, 100.0, "m")
+    search_centre_std_m: float = bounded(8.0, 0.1, 100.0, "m")
     battery_low_frac: float = bounded(0.2, 0.0, 1.0)
     area_margin_m: float = bounded(10.0, 0.0, 100.0, "m")
     # the link to PX4 slower than this (data age or round trip): PX4 holds the vehicle (fault injection
