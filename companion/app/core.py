@@ -517,8 +517,10 @@ class CompanionCore:
         n = cfg.n_candidates
         est = self.platform.estimate(t_s)
         if est is None or self._platform_confident(t_s):
+            # the earliest intercept here too: a jerk-optimal one takes the longest duration every
+            # cycle, its end recedes each cycle and the vehicle trails a fast platform by metres
             height = max(target.height_above_deck_m, self.cfg.mission.chase_height_m)
-            return height, self.planner.durations_s(n), self.platform.predict_many, None
+            return height, self.planner.durations_s(n), self.platform.predict_many, cfg.unsure_time_weight
         current = float(est.p_m[2] - state.p_m[2])
         height = max(target.height_above_deck_m, min(current, self.cfg.mission.exploration_height_m))
         short = (cfg.horizon_min_s, max(cfg.horizon_min_s * 1.01, min(cfg.horizon_max_s, cfg.unsure_horizon_s)))
@@ -677,18 +679,26 @@ class CompanionCore:
             self.log.maybe_flush(t_s)
 
     def _flare_tilt_rad(self, t_s: float, state: VehicleState) -> float | None:
-        """The tilt limit of the flare (rad): landing, with the rangefinder's vertical distance to the
-        deck within ``flare_height_m`` of the motor-off height; None otherwise. Following a platform
-        round a tight turn tilts the vehicle by 20 to 30 degrees; levelled for the last few
-        centimetres it touches down within the tilt a landing allows, drifting only a few
-        centimetres in that time."""
+        """The tilt limit near the deck (rad), None elsewhere. The flare: landing, with the
+        rangefinder's vertical distance to the deck within ``flare_height_m`` of the motor-off height,
+        ``flare_tilt_deg``: following a platform round a tight turn tilts the vehicle by 20 to 30
+        degrees; levelled for the last few centimetres it touches down within the tilt a landing
+        allows, drifting only a few centimetres in that time. Landing or tracking lower than
+        ``deck_tilt_height_m``: ``deck_tilt_deg``, so that chasing a turn reversal close above the
+        deck never rolls the vehicle so far that it loses height (an abort is the answer there)."""
         cmd, m = self.command, self.cfg.mission
         rng = self.status.range
-        if cmd is None or cmd.state is not MissionState.LANDING or rng is None or t_s - rng.t_s >= 0.3:
+        if cmd is None or cmd.state not in (MissionState.LANDING, MissionState.TRACKING):
+            return None
+        if rng is None or t_s - rng.t_s >= 0.3:
             return None
         vertical_m = float(rng.distance_m) * math.cos(tilt_rad(state.q_wxyz))
-        if math.isfinite(vertical_m) and vertical_m < m.motor_off_height_m + m.flare_height_m:
+        if not math.isfinite(vertical_m):
+            return None
+        if cmd.state is MissionState.LANDING and vertical_m < m.motor_off_height_m + m.flare_height_m:
             return math.radians(m.flare_tilt_deg)
+        if vertical_m < m.deck_tilt_height_m:
+            return math.radians(m.deck_tilt_deg)
         return None
 
     # ------------------------------------------------------------------------------ the app's own
