@@ -398,12 +398,23 @@ class MissionStateMachine:
         centre = self._search_centre(inp, p)
         height = np.array([0.0, 0.0, self._ground_z_m - cfg.exploration_height_m])
         offset, yaw = self._pattern[self._pattern_index]
-        wp = np.array([centre[0], centre[1], 0.0]) + offset + height
+        wp = self._inside_area(np.array([centre[0], centre[1], 0.0]) + offset + height)
         if float(np.linalg.norm(p - wp)) < cfg.waypoint_radius_m:
             self._pattern_index = (self._pattern_index + 1) % len(self._pattern)
             offset, yaw = self._pattern[self._pattern_index]
-            wp = np.array([centre[0], centre[1], 0.0]) + offset + height
+            wp = self._inside_area(np.array([centre[0], centre[1], 0.0]) + offset + height)
         return Waypoint(wp, yaw, cfg.exploration_speed_m_s), True
+
+    def _inside_area(self, wp_m: np.ndarray) -> np.ndarray:
+        """A search waypoint moved inside the mission area (half a lane from its edges), so that a
+        spiral round a platform near the edge never takes the vehicle out of the area."""
+        assert self._in is not None
+        x_min, x_max, y_min, y_max = self._in.area_m
+        half = min(0.5 * self.lane_spacing_m, 0.5 * (x_max - x_min), 0.5 * (y_max - y_min))
+        out = wp_m.copy()
+        out[0] = min(max(out[0], x_min + half), x_max - half)
+        out[1] = min(max(out[1], y_min + half), y_max - half)
+        return out
 
     def _search_centre(self, inp: MissionInputs, p_m: np.ndarray) -> np.ndarray:
         """Where the search spiral is centred (world NED): the platform filter's prediction while its

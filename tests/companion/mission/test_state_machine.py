@@ -329,9 +329,29 @@ def test_platform_lost_predict_then_search_then_exploration() -> None:
     predicted = f.platform_p_m(f.t_s - f.dt_s)
     assert np.allclose(target.p_m[:2], predicted[:2], atol=1e-6)
     assert target.p_m[2] == pytest.approx(-f.cfg.exploration_height_m)
-    t_explore = f.run_until(S.EXPLORATION, 15.0)
+    t_explore = f.run_until(S.EXPLORATION, f.cfg.search_time_s + 5.0)
     assert t_explore - t_search == pytest.approx(f.cfg.search_time_s, abs=0.06)
     assert f.states()[-4:] == [S.TRACKING, S.LOST, S.SEARCH, S.EXPLORATION]
+
+
+def test_the_search_spiral_stays_inside_the_mission_area() -> None:
+    f = FlightScript()
+    _tracking(f)
+    f.tracking_offset_m = np.array([5.0, 0.0, 0.0])
+    f.platform_visible = False
+    f.run_until(S.SEARCH, 10.0)
+    targets = []
+    while f.machine.state is S.SEARCH:
+        targets.append(f.tick().target.p_m.copy())
+    x_min, x_max, y_min, y_max = AREA_M
+    half = 0.5 * f.machine.lane_spacing_m
+    assert len(targets) > 100 and f.machine.state is S.EXPLORATION
+    xy = np.array(targets)[:, :2]
+    assert (xy[:, 0] >= x_min + half - 1e-9).all() and (xy[:, 0] <= x_max - half + 1e-9).all()
+    assert (xy[:, 1] >= y_min + half - 1e-9).all() and (xy[:, 1] <= y_max - half + 1e-9).all()
+    # the spiral did reach past the area (clipped), and the vehicle never left it
+    assert np.isclose(xy, [x_min + half, y_min + half]).any() or np.isclose(xy[:, 0], x_max - half).any()
+    assert S.PX4_HOLD not in f.states()
 
 
 def test_one_short_rangefinder_reading_does_not_stop_the_motors() -> None:
@@ -355,7 +375,7 @@ def test_one_short_rangefinder_reading_does_not_stop_the_motors() -> None:
 
 
 def test_search_follows_the_prediction_only_while_it_is_certain_enough() -> None:
-    f = FlightScript(platform_std_growth_m_s=0.5)  # per axis: the 4 m bound is crossed 5.66 s after the last detection
+    f = FlightScript(platform_std_growth_m_s=1.0)  # per axis: the 8 m bound is crossed 5.66 s after the last detection
     _tracking(f)
     f.tracking_offset_m = np.array([5.0, 0.0, 0.0])
     f.advance(1.0)
@@ -367,14 +387,14 @@ def test_search_follows_the_prediction_only_while_it_is_certain_enough() -> None
         f.tick()
         centres.append((f.t_s, f.machine._search_centre_m.copy()))
     assert f.machine.state is S.SEARCH
-    std_at = {t: 0.5 * math.sqrt(2.0) * (t - f.last_detection_t_s) for t, _ in centres}
+    std_at = {t: 1.0 * math.sqrt(2.0) * (t - f.last_detection_t_s) for t, _ in centres}
     moving = [c for t, c in centres if std_at[t] <= f.cfg.search_centre_std_m - 0.1]
     frozen = [c for t, c in centres if std_at[t] >= f.cfg.search_centre_std_m + 0.1]
     assert len(moving) >= 5 and len(frozen) >= 20
     # followed the (straight, 2 m/s) prediction, then stayed where the prediction last meant something
     assert np.linalg.norm(moving[-1][:2] - moving[0][:2]) > 0.5
     assert all(np.allclose(c, frozen[0]) for c in frozen)
-    t_freeze = f.last_detection_t_s + f.cfg.search_centre_std_m / (0.5 * math.sqrt(2.0))
+    t_freeze = f.last_detection_t_s + f.cfg.search_centre_std_m / (1.0 * math.sqrt(2.0))
     assert np.allclose(frozen[0][:2], f.platform_p_m(t_freeze)[:2], atol=f.platform_speed_m_s * f.dt_s + 1e-6)
 
 
