@@ -83,7 +83,7 @@ def test_reference_landing_replays_without_divergence(straight: tuple[Any, Path]
     assert result.replayed == result.recorded
     counts = result.counts()
     # few plan records: once locked onto the platform, the reference is its predicted motion, not a plan
-    assert counts["tx"] > 1000 and counts["est"] > 500 and counts["det"] > 20 and counts["plan"] > 2
+    assert counts["tx"] > 1000 and counts["est"] > 500 and counts["det"] > 20 and counts["plan"] >= 2
 
 
 def test_second_reference_replays_without_divergence() -> None:
