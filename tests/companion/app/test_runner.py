@@ -574,3 +574,56 @@ def test_check_flight_against_deckland_sitl_climbs_in_offboard_and_stops_in_hold
     assert "deckland: check flight: takeoff" in sent_texts  # the mission's transitions go out as STATUSTEXT
     assert result.control_ticks > 500
     assert result.cycle_p50_ms <= result.cycle_p99_ms <= result.cycle_max_ms
+
+
+# ------------------------------------------------------------------------------------- signing
+
+
+def test_deckland_run_signs_and_saves_its_signing_timestamp_to_the_key_file(tmp_path: Path) -> None:
+    """With a key file the app signs every packet, its timestamps start from the wall clock (not
+    from the file's stale value), and the newest goes back to the file on exit, so a restart never
+    reuses one (PX4 rejects a replayed timestamp)."""
+    from px4_bridge.signing import SigningKeyStore
+    from px4_bridge.signing import _main as signing_main
+
+    key = tmp_path / "mavlink-key"
+    assert signing_main(["--generate", str(key)]) == 0
+    assert SigningKeyStore(key).load().timestamp == 0
+    ap = FakeAutopilot()
+    clock = MonotonicClock()
+    transport = FakePx4Transport(ap, clock, mavlink.MAV_LANDED_STATE_ON_GROUND, estimate=True)
+    # the fake autopilot does not sign: let its unsigned telemetry in, sign what the companion sends
+    cfg = load_companion_config(overrides={"estimation": {"vehicle": {"source": "px4"}},
+                                           "bridge": {"signing_key_file": str(key), "require_signed": False}})
+    raw: list[bytes] = []
+    send = transport.send
+
+    def recording_send(data: bytes) -> None:
+        raw.append(bytes(data))
+        send(data)
+
+    transport.send = recording_send  # type: ignore[method-assign]
+    app = App(cfg, clock, policy=StreamIdle(), transport=transport, camera=False, log_dir=tmp_path / "logs")
+    t_unix = time.time()
+    result = asyncio.run(app.run(duration_s=0.8))
+    assert result.control_ticks > 0
+    frames = _v2_frames(b"".join(raw))
+    assert len(frames) > 50 and all(f[2] & 0x01 for f in frames)  # MAVLINK_IFLAG_SIGNED on every frame
+    saved = SigningKeyStore(key).load().timestamp
+    newest = max(int.from_bytes(f[-12:-6], "little") for f in frames)
+    # 10 us units since 2015-01-01: at least the start's wall clock, and the newest one sent
+    assert saved >= newest >= int((t_unix - 1_420_070_400) * 1e5) - 100_000
+
+
+def _v2_frames(data: bytes) -> list[bytes]:
+    """Split a byte stream of MAVLink 2 frames (signed or not)."""
+    out, i = [], 0
+    while i < len(data):
+        if data[i] != 0xFD:
+            i += 1
+            continue
+        n = data[i + 1]
+        size = 10 + n + 2 + (13 if data[i + 2] & 0x01 else 0)
+        out.append(data[i : i + size])
+        i += size
+    return out
