@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from companion.clock import wall_time
+from sitl.platform import PlatformPath, SpeedProfile
 
 
 @dataclass(frozen=True)
@@ -58,7 +59,7 @@ def draw_scenarios(spec: CampaignSpec) -> list[dict[str, Any]]:
             centre = lateral - speed * 10.0 * direction
             area = max(40.0, speed * 80.0)
         time_limit = min(spec.time_limit_s, 90.0) if path == "straight" else spec.time_limit_s
-        out.append(
+        row: dict[str, Any] = (
             {
                 "seed": int(rng.integers(0, 2**31 - 1)),
                 "time_limit_s": time_limit,
@@ -83,7 +84,42 @@ def draw_scenarios(spec: CampaignSpec) -> list[dict[str, Any]]:
                 "noise": {"scale": spec.noise_scale},
             }
         )
+        row["vehicle"]["start_xy_m"] = clear_of_path(row["vehicle"]["start_xy_m"], row["platform"], time_limit)
+        out.append(row)
     return out
+
+
+# the vehicle is not parked on the platform's road: the pad (1.06 m half-diagonal) and the vehicle
+# (0.3 m arms) pass at least this far apart, else the platform runs it over before it takes off
+START_CLEARANCE_M = 3.0
+
+
+def clear_of_path(start_xy_m: tuple[float, float], platform: dict[str, Any], time_limit_s: float) -> list[float]:
+    """The vehicle's start moved off the platform's path (world NED, m): pushed away from the nearest
+    point of the path until ``START_CLEARANCE_M`` from all of it; unchanged when already clear. No
+    random draw, so the other scenarios of a campaign stay as they were."""
+    path = PlatformPath(
+        kind=platform["path"], start_xy_m=tuple(platform["start_xy_m"]), heading_deg=platform["heading_deg"],
+        radius_m=platform["radius_m"], deck_height_m=0.5, speed=SpeedProfile(platform["speed_m_s"], ()),
+    )
+    r = platform["radius_m"]
+    length = {"circle": 2.0 * math.pi * r, "figure8": 4.0 * math.pi * r}.get(
+        platform["path"], platform["speed_m_s"] * time_limit_s
+    )
+    arcs = np.linspace(0.0, length, max(200, int(length / 0.1)))
+    pts = np.array([path._pose_at_arc(float(s))[:2] for s in arcs])
+    p = np.asarray(start_xy_m, dtype=float)
+    for _ in range(8):  # a figure-8's crossing can need a second push
+        d = np.hypot(pts[:, 0] - p[0], pts[:, 1] - p[1])
+        i = int(np.argmin(d))
+        if d[i] >= START_CLEARANCE_M:
+            break
+        away = p - pts[i]
+        if float(np.hypot(*away)) < 1e-9:  # on the path: off to the side of its heading
+            heading = path._pose_at_arc(float(arcs[i]))[2]
+            away = np.array([-math.sin(heading), math.cos(heading)])
+        p = pts[i] + away / float(np.hypot(*away)) * (START_CLEARANCE_M + 0.1)
+    return [float(v) for v in p]
 
 
 def _run_one(args: tuple[int, dict[str, Any]]) -> dict[str, Any]:

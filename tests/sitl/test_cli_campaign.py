@@ -1,0 +1,55 @@
+"""deckland campaign: the scenario draw (reproducible, vehicle off the road) and the summary."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from sitl.cli_campaign import START_CLEARANCE_M, CampaignSpec, clear_of_path, draw_scenarios, summarise
+from sitl.platform import PlatformPath, SpeedProfile
+
+
+def _distance_to_path(start: list[float], plat: dict, time_limit_s: float) -> float:
+    path = PlatformPath(plat["path"], tuple(plat["start_xy_m"]), plat["heading_deg"], plat["radius_m"], 0.5,
+                        SpeedProfile(plat["speed_m_s"], ()))
+    t = np.linspace(0.0, time_limit_s, 4000)
+    pts = np.array([path.state(float(ti)).p_m[:2] for ti in t])
+    return float(np.min(np.hypot(pts[:, 0] - start[0], pts[:, 1] - start[1])))
+
+
+def test_the_draw_is_reproducible_and_covers_the_paths() -> None:
+    a = draw_scenarios(CampaignSpec(runs=30, seed=5))
+    b = draw_scenarios(CampaignSpec(runs=30, seed=5))
+    assert a == b and a != draw_scenarios(CampaignSpec(runs=30, seed=6))
+    assert {r["platform"]["path"] for r in a} == {"straight", "circle", "figure8"}
+    assert all(1.0 <= r["platform"]["speed_m_s"] <= 6.0 and r["camera"]["frame_loss"] == 0.2 for r in a)
+
+
+def test_no_vehicle_starts_on_the_platforms_road() -> None:
+    """The 2017 campaign's runs 88 and 106 parked the vehicle on the circle: the platform ran it
+    over, upside down, before take-off. Every start is now at least the clearance from the path."""
+    rows = draw_scenarios(CampaignSpec(runs=200, seed=2017))
+    worst = min(
+        _distance_to_path(r["vehicle"]["start_xy_m"], r["platform"], min(r["time_limit_s"], 60.0)) for r in rows
+    )
+    assert worst >= START_CLEARANCE_M - 0.05
+
+
+def test_a_start_on_the_path_is_pushed_off_and_a_clear_one_kept() -> None:
+    circle = {"path": "circle", "start_xy_m": [0.0, 0.0], "heading_deg": 0.0, "radius_m": 8.0, "speed_m_s": 3.0}
+    moved = clear_of_path((8.0, 0.5), circle, 180.0)
+    assert math.isclose(abs(math.hypot(*moved) - 8.0), START_CLEARANCE_M + 0.1, abs_tol=0.05)
+    assert clear_of_path((0.0, 0.0), circle, 180.0) == [0.0, 0.0]
+
+
+def test_the_summary_counts_outcomes_and_explains_failures() -> None:
+    rows = [
+        {"index": 0, "seed": 1, "path": "circle", "speed_m_s": 2.0, "outcome": "landed_on_platform",
+         "touchdown_offset_m": 0.1, "t_touchdown_s": 30.0, "reason": ""},
+        {"index": 1, "seed": 2, "path": "straight", "speed_m_s": 5.5, "outcome": "timeout",
+         "touchdown_offset_m": None, "t_touchdown_s": None, "reason": "time limit in state exploration"},
+    ]
+    text = summarise(rows, "deckland campaign -n 2")
+    assert "1 of 2 runs landed on the platform (50.0%)" in text
+    assert "time limit in state exploration" in text and "| straight | 5-6 | 1 | 0 | 0% |" in text
