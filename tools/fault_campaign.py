@@ -59,6 +59,9 @@ CASES: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
     "platform_turn": ({"radius_m": 6.0}, {"radius_m": 2.5, "direction": "left"}),
 }
 SEVERITIES = ("mild", "severe")
+# PX4 configured as `deckland check` asks: the offboard loss within 0.5 s (PX4's default 1 s keeps
+# flying the last body rates long enough to flip the vehicle after an uplink outage)
+PX4_PARAMS: dict[str, Any] = {"params": {"COM_OF_LOSS_T": 0.5}}
 TIME_LIMIT_S = 32.0
 SEED = 9
 
@@ -88,13 +91,14 @@ def overrides(run: dict[str, Any]) -> dict[str, Any]:
 
 
 def run_one(run: dict[str, Any]) -> dict[str, Any]:
+    from sitl.config import load_sitl_config
     from sitl.mission_sim import simulate
     from sitl.scenario import load_scenario
 
     row: dict[str, Any] = {k: run[k] for k in ("index", "fault", "severity", "path")}
     row["values"] = str(run["values"])
     try:
-        sim = simulate(load_scenario("paper_fig9", overrides=overrides(run)))
+        sim = simulate(load_scenario("paper_fig9", overrides=overrides(run)), load_sitl_config(overrides=PX4_PARAMS))
         result = sim.result
         history = getattr(sim.core.policy, "history", [])
         # why the mission ended where it did: the reason of its last transition
@@ -125,7 +129,8 @@ def summarise(rows: list[dict[str, Any]], wall_s: float, jobs: int, planned: int
         "",
         f"Each run: the scenario of tools/fault_campaign.py (seed {SEED}, time limit {TIME_LIMIT_S:.0f} s, "
         "frame loss 0.2, no wind) with one fault from sitl/faults.py starting at the path's onset "
-        f"time ({', '.join(f'{p} {t:.0f} s' for p, t in ONSET_S.items())}), at two severities.",
+        f"time ({', '.join(f'{p} {t:.0f} s' for p, t in ONSET_S.items())}), at two severities; "
+        f"PX4 configured as `deckland check` asks ({PX4_PARAMS['params']}).",
         "",
         "Outcomes: " + ", ".join(f"{c} {counts[c]}" for c in classes) + f"; fly-aways {fly_aways}.",
         "",

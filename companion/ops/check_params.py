@@ -38,6 +38,16 @@ def _range(lo: float, hi: float, unit: str, bad: Status = Status.FAIL) -> Callab
     return check
 
 
+def _offboard_loss_t(v: float, cfg: CompanionConfig) -> Verdict:
+    """PASS up to 0.5 s; WARN up to 1 s (PX4's default); FAIL beyond. PX4 flies the last body-rate
+    setpoint until the offboard loss: after a 3 s uplink outage, 1 s of a 2 rad/s pitch rate flipped
+    the vehicle in the fault campaign, 0.5 s left PX4's Land room to recover."""
+    status, text = _range(0.01, 1.0, "s")(v, cfg)
+    if status is Status.PASS and v > 0.5:
+        return Status.WARN, f"{v:g} s: PX4 flies the last body rates that long after the stream stops; 0.5 s or less"
+    return status, text
+
+
 def _obl_rc_act(v: float, _cfg: CompanionConfig) -> Verdict:
     names = {0: "Position", 1: "Altitude", 2: "Stabilized", 3: "Return", 4: "Land", 5: "Hold", 6: "Terminate",
              7: "Disarm"}
@@ -111,8 +121,8 @@ def _takeoff_alt(v: float, cfg: CompanionConfig) -> Verdict:
 
 
 PARAM_RULES: tuple[ParamRule, ...] = (
-    ParamRule("COM_OF_LOSS_T", "0 < value <= 1.0 s", "offboard loss detected quickly (a hung control loop stops "
-              "the setpoint stream)", _range(0.01, 1.0, "s")),
+    ParamRule("COM_OF_LOSS_T", "0 < value <= 0.5 s", "offboard loss detected quickly (a hung control loop stops "
+              "the setpoint stream); until then PX4 keeps flying the last body rates", _offboard_loss_t),
     ParamRule("COM_OBL_RC_ACT", "4 (Land) or 5 (Hold)", "the offboard-loss action must not need RC", _obl_rc_act),
     ParamRule("COM_RCL_EXCEPT", "bit 2 set (value & 4)", "the vehicle flies without RC: RC loss is ignored in "
               "offboard", _rcl_except),

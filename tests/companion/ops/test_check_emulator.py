@@ -120,7 +120,9 @@ def test_check_passes_against_the_emulator(good_emulator: Emulator, tmp_path: Pa
     assert str(by["camera"]["reason"]).startswith(f"sitl stream 127.0.0.1:{good_emulator.camera_port}: 752x480, ")
     assert by["tag"]["status"] == "WARN" and by["tag"]["value"] == 0, by["tag"]
     assert re.fullmatch(r"no tag in view in \d+ frames; continued by the operator", str(by["tag"]["reason"])), by["tag"]
-    assert {k for k, v in st.items() if v == "WARN"} <= {"tag", "signing"}, st
+    # PX4's default COM_OF_LOSS_T (1 s, as config/sitl.yaml) is flown, but 0.5 s is asked for
+    assert {k for k, v in st.items() if v == "WARN"} <= {"tag", "signing", "param.COM_OF_LOSS_T"}, st
+    assert "0.5 s or less" in str(by["param.COM_OF_LOSS_T"]["reason"])
     data = json.loads(report.read_text())
     assert data["summary"]["FAIL"] == 0 and len(data["items"]) == len(items)
     assert report.with_suffix(".txt").read_text().splitlines()[-1].startswith("READY")

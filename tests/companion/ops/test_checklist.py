@@ -83,6 +83,8 @@ def test_all_good_passes() -> None:
     ("name", "value", "status", "words"),
     [
         ("COM_OF_LOSS_T", 5.0, Status.FAIL, "outside [0.01, 1]"),
+        ("COM_OF_LOSS_T", 1.0, Status.WARN, "flies the last body rates that long"),
+        ("COM_OF_LOSS_T", 0.5, Status.PASS, "0.5 s"),
         ("COM_OBL_RC_ACT", 0, Status.FAIL, "0 (Position): without RC"),
         ("COM_OBL_RC_ACT", 5, Status.PASS, "5 (Hold)"),
         ("COM_RCL_EXCEPT", 3, Status.FAIL, "bit 2 not set"),
