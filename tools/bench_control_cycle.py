@@ -20,7 +20,6 @@ import datetime
 import os
 import platform
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -46,6 +45,7 @@ from sitl.emulator import Px4Emulator
 from sitl.lockstep import Lockstep, LockstepRates
 from sitl.mission_sim import build_renderer
 from sitl.platform import PlatformTruth
+from sitl.ports import free_udp_port_pair
 from sitl.scenario import load_scenario
 from sitl.truth import VehicleTruth
 
@@ -189,25 +189,9 @@ class RenderedCamera:
         self.images = []
 
 
-def _free_udp_port_pair(offset: int) -> int:
-    for _ in range(50):
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as a:
-            a.bind(("127.0.0.1", 0))
-            port = int(a.getsockname()[1])
-        if port + offset > 65535:
-            continue
-        try:
-            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as b:
-                b.bind(("0.0.0.0", port + offset))
-        except OSError:
-            continue
-        return port
-    raise RuntimeError("no free UDP port pair")
-
-
 def realtime(duration_s: float, backend: str | None, tmp: Path) -> AppResult:
     """``App`` (the check flight) for ``duration_s`` against ``deckland sitl`` run as a process."""
-    api, gcs = _free_udp_port_pair(40), _free_udp_port_pair(4020)
+    api, gcs = free_udp_port_pair(40), free_udp_port_pair(4020)
     sitl_yaml = tmp / f"sitl-{api}.yaml"
     sitl_yaml.write_text(f"link:\n  api_port: {api}\n  gcs_port: {gcs}\n")
     proc = subprocess.Popen([sys.executable, "-c", "import sys; from companion.cli import main; sys.exit(main())",
