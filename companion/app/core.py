@@ -445,11 +445,14 @@ class CompanionCore:
             if locked is not None:
                 self._reference_source = locked
                 return
-            height, durations, predictor, weight = self._tracking_plan(target, t_s, state)
+            height, durations, predictor = self._tracking_plan(target, t_s, state)
             goal = offset_target(predictor, np.array([0.0, 0.0, -height]))
             yaw = self._yaw_hold(state)
-            # while unsure, a gentler thrust bound: a hard intercept tilts the camera off the platform
-            limits = None if weight is None else self._unsure_limits
+            # the earliest intercept (a jerk-optimal one takes the longest duration every cycle, its
+            # end recedes and the vehicle trails a fast platform by metres), first with a gentler
+            # thrust bound: a hard intercept tilts the camera off the platform
+            weight = self.cfg.planning.unsure_time_weight
+            limits = self._unsure_limits
             result = self.planner.plan(
                 t_s, p0, v0, a0, goal, floor, GRAVITY_NED, yaw, durations, weight, limits=limits
             )
@@ -457,7 +460,7 @@ class CompanionCore:
                 result = self.planner.plan(
                     t_s, p0, v0, a0, goal, floor, GRAVITY_NED, yaw, time_weight=weight, limits=limits
                 )
-                if result.best is None and limits is not None:  # nor gently: whatever is feasible
+                if result.best is None:  # nor gently: whatever is feasible
                     result = self.planner.plan(t_s, p0, v0, a0, goal, floor, GRAVITY_NED, yaw, time_weight=weight)
                 if result.best is None:
                     # too far behind for any intercept within the horizon: a longer chase, rather than
@@ -504,7 +507,7 @@ class CompanionCore:
 
     def _tracking_plan(
         self, target: TrackPlatform, t_s: float, state: VehicleState
-    ) -> tuple[float, np.ndarray, Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]], float | None]:
+    ) -> tuple[float, np.ndarray, Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]]:
         """Height above the deck, candidate durations and the platform predictor for tracking.
 
         Until the platform estimate is confident the vehicle keeps (at most) its current height, so
@@ -517,10 +520,8 @@ class CompanionCore:
         n = cfg.n_candidates
         est = self.platform.estimate(t_s)
         if est is None or self._platform_confident(t_s):
-            # the earliest intercept here too: a jerk-optimal one takes the longest duration every
-            # cycle, its end recedes each cycle and the vehicle trails a fast platform by metres
             height = max(target.height_above_deck_m, self.cfg.mission.chase_height_m)
-            return height, self.planner.durations_s(n), self.platform.predict_many, cfg.unsure_time_weight
+            return height, self.planner.durations_s(n), self.platform.predict_many
         current = float(est.p_m[2] - state.p_m[2])
         height = max(target.height_above_deck_m, min(current, self.cfg.mission.exploration_height_m))
         short = (cfg.horizon_min_s, max(cfg.horizon_min_s * 1.01, min(cfg.horizon_max_s, cfg.unsure_horizon_s)))
@@ -529,7 +530,7 @@ class CompanionCore:
         if cov.shape[0] >= 6 and math.sqrt(max(0.0, float(cov[5, 5]))) < cfg.unsure_turn_std_rad_s:
             # the turn rate is already known well enough (a circle or a figure-8 at speed): a straight
             # line would aim at the tangent and leave the vehicle chasing the platform round its turn
-            return height, durations, self.platform.predict_many, cfg.unsure_time_weight
+            return height, durations, self.platform.predict_many
         p_est = np.asarray(est.p_m, float)
         v_est = np.asarray(est.v_m_s, float)
 
@@ -538,7 +539,7 @@ class CompanionCore:
             k = dt.shape[0]
             return p_est + v_est * dt, np.broadcast_to(v_est, (k, 3)).copy(), np.zeros((k, 3))
 
-        return height, durations, straight, cfg.unsure_time_weight
+        return height, durations, straight
 
     def _yaw_hold(self, state: VehicleState) -> float:
         """The heading kept while tracking and landing: the one the vehicle had when tracking began

@@ -21,11 +21,12 @@ class PlanningConfig:
     # added to the jerk cost per second of duration when choosing a candidate (0: the paper's rule)
     time_weight: float = bounded(5.0, 0.0, 1e6, "m^2/s^6")
     # while the platform estimate is still uncertain (few detections): the earliest feasible
-    # intercept within this horizon (time weighted heavily), to get over the platform while in view
+    # intercept within this horizon, to get over the platform while in view
     unsure_horizon_s: float = bounded(3.5, 0.05, 60.0, "s")
+    # tracking until locked (uncertain or confident): the time weight of the earliest intercept
     unsure_time_weight: float = bounded(300.0, 0.0, 1e9, "m^2/s^6")
-    # ... and with at most this mass-normalised thrust, so that the intercept does not tilt the camera
-    # off the platform (11.5 m/s^2: 31 degrees in level flight; 14 m/s^2 would allow 45)
+    # ... first tried with at most this mass-normalised thrust, so that the intercept does not tilt the
+    # camera off the platform (11.5 m/s^2: 31 degrees in level flight; 14 m/s^2 would allow 45)
     unsure_f_max_m_s2: float = bounded(11.5, 0.0, 100.0, "m/s^2")
     # ... aiming at the filter's own (turning) prediction once its turn rate's std is below this, at a
     # straight-line one before (a turn rate fitted to a few detections predicts worse than none)
