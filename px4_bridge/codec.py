@@ -81,6 +81,7 @@ _UINT16_MAX = 65535
 MAV_STATE_ACTIVE = mavlink.MAV_STATE_ACTIVE
 MAV_STATE_CRITICAL = mavlink.MAV_STATE_CRITICAL
 TYPE_MASK_BODY_RATES = 128  # ATTITUDE_IGNORE: rates and thrust used
+_IDENTITY_Q = (1.0, 0.0, 0.0, 0.0)  # w x y z: SET_ATTITUDE_TARGET's q when the attitude is ignored
 TYPE_MASK_ATTITUDE = 3  # ROLL_RATE_IGNORE | PITCH_RATE_IGNORE: attitude, yaw rate and thrust used
 VIO_MAX_AGE_S = 5.0  # a VIO stamp this far from the autopilot's boot time is on another clock
 
@@ -604,12 +605,12 @@ class MavlinkCodec:
         sent (None, counted): a missing setpoint is PX4's offboard loss, a NaN one is undefined.
         """
         rates = sp.rates_rad_s
-        q = (1.0, 0.0, 0.0, 0.0) if sp.q_wxyz is None else tuple(float(c) for c in sp.q_wxyz)
+        q = _IDENTITY_Q if sp.q_wxyz is None else tuple(float(c) for c in sp.q_wxyz)
         if not (
             math.isfinite(sp.thrust_norm)
             and all(math.isfinite(float(r)) for r in rates)
-            and all(math.isfinite(c) for c in q)
-            and sum(c * c for c in q) > 0.5
+            # the attitude, when given, a usable quaternion (the body-rate path sends the identity)
+            and (sp.q_wxyz is None or (all(math.isfinite(c) for c in q) and sum(c * c for c in q) > 0.5))
         ):
             self.stats["setpoint_not_finite"] += 1
             return None
