@@ -61,27 +61,30 @@ def test_blank_and_white_square_images_are_rejected(detector):
     assert detector.detect(img, 0.0, 0) is None
 
 
-def test_cross_used_when_the_ring_is_cut(renderer, detector):
-    # the tag centre 85 px from the image's left edge at 1.95 m: the ring (108 px in radius) is
-    # cut, the cross (65 px) is whole; image left = body left = west with the default mount
-    depth_m = 2.5 - 0.05 - 0.5
-    truth = make_truth([0.0, (375.5 - 85.0) * depth_m / 420.0, -2.5])
+def _tag_near_the_left_edge(renderer, detector, height_m: float, centre_px: float):
+    """Detect the tag with its centre ``centre_px`` from the image's left edge, the vehicle
+    ``height_m`` above the ground (image left = body left = west with the default mount); the
+    detection and the true tag centre in the camera frame."""
+    depth_m = height_m - 0.05 - 0.5
+    truth = make_truth([0.0, (375.5 - centre_px) * depth_m / 420.0, -height_m])
     plat = make_platform((0.0, 0.0), heading=0.0)
     det = detector.detect(renderer.render(truth, plat, 0.0, gain=1.0), 0.0, 0)
+    return det, true_t_cam(renderer, truth, plat)
+
+
+def test_cross_used_when_the_ring_is_cut(renderer, detector):
+    # the tag centre 85 px from the image's left edge at 1.95 m: the ring (108 px in radius) is
+    # cut, the cross (65 px) is whole
+    det, true = _tag_near_the_left_edge(renderer, detector, 2.5, 85.0)
     assert det is not None and det.method is DetectionMethod.CROSS
-    true = true_t_cam(renderer, truth, plat)
     assert np.linalg.norm(det.t_cam_m - true) / np.linalg.norm(true) < 0.03
 
 
 def test_inner_disk_and_cross_used_when_square_and_ring_are_cut(renderer, detector):
     # at 5.45 m the ring's outer radius is 38.5 px and its inner one 31 px: with the tag centre 36 px
     # from the left edge, square and ring are cut and the inner disk holding the cross is whole
-    depth_m = 6.0 - 0.05 - 0.5
-    truth = make_truth([0.0, (375.5 - 36.0) * depth_m / 420.0, -6.0])
-    plat = make_platform((0.0, 0.0), heading=0.0)
-    det = detector.detect(renderer.render(truth, plat, 0.0, gain=1.0), 0.0, 0)
+    det, true = _tag_near_the_left_edge(renderer, detector, 6.0, 36.0)
     assert det is not None and det.method is DetectionMethod.CROSS
-    true = true_t_cam(renderer, truth, plat)
     assert np.linalg.norm(det.t_cam_m - true) / np.linalg.norm(true) < 0.03
 
 
