@@ -172,6 +172,9 @@ class CompanionCore:
         self.command: MissionCommand | None = None
         self.reference: Reference | None = None
         self.last_detection_t_s = math.nan
+        # the newest detection in the world, fused or not (the mission looks round a glimpse)
+        self._sighting_t_s = math.nan
+        self._sighting_p_m: np.ndarray | None = None
         self.t_first_detection_s: float | None = None
         self.t_landing_start_s: float | None = None
         self.finished = False
@@ -263,6 +266,8 @@ class CompanionCore:
                 )
             return
         world = to_world(det, pose[0], pose[1], self.r_body_cam, self.t_body_cam_m)
+        if not det.t_s <= self._sighting_t_s and np.all(np.isfinite(world.p_world_m)):
+            self._sighting_t_s, self._sighting_p_m = det.t_s, np.asarray(world.p_world_m, float).copy()
         fused = self.platform.update(world)
         if fused:
             self.counters["detections_fused"] += 1
@@ -310,6 +315,8 @@ class CompanionCore:
             setpoint_stream_ready=self.link.setpoint_stream_ready(t_s),
             area_m=self.area_m,
             start_requested=self.start_requested,
+            sighting_p_m=self._sighting_p_m,
+            sighting_t_s=self._sighting_t_s,
         )
 
     def request_start(self, t_s: float) -> None:
@@ -417,7 +424,18 @@ class CompanionCore:
             self._locked = False
         if key != self._target_key:
             self.planner.reset()
+            if self._target_key == "Descend" and ref_now is not None:
+                # a landing left (aborted or the platform lost): the descent's reference goes on
+                # down; until a plan or the lock replaces it, hold where it is (a platform lost this
+                # low, with no plan, otherwise walks the vehicle down to the ground beside the road)
+                hold_at, hold_yaw = ref_now.p_m.copy(), ref_now.yaw_rad
+                self._reference_source = lambda t: _hold_reference(t, hold_at, hold_yaw)
             self._descent = None
+            if self._locked and isinstance(target, TrackPlatform) and self.reference is not None:
+                # back from a landing abort still locked: on to the tracking height from where the
+                # descent left the reference, not from where the lock was taken (long done: a step
+                # down under a vehicle that is already sinking)
+                self._lock_z0 = (t_s, float(self.reference.p_m[2]))
         self._target_key = key
         if isinstance(target, Descend):
             self._reference_source = self._landing_reference(target, t_s, state)
@@ -580,14 +598,16 @@ class CompanionCore:
             return None
         z_track = float(est.p_m[2]) - target.height_above_deck_m
         if self._locked and self._lock_z0 is not None:
-            # from the height the lock was taken at, down to the tracking height at a steady rate
+            # from the height the lock was taken at (or a landing abort left the reference at) to the
+            # tracking height at a steady rate, down or up
             t0, z0 = self._lock_z0
-            rate = mcfg.lock_descent_m_s
+            rate = math.copysign(mcfg.lock_descent_m_s, z_track - z0)
+            t_end = t0 + (z_track - z0) / rate if rate != 0.0 else t0
 
             def z_of_t(t: float) -> float:
-                return min(z_track, z0 + rate * max(0.0, t - t0))
+                return z_track if t >= t_end else z0 + rate * max(0.0, t - t0)
 
-            sample = self._platform_reference(state, z_of_t, rate if z_of_t(t_s) < z_track else 0.0)
+            sample = self._platform_reference(state, z_of_t, rate if t_s < t_end else 0.0)
         else:
             sample = self._platform_reference(state, lambda t: z_track, 0.0)
         here = sample(t_s)

@@ -67,6 +67,10 @@ class MissionInputs:
     # the vehicle sinking faster than its reference (estimate minus reference vertical speed, NED:
     # positive = sinking too fast): the offboard control is failing (latency, a weak motor, a gust)
     sink_error_m_s: float = 0.0
+    # the newest tag detection's world position (NED, m) and capture time, whether the platform filter
+    # has started from it or not (it needs a few): where exploration looks after a glimpse
+    sighting_p_m: np.ndarray | None = None
+    sighting_t_s: float = math.nan
 
 
 @dataclass(frozen=True, slots=True, eq=False)

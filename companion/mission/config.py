@@ -65,8 +65,22 @@ class MissionConfig:
     takeoff_tolerance_m: float = bounded(0.15, 0.01, 2.0, "m")  # takeoff height reached within this
     hover_speed_m_s: float = bounded(0.3, 0.01, 5.0, "m/s")  # "hovering" below this speed
     waypoint_radius_m: float = bounded(1.0, 0.1, 20.0, "m")  # a waypoint counts as reached within
+    # a corner of the exploration and search patterns counts as reached this far out: the next leg
+    # begins at speed (the turn swings out about as far as it cuts in) instead of from rest, which
+    # halved the mean speed over the 16 m legs of the spiral
+    corner_radius_m: float = bounded(4.0, 0.1, 50.0, "m")
+    # at the top of the climb, turn on the spot through 180 deg before the first leg: the image's
+    # rectangle sweeps the whole disc round the take-off point (a platform driving past it)
+    look_around: bool = True
+    look_around_yaw_tolerance_deg: float = bounded(20.0, 1.0, 90.0, "deg")
     lane_overlap_frac: float = bounded(0.2, 0.0, 0.9)  # camera footprints of adjacent lanes overlap
     exploration_spiral_legs: int = bounded(8, 0, 40)  # a square spiral out from the start before the lawnmower
+    # a detection the platform filter cannot start from yet (one or two at the edge of the view): a
+    # square spiral of this many legs round it at the exploration height, then the pattern resumes
+    # (0: no such spiral); at most one per glimpse_repeat_s, and only for a sighting this young
+    glimpse_spiral_legs: int = bounded(4, 0, 40)
+    glimpse_repeat_s: float = bounded(10.0, 0.0, 600.0, "s")
+    glimpse_max_age_s: float = bounded(2.0, 0.0, 60.0, "s")
     match_dwell_s: float = bounded(0.5, 0.0, 10.0, "s")  # matched this long before LANDING
     preflight_timeout_s: float = bounded(30.0, 1.0, 600.0, "s")  # arm + OFFBOARD within this
     preflight_attempts: int = bounded(3, 1, 100)  # PREFLIGHT entries before giving up

@@ -69,3 +69,19 @@ def search_spiral(step_m: float, n_legs: int = 12) -> list[np.ndarray]:
         y += dy * length
         offsets.append(np.array([x, y, 0.0]))
     return offsets
+
+
+def yaw_along_legs(points_m: list[np.ndarray], first_yaw_rad: float) -> list[float]:
+    """The yaw to fly to each point with (rad, from north towards east): along the leg that ends at
+    it, so that the image's wide side lies across that leg and the spiral's rings (one footprint
+    width apart) leave no gap. The first point (where the pattern starts) faces the first leg; a
+    zero-length leg (two points clipped to the same place) keeps the yaw before it."""
+    yaws: list[float] = []
+    yaw = first_yaw_rad
+    for i, p in enumerate(points_m):
+        a, b = (p, points_m[1]) if i == 0 and len(points_m) > 1 else (points_m[i - 1] if i else p, p)
+        d = np.asarray(b, dtype=float)[:2] - np.asarray(a, dtype=float)[:2]
+        if float(np.hypot(d[0], d[1])) > 1e-6:
+            yaw = math.atan2(d[1], d[0])
+        yaws.append(yaw)
+    return yaws

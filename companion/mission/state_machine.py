@@ -40,7 +40,7 @@ from companion.mission.commands import (
     platform_velocity,
 )
 from companion.mission.config import MissionConfig
-from companion.mission.exploration import footprint_width_m, lawnmower, search_spiral
+from companion.mission.exploration import footprint_width_m, lawnmower, search_spiral, yaw_along_legs
 
 S = MissionState
 
@@ -106,6 +106,7 @@ class MissionStateMachine:
         self._lost_t_s = math.nan
         self._last_platform: PlatformEstimate | None = None
         self._search_centre_m: np.ndarray | None = None  # SEARCH: the spiral's centre, world NED
+        self._glimpse_t_s = -math.inf  # EXPLORATION: the sighting the last glimpse spiral went round
         self._below_motor_off_since_t_s = math.nan  # LANDING: since when below the motor-off height
         self._handover_confirmed = False
         self._slow_link_since_t_s = math.nan  # since when the link has been slower than allowed
@@ -186,7 +187,8 @@ class MissionStateMachine:
             self._lost_t_s = inp.t_s
         elif state is S.SEARCH:
             self._search_centre_m = None
-            self._pattern = [(o, self._yaw_rad) for o in search_spiral(self.lane_spacing_m)]
+            offsets = search_spiral(self.lane_spacing_m)
+            self._pattern = list(zip(offsets, yaw_along_legs(offsets, self._yaw_rad), strict=True))
             self._pattern_index = 0
         elif state is S.LANDED and inp.armed:
             self._request(CommandKind.FORCE_DISARM, inp.t_s)
@@ -319,8 +321,9 @@ class MissionStateMachine:
         if self._platform_seen(inp, since_t_s=-math.inf):
             return self._go(S.TRACKING, inp, "platform detected")
         p = np.asarray(inp.vehicle.p_m, dtype=float)
+        self._glimpse_spiral(inp)
         wp, yaw = self._pattern[self._pattern_index]
-        if float(np.linalg.norm(p - wp)) < self.cfg.waypoint_radius_m:
+        if self._pattern_point_reached(inp, p):
             self._pattern_index += 1
             if self._pattern_index == len(self._pattern):
                 self._start_pattern(p)  # covered: sweep again from the corner we are at
@@ -362,9 +365,14 @@ class MissionStateMachine:
             e_xy, _ = self._match_errors(inp, platform)
             if e_xy > cfg.abort_error_m:
                 self._transition(S.TRACKING, inp.t_s, f"landing aborted: {e_xy:.2f} m off the deck")
-        # the last decimetres slower, so that the drop after the motors stop stays gentle
-        final = height <= cfg.final_approach_height_m
-        return Descend(cfg.final_descent_m_s if final else cfg.landing_descent_m_s), True
+        # the last decimetres slower, so that the drop after the motors stop stays gentle; above the
+        # tracking height (matched during the lock's descent from the chase height) at the lock's
+        # rate, so that a landing begun high does not spend seconds more under a turning platform
+        if height <= cfg.final_approach_height_m:
+            return Descend(cfg.final_descent_m_s), True
+        if height > cfg.tracking_height_m + cfg.takeoff_tolerance_m:
+            return Descend(max(cfg.landing_descent_m_s, cfg.lock_descent_m_s)), True
+        return Descend(cfg.landing_descent_m_s), True
 
     def _below_motor_off_s(self, inp: MissionInputs, height_m: float) -> float:
         """For how long the height above the deck has been below the motor-off height (-inf when it
@@ -399,11 +407,49 @@ class MissionStateMachine:
         height = np.array([0.0, 0.0, self._ground_z_m - cfg.exploration_height_m])
         offset, yaw = self._pattern[self._pattern_index]
         wp = self._inside_area(np.array([centre[0], centre[1], 0.0]) + offset + height)
-        if float(np.linalg.norm(p - wp)) < cfg.waypoint_radius_m:
+        if float(np.linalg.norm(p - wp)) < max(cfg.waypoint_radius_m, cfg.corner_radius_m):
             self._pattern_index = (self._pattern_index + 1) % len(self._pattern)
             offset, yaw = self._pattern[self._pattern_index]
             wp = self._inside_area(np.array([centre[0], centre[1], 0.0]) + offset + height)
         return Waypoint(wp, yaw, cfg.exploration_speed_m_s), True
+
+    def _pattern_point_reached(self, inp: MissionInputs, p_m: np.ndarray) -> bool:
+        """A corner counts within ``corner_radius_m`` (the next leg starts at speed); a point repeated
+        in place (a turn on the spot) only there, within ``waypoint_radius_m``, and facing its yaw."""
+        cfg = self.cfg
+        i = self._pattern_index
+        wp, yaw = self._pattern[i]
+        in_place = any(
+            0 <= j < len(self._pattern) and np.array_equal(self._pattern[j][0], wp) for j in (i - 1, i + 1)
+        )
+        dist = float(np.linalg.norm(p_m - wp))
+        if not in_place:
+            return dist < max(cfg.waypoint_radius_m, cfg.corner_radius_m)
+        yaw_err = abs(math.remainder(euler_from_quat(inp.vehicle.q_wxyz)[2] - yaw, 2.0 * math.pi))
+        return dist < cfg.waypoint_radius_m and yaw_err < math.radians(cfg.look_around_yaw_tolerance_deg)
+
+    def _glimpse_spiral(self, inp: MissionInputs) -> None:
+        """After a sighting the platform filter has not started from (it needs a few detections; a
+        platform at the edge of the view, driving past, gives one or two), a square spiral of
+        ``glimpse_spiral_legs`` legs round it at the exploration height is put in front of the rest
+        of the pattern, which resumes after it: the sweep would otherwise fly on, away from it."""
+        cfg = self.cfg
+        q, t_q = inp.sighting_p_m, inp.sighting_t_s
+        if (
+            q is None
+            or cfg.glimpse_spiral_legs == 0
+            or inp.platform is not None
+            or not t_q >= self._glimpse_t_s + cfg.glimpse_repeat_s
+            or not inp.t_s - t_q <= cfg.glimpse_max_age_s
+        ):
+            return
+        self._glimpse_t_s = t_q
+        z = self._ground_z_m - cfg.exploration_height_m
+        centre = np.array([q[0], q[1], z])
+        points = [self._inside_area(centre + o) for o in search_spiral(self.lane_spacing_m, cfg.glimpse_spiral_legs)]
+        yaw_now = euler_from_quat(inp.vehicle.q_wxyz)[2]
+        spiral = list(zip(points, yaw_along_legs(points, yaw_now), strict=True))
+        self._pattern[self._pattern_index : self._pattern_index] = spiral
 
     def _inside_area(self, wp_m: np.ndarray) -> np.ndarray:
         """A search waypoint moved inside the mission area (half a lane from its edges), so that a
@@ -491,12 +537,16 @@ class MissionStateMachine:
                 x = min(max(p_m[0] + o[0], x_min + half), x_max - half)
                 y = min(max(p_m[1] + o[1], y_min + half), y_max - half)
                 points.append(np.array([x, y, z]))
-            spiral = []
-            for i, pt in enumerate(points):
-                nxt = points[i + 1] if i + 1 < len(points) else pt
-                d = nxt - pt
-                yaw = math.atan2(d[1], d[0]) if np.linalg.norm(d[:2]) > 1e-6 else self._yaw_rad
-                spiral.append((pt, yaw))
+            yaws = yaw_along_legs(points, self._yaw_rad)
+            if self.cfg.look_around and len(points) > 1:
+                # two turns on the spot at the top of the climb; the first leg then flies facing
+                # backwards, which frames the same ground as facing forwards (the footprint is
+                # symmetric) without turning back through the 180 deg
+                look = [(points[0].copy(), yaws[0] + 0.5 * math.pi), (points[0].copy(), yaws[0] + math.pi)]
+                yaws[1] += math.pi
+                spiral = [(points[0], yaws[0]), *look, *zip(points[1:], yaws[1:], strict=True)]
+            else:
+                spiral = list(zip(points, yaws, strict=True))
             self._pattern = spiral + self._pattern
         self._pattern_index = 0
 

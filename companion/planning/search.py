@@ -6,7 +6,7 @@ of the candidate of duration T is the target's state at t_s + T (the platform EK
 offset by the phase's goal, see ``offset_target``); every candidate is solved and tested in one
 numpy pass; the input-infeasible and the plane-crossing ones are dropped; the cheapest survivor is
 compared with the running trajectory, which it replaces only if their end positions differ by more
-than ``switch_distance_m`` (or if nothing is running).
+than ``switch_distance_m``, or fly with another heading (or if nothing is running).
 
 World NED, metres, seconds on the companion's clock. Pure and synchronous: time is passed in and the
 only randomness (stratified or random duration draws) comes from the Generator given at creation.
@@ -241,9 +241,12 @@ class CandidateSearch:
         if best_i is None:
             return SearchResult(self._running, False, 0, reasons, float("nan"), None, len(batch.primitives), batch)
         best = Trajectory.from_batch(batch.primitives, best_i, batch.t0_s, yaw_rad)
-        switched = self._running is None or float(
-            np.linalg.norm(best.end_position_m - self._running.end_position_m)
-        ) > self.cfg.switch_distance_m
+        # a new heading to fly with is a new goal too (a turn on the spot keeps the end point)
+        switched = (
+            self._running is None
+            or float(np.linalg.norm(best.end_position_m - self._running.end_position_m)) > self.cfg.switch_distance_m
+            or best.yaw_rad != self._running.yaw_rad
+        )
         if switched:
             self._running = best
         return SearchResult(

@@ -65,6 +65,11 @@ class FlightScript:
     log: list[MissionCommand] = field(default_factory=list)
     requests: list[tuple[float, CommandKind]] = field(default_factory=list)
     streaming_since_t_s: float = math.nan
+    yaw_rad: float = 0.0  # turned towards a waypoint's yaw at yaw_rate_rad_s
+    yaw_rate_rad_s: float = 2.0
+    # the newest sighting handed to the mission (world NED position, capture time)
+    sighting_p_m: np.ndarray | None = None
+    sighting_t_s: float = math.nan
 
     def __post_init__(self) -> None:
         self.machine = MissionStateMachine(self.cfg, t_s=self.t_s)
@@ -103,7 +108,7 @@ class FlightScript:
         )
 
     def inputs(self) -> MissionInputs:
-        q = np.array([1.0, 0.0, 0.0, 0.0])
+        q = np.array([math.cos(0.5 * self.yaw_rad), 0.0, 0.0, math.sin(0.5 * self.yaw_rad)])
         vehicle = VehicleState(
             t_s=self.t_s,
             p_m=self.p_m.copy() if self.estimate_ok else np.full(3, np.nan),
@@ -129,6 +134,8 @@ class FlightScript:
             link_ok=self.link_ok,
             setpoint_stream_ready=stream_ready,
             area_m=self.area_m,
+            sighting_p_m=self.sighting_p_m,
+            sighting_t_s=self.sighting_t_s,
         )
 
     def _px4(self, cmd: MissionCommand) -> None:
@@ -170,6 +177,8 @@ class FlightScript:
             # Waypoint.speed_m_s is the peak of a minimum-jerk move: fly at its mean, peak / 1.875
             step = min(target.speed_m_s / 1.875 * dt, n)
             self.v_m_s = d / n * step / dt if n > 1e-9 else np.zeros(3)
+            turn = math.remainder(target.yaw_rad - self.yaw_rad, 2.0 * math.pi)
+            self.yaw_rad += max(-self.yaw_rate_rad_s * dt, min(self.yaw_rate_rad_s * dt, turn))
         elif isinstance(target, (TrackPlatform, Descend)):
             goal = self.platform_p_m(self.t_s + dt) + self.tracking_offset_m
             if isinstance(target, TrackPlatform):

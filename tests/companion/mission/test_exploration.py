@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from companion.mission.exploration import footprint_width_m, lawnmower, search_spiral
+from companion.mission.exploration import footprint_width_m, lawnmower, search_spiral, yaw_along_legs
 
 
 def test_footprint_of_the_papers_camera() -> None:
@@ -51,3 +51,37 @@ def test_search_spiral_rings_are_one_step_apart() -> None:
     np.testing.assert_allclose(offs[:5], [[0, 0, 0], [10, 0, 0], [10, 10, 0], [-10, 10, 0], [-10, -10, 0]])
     legs = np.linalg.norm(np.diff(offs, axis=0), axis=1)
     np.testing.assert_allclose(legs, [10, 10, 20, 20, 30, 30, 40, 40])
+
+
+def test_yaw_along_legs_faces_the_leg_that_ends_at_each_point() -> None:
+    pts = [np.array(p, float) for p in ([0, 0, -8], [10, 0, -8], [10, 10, -8], [10, 10, -8], [0, 10, -8])]
+    yaws = yaw_along_legs(pts, first_yaw_rad=1.0)
+    # the start faces the first leg (north), each corner the leg flown to it; a repeated point keeps
+    # the yaw it had (no turn from a zero-length leg)
+    np.testing.assert_allclose(yaws, [0.0, 0.0, math.pi / 2, math.pi / 2, math.pi])
+    assert yaw_along_legs([np.zeros(3)], first_yaw_rad=0.3) == [0.3]
+
+
+def _swept_fraction(offsets: list[np.ndarray], yaws: list[float], step_m: float, half_m: float) -> float:
+    """Fraction of the square |x|, |y| <= half_m seen by a footprint one step wide (across the body)
+    and 480/752 of that long (along it) flown along each leg with the yaw given for it."""
+    grid = np.stack(np.meshgrid(np.linspace(-half_m, half_m, 61), np.linspace(-half_m, half_m, 61)), -1).reshape(-1, 2)
+    seen = np.zeros(len(grid), bool)
+    for a, b, yaw in zip(offsets[:-1], offsets[1:], yaws, strict=True):
+        u = np.array([math.cos(yaw), math.sin(yaw)])
+        n = np.array([-u[1], u[0]])
+        for s in np.linspace(0.0, 1.0, 60):
+            rel = grid - (a[:2] + s * (b[:2] - a[:2]))
+            seen |= (np.abs(rel @ u) <= 0.5 * step_m * 480 / 752) & (np.abs(rel @ n) <= 0.5 * step_m)
+    return float(seen.mean())
+
+
+def test_spiral_legs_flown_with_their_yaw_sweep_the_square() -> None:
+    # with the image width across each leg, rings one footprint width apart leave almost no gap (the
+    # rest: beside the first leg's start); with the next leg's yaw (the old bug: the narrow side
+    # across) a fifth of the square went unseen
+    step = 10.0
+    offs = search_spiral(step, n_legs=8)
+    yaws = yaw_along_legs(offs, 0.0)
+    assert _swept_fraction(offs, yaws[1:], step, 12.0) > 0.96
+    assert _swept_fraction(offs, [*yaws[2:], yaws[-1]], step, 12.0) < 0.81

@@ -490,3 +490,70 @@ def test_config_bounds_and_cross_checks() -> None:
         from_mapping(MissionConfig, {"battery_action": "panic"}, "test.yaml")
     with pytest.raises(ConfigError, match="lane_overlap_frac"):
         from_mapping(MissionConfig, {"lane_overlap_frac": 1.5}, "test.yaml")
+
+
+def test_exploration_looks_around_at_the_top_of_the_climb() -> None:
+    f = FlightScript()
+    f.run_until(S.EXPLORATION, 20.0)
+    start_xy = f.p_m[:2].copy()
+    z_top = -f.cfg.exploration_height_m
+    first_leg_yaw = f.tick().target.yaw_rad  # the climb faces the first leg
+    seen: list[tuple[np.ndarray, float]] = []
+    while not seen or np.allclose(seen[-1][0][:2], start_xy):
+        t = f.tick().target
+        assert isinstance(t, Waypoint)
+        seen.append((t.p_m.copy(), t.yaw_rad))
+    turns = [yaw for p, yaw in seen if np.allclose(p[:2], start_xy)]
+    # at the climb point the yaw goes a quarter turn and then a half turn round before the first leg
+    assert [round(math.remainder(y - first_leg_yaw, 2 * math.pi), 6) for y in dict.fromkeys(turns)] == [
+        0.0, round(math.pi / 2, 6), round(math.pi, 6)
+    ]
+    # each turn is made on the spot, at the top of the climb, and finished before the next
+    assert f.p_m[2] == pytest.approx(z_top, abs=f.cfg.waypoint_radius_m)
+    # the first leg flies facing backwards: the same ground framed as facing forwards, no turn back
+    assert math.remainder(seen[-1][1] - (first_leg_yaw + math.pi), 2 * math.pi) == pytest.approx(0.0)
+
+
+def test_a_glimpse_the_filter_cannot_start_from_gets_a_spiral_round_it() -> None:
+    f = FlightScript(cfg=replace(MissionConfig(), look_around=False))
+    f.run_until(S.EXPLORATION, 20.0)
+    f.advance(3.0)
+    before = f.tick().target.p_m.copy()
+    q = f.p_m + np.array([12.0, -9.0, 0.0])
+    q[2] = DECK_Z_M
+    f.sighting_p_m, f.sighting_t_s = q.copy(), f.t_s
+    first = f.tick().target.p_m.copy()
+    # a newer sighting within glimpse_repeat_s does not start another spiral
+    f.advance(1.0)
+    f.sighting_p_m, f.sighting_t_s = q + np.array([30.0, 0.0, 0.0]), f.t_s
+    targets: list[np.ndarray] = [first]
+    for _ in range(int(60.0 / f.dt_s)):
+        p = f.tick().target.p_m
+        if not targets or not np.array_equal(targets[-1], p):
+            targets.append(p.copy())
+        if len(targets) > 7:
+            break
+    # first over the sighting at the exploration height, then a square spiral round it (rings one lane
+    # apart), then the pattern resumes where it was
+    spiral = search_spiral(f.machine.lane_spacing_m, f.cfg.glimpse_spiral_legs)
+    z = -f.cfg.exploration_height_m
+    half = 0.5 * f.machine.lane_spacing_m  # (clipped half a lane inside the area)
+    lo, hi = [AREA_M[0] + half, AREA_M[2] + half], [AREA_M[1] - half, AREA_M[3] - half]
+    for got, off in zip(targets[: len(spiral)], spiral, strict=True):
+        np.testing.assert_allclose(got[:2], np.clip(q[:2] + off[:2], lo, hi), atol=1e-9)
+        assert got[2] == pytest.approx(z)
+    np.testing.assert_allclose(targets[len(spiral)], before)
+
+
+def test_a_stale_sighting_or_a_started_filter_gets_no_glimpse_spiral() -> None:
+    f = FlightScript(cfg=replace(MissionConfig(), look_around=False))
+    f.run_until(S.EXPLORATION, 20.0)
+    f.advance(3.0)
+    before = f.tick().target.p_m.copy()
+    f.sighting_p_m = f.p_m + np.array([12.0, -9.0, 0.0])
+    f.sighting_t_s = f.t_s - f.cfg.glimpse_max_age_s - 0.1
+    assert np.array_equal(f.tick().target.p_m, before)
+    # a live platform estimate: tracking, not a spiral
+    f.sighting_t_s = f.t_s
+    f.platform_visible = True
+    f.run_until(S.TRACKING, 1.0)

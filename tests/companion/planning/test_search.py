@@ -249,3 +249,16 @@ def test_a_tighter_thrust_bound_for_one_cycle_gives_a_later_gentler_intercept() 
 def test_the_gentle_bound_must_lie_between_the_thrust_limits() -> None:
     with pytest.raises(ConfigError, match="unsure_f_max_m_s2"):
         from_mapping(PlanningConfig, {"unsure_f_max_m_s2": 15.0}, "companion.yaml", prefix="planning")
+
+
+def test_a_new_heading_at_the_same_waypoint_replaces_the_running_trajectory() -> None:
+    # a turn on the spot (the exploration's look-around): the end point stays, the yaw changes; the
+    # running trajectory, which carries the old yaw, must give way or the vehicle never turns
+    s = search(n_candidates=10)
+    wp = np.array([4.0, -3.0, -8.0])
+    first = s.plan_to_waypoint(1.0, P0, V0, A0, wp, FLOOR, yaw_rad=0.0).chosen
+    assert first is not None and first.yaw_rad == 0.0
+    res = s.plan_to_waypoint(1.02, *first.state(1.02)[:3], wp, FLOOR, yaw_rad=1.5)
+    assert res.switched and res.chosen is not None and res.chosen.yaw_rad == 1.5
+    # and the same heading again keeps it
+    assert not s.plan_to_waypoint(1.04, *res.chosen.state(1.04)[:3], wp, FLOOR, yaw_rad=1.5).switched
