@@ -71,6 +71,7 @@ HALVE_ABOVE_PX = 400  # and larger than this at half resolution
 RANGE_SIGMA = {"circle": (0.0015, 0.004), "cross": (0.002, 0.008), "quad": (0.003, 0.012)}
 
 _EYE3 = np.eye(3)
+_NONE3, _NONE2 = np.zeros((0, 3)), np.zeros((0, 2))
 _NEXT12 = np.r_[1:12, 0]  # the next and the previous corner of a 12-gon
 _PREV12 = np.r_[11, 0:11]
 
@@ -97,11 +98,20 @@ def to_gray(image: np.ndarray) -> np.ndarray:
 
 
 def _touches_border(pts: np.ndarray, w: int, h: int, margin: float = 1.5) -> bool:
-    return bool(
-        pts[:, 0].min() <= margin
-        or pts[:, 1].min() <= margin
-        or pts[:, 0].max() >= w - 1 - margin
-        or pts[:, 1].max() >= h - 1 - margin
+    (x0, y0), (x1, y1) = pts.min(axis=0).tolist(), pts.max(axis=0).tolist()
+    return x0 <= margin or y0 <= margin or x1 >= w - 1 - margin or y1 >= h - 1 - margin
+
+
+def _roi_touches_border(c: np.ndarray, frame: fit.RoiFrame, w: int, h: int, margin: float = 1.5) -> bool:
+    """``_touches_border`` of an integer ROI contour mapped to the full image (the map is a shift
+    and a scale, so the bounding box maps to the bounding box)."""
+    x, y, bw, bh = cv2.boundingRect(c)
+    s, (ox, oy) = frame.scale, frame.shift
+    return (
+        x / s + ox <= margin
+        or y / s + oy <= margin
+        or (x + bw - 1) / s + ox >= w - 1 - margin
+        or (y + bh - 1) / s + oy >= h - 1 - margin
     )
 
 
@@ -135,6 +145,9 @@ class TagDetector:
         self.last_stage_ms: dict[str, float] = {}
         g = self.geometry
         self._cross_model = g.cross_corners()
+        self._cross_xy_t = np.ascontiguousarray(self._cross_model[:, :2].T)
+        self._cross_sq = np.sum(self._cross_model[:, :2] ** 2, axis=1)
+        self._radii_for: dict[tuple[int, int], np.ndarray] = {}
         self._square_model = g.square_corners()
         # points of the tag in {P} (x, y) with their colour, for checking a quadrangle's inside
         h = 0.5 * g.square_m
@@ -192,9 +205,9 @@ class TagDetector:
         if result is None:
             return None
         method, rvec, tvec, cov = result
-        r = cv2.Rodrigues(rvec)[0]
         yaw = math.nan
         if method in (DetectionMethod.CROSS, DetectionMethod.QUAD):
+            r = cv2.Rodrigues(rvec)[0]
             # the tag is symmetric under quarter turns: the yaw is known modulo 90 degrees
             yaw = (math.atan2(r[1, 0], r[0, 0]) + math.pi / 4) % (math.pi / 2) - math.pi / 4
         return TagDetection(
@@ -421,12 +434,12 @@ class TagDetector:
             split_inner = 2 <= n_white <= 4 and 0.25 < a_white / max(a_out, 1e-9) < 0.7
             if not (whole_inner or split_inner):
                 continue  # anything else inside the ring is not the tag (tested before the fits)
+            if _roi_touches_border(c, frame, w, h):
+                continue
             fill_out, ell_out = _ellipse_fill(c)
             if not 0.93 < fill_out < 1.07:
                 continue
             outer_pts = frame.to_full(c.reshape(-1, 2))
-            if _touches_border(outer_pts, w, h):
-                continue
             inner_pts = None
             if whole_inner:
                 k = hier[inner][2]
@@ -656,68 +669,91 @@ class TagDetector:
         g = self.geometry
         k = calib.k
         outer = self._undistort(_sample(ring[0], CIRCLE_POINTS), calib)
-        inner = np.zeros((0, 2)) if ring[1] is None else self._undistort(_sample(ring[1], CIRCLE_POINTS), calib)
-        cross = None if cross_img is None else self._undistort(cross_img, calib)
-        radii = np.concatenate(
-            [np.full(len(outer), g.ring_outer_radius_m), np.full(len(inner), g.ring_inner_radius_m)]
-        )
-        ring_pts = np.vstack([outer, inner])
+        parts = [outer]
+        if ring[1] is not None:
+            parts.append(self._undistort(_sample(ring[1], CIRCLE_POINTS), calib))
+        n_ring = sum(len(p) for p in parts)
+        radii = self._radii(len(outer), n_ring - len(outer))
+        if cross_img is not None:
+            parts.append(self._undistort(cross_img, calib))
+        pts = np.vstack(parts) if len(parts) > 1 else outer
         # the two poses of the circle whose image is the outer boundary's ellipse (they differ in
         # the plane's tilt); the ring's points mapped into each plane, the one where they lie closer
-        # to their circles (through the perspective of the concentric inner circle) is kept
-        none3, none2 = np.zeros((0, 3)), np.zeros((0, 2))
+        # to their circles (through the perspective of the concentric inner circle) is kept (for
+        # comparing poses at one distance this ranks like the reprojection error, at a fraction of
+        # the cost); the cross corners are mapped with them
         best = None
         inits = fit.circle_poses(cv2.fitEllipseDirect(outer.astype(np.float32)), k, g.ring_outer_radius_m)
         for rot, t in inits:
-            err = fit.circle_plane_error(ring_pts, radii, k, rot, t)
-            if rot[2, 2] > 0 and err < math.inf and (best is None or err < best[0]):
-                best = (err, rot, t)
+            if rot[2, 2] <= 0:
+                continue
+            plane = fit.plane_points(pts, k, rot, t)
+            if plane is None:
+                continue
+            d = np.hypot(plane[:n_ring, 0], plane[:n_ring, 1]) - radii
+            err = float(d @ d)
+            if best is None or err < best[0]:
+                best = (err, rot, t, plane)
         if best is None:
             ms["pnp"] += _ms(t0)
             return None
-        _, rot, t = best
-        extra_model, extra_img = none3, none2
-        if cross is not None:
-            # the circle fixes the plane; each cross corner takes the nearest model corner in it,
-            # and the cross corners then take part in the re-assignment steps
-            plane = fit.plane_points(cross, k, rot, t)
-            if plane is not None:
-                d2 = np.sum((plane[:, None, :] - self._cross_model[None, :, :2]) ** 2, axis=2)
-                nearest = np.argmin(d2, axis=1)
-                if np.bincount(nearest, minlength=len(self._cross_model)).max() == 1:
-                    extra_model, extra_img = self._cross_model[nearest], cross
-        fitted = fit.circle_icp(ring_pts, radii, extra_model, extra_img, k, rot, t, ICP_ITERATIONS)
+        _, rot, t, plane = best
+        extra_model, extra_img = _NONE3, _NONE2
+        if cross_img is not None:
+            # the circle fixes the plane; each cross corner takes the nearest model corner in it
+            # (the smallest |m|^2 - 2 p.m), and the cross corners then take part in the
+            # re-assignment steps
+            nearest = np.argmin(self._cross_sq - 2.0 * (plane[n_ring:] @ self._cross_xy_t), axis=1)
+            if len(set(nearest.tolist())) == len(nearest):
+                extra_model, extra_img = self._cross_model[nearest], pts[n_ring:]
+        fitted = fit.circle_fit(
+            pts[:n_ring], radii, extra_model, extra_img, k, rot, t, ICP_ITERATIONS, plane[:n_ring]
+        )
         if fitted is None:
             ms["pnp"] += _ms(t0)
             return None
-        return self._verify_circle(*fitted, k, ms, t0)
+        return self._verify_circle(fitted, k, ms, t0)
+
+    def _radii(self, n_outer: int, n_inner: int) -> np.ndarray:
+        """The circle radius (m) of each ring point: ``n_outer`` on the outer boundary, then
+        ``n_inner`` on the inner one (cached: the counts are nearly always CIRCLE_POINTS)."""
+        radii = self._radii_for.get((n_outer, n_inner))
+        if radii is None:
+            g = self.geometry
+            radii = np.concatenate([np.full(n_outer, g.ring_outer_radius_m), np.full(n_inner, g.ring_inner_radius_m)])
+            self._radii_for[(n_outer, n_inner)] = radii
+        return radii
 
     def _verify_circle(
-        self, all_model: np.ndarray, all_img: np.ndarray, rot: np.ndarray, t: np.ndarray, k: np.ndarray,
-        ms: dict[str, float], t0: float,
-    ) -> tuple[DetectionMethod, np.ndarray, np.ndarray, np.ndarray] | None:  # fmt: skip
-        """Geometric verification of the circle fit, a last step on the inliers, the covariance."""
-        reproj = fit.reprojection(all_model, all_img, k, rot, t)
-        if reproj is None:
+        self, fitted: fit.CircleFit, k: np.ndarray, ms: dict[str, float], t0: float
+    ) -> tuple[DetectionMethod, np.ndarray, np.ndarray, np.ndarray] | None:
+        """Geometric verification of the circle fit, a last step on the inliers, the covariance
+        (with the information matrix of the fit's last step when every point is an inlier: that
+        step is small, and J^T J hardly changes over it)."""
+        all_model, all_img, rot, t = fitted.model, fitted.img, fitted.r, fitted.t
+        res = fit.residuals_rows(fitted.rows, fitted.offsets, k, rot, t)
+        if res is None:
             ms["pnp"] += _ms(t0)
             return None
-        sq = fit.point_sq_errors(reproj[0])
+        sq = fit.point_sq_errors(res)
         inl = sq < self.cfg.ransac_reproj_px**2
-        if inl.mean() < MIN_INLIER_FRAC:
+        n_inl = int(np.count_nonzero(inl))
+        if n_inl < MIN_INLIER_FRAC * len(sq):
             ms["pnp"] += _ms(t0)
             return None
-        if float(np.mean(sq)) > CHECK_RMS_PX**2:
+        if float(sq.sum()) > CHECK_RMS_PX**2 * len(sq):
             # a loose fit (a ring decoy of other proportions can be fitted to 1.5 px): the RANSAC
             # homography on the fit's correspondences must agree too
             _, mask = cv2.findHomography(all_model[:, :2], all_img, cv2.RANSAC, self.cfg.ransac_reproj_px)
             if mask is None or mask.mean() < MIN_INLIER_FRAC:
                 ms["pnp"] += _ms(t0)
                 return None
-        if not inl.all():
+        if n_inl < len(sq) or fitted.info is None:
             all_model, all_img = all_model[inl], all_img[inl]
             rot, t, _ = fit.gauss_newton(all_model, all_img, k, rot, t, 1)
-            reproj = None
-        out = self._finish(DetectionMethod.CIRCLE, all_model, all_img, k, rot, t, reproj)
+            out = self._finish(DetectionMethod.CIRCLE, all_model, all_img, k, rot, t)
+        else:
+            out = self._covariance(DetectionMethod.CIRCLE, res, fitted.info, rot, t)
         ms["pnp"] += _ms(t0)
         return out
 
@@ -739,14 +775,20 @@ class TagDetector:
         if out is None:
             return None
         res, j = out
-        n = len(img)
+        return self._covariance(method, res, j.T @ j, rot, t)
+
+    def _covariance(
+        self, method: DetectionMethod, res: np.ndarray, info: np.ndarray, rot: np.ndarray, t: np.ndarray
+    ) -> tuple[DetectionMethod, np.ndarray, np.ndarray, np.ndarray] | None:
+        """``_finish`` from the residuals (px) and the information matrix J^T J of the pose."""
+        n = len(res) // 2
         sq = float(res @ res)
         rms = math.sqrt(sq / n)
         if rms > MAX_RMS_PX or t[2] <= 0 or rot[2, 2] <= 0.2:
             return None
         dof = max(1, 2 * n - 6)
         sigma2 = max(sq / dof, SIGMA_FLOOR_PX**2)
-        info = j.T @ j
+        info = info.copy()
         info.flat[::7] += 1e-9 * info.trace()  # the circle alone leaves the yaw free
         ok, inv = cv2.invert(info, flags=cv2.DECOMP_CHOLESKY)
         if not ok:

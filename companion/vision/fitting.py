@@ -8,46 +8,117 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import cv2
 import numpy as np
 
 
-def reprojection(
-    model: np.ndarray, img: np.ndarray, k: np.ndarray, r: np.ndarray, t: np.ndarray
+def _pose_rows(r: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """The (21, 4) matrix that maps a homogeneous model point (X, Y, Z, 1) to its camera-frame
+    position pc = R X + t (3 rows) and to the three vectors P, S, Q (6 rows each) from which
+    ``reprojection_rows`` builds the Jacobian: with a = R X, P = (0, a2, -a1, 1, 0, 0),
+    S = (-a2, 0, a0, 0, 1, 0), Q = (a1, -a0, 0, 0, 0, 1), all linear in (X, Y, Z, 1). One matrix
+    product then does the work of a dozen small numpy operations (their call overhead, not the
+    arithmetic, is the cost for a few dozen points)."""
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = r.tolist()
+    t0, t1, t2 = t.reshape(3).tolist()
+    cols = [
+        [a0, a1, a2, 0.0, a2, -a1, 0.0, 0.0, 0.0, -a2, 0.0, a0, 0.0, 0.0, 0.0, a1, -a0, 0.0, 0.0, 0.0, 0.0]
+        for a0, a1, a2 in ((r00, r10, r20), (r01, r11, r21), (r02, r12, r22))
+    ]
+    cols.append([t0, t1, t2, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
+    return np.array(cols).T
+
+
+def model_rows(model: np.ndarray) -> np.ndarray:
+    """Model points (n, 3) as the rows X, Y, Z, 1 of a (4, n) array."""
+    out = np.empty((4, len(model)))
+    out[:3] = model.T
+    out[3] = 1.0
+    return out
+
+
+def image_offsets(img: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """(cx - u, then cy - v) of image points (n, 2): the observed part of the residuals."""
+    n = len(img)
+    out = np.empty(2 * n)
+    np.subtract(float(k[0, 2]), img[:, 0], out=out[:n])
+    np.subtract(float(k[1, 2]), img[:, 1], out=out[n:])
+    return out
+
+
+def reprojection_rows(
+    rows: np.ndarray, offsets: np.ndarray, k: np.ndarray, r: np.ndarray, t: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray] | None:
-    """Pinhole reprojection residuals (undistorted pixels; all u residuals, then all v) of model
-    points in {P} under the pose (R, t), and their Jacobian (2n, 6) over a rotation update on the
-    left by exp([d]x) and a translation update (camera frame, m). None when a point is not in front
-    of the camera."""
-    fx, fy, cx, cy = float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2])
-    rx = model @ r.T
-    pc = rx + t
-    z = pc[:, 2]
+    """``reprojection`` of model points given as ``model_rows`` and image points as
+    ``image_offsets``, with the Jacobian transposed, (6, 2n): the form the fits use (every
+    operation on contiguous rows)."""
+    fx, fy = float(k[0, 0]), float(k[1, 1])
+    b = _pose_rows(r, t) @ rows
+    z = b[2]
     if z.min() <= 1e-6:
         return None
     iz = 1.0 / z
-    xz, yz = pc[:, 0] * iz, pc[:, 1] * iz
+    x, y = b[0] * iz, b[1] * iz  # normalised image coordinates
     n = len(z)
     res = np.empty(2 * n)
-    res[:n] = fx * xz + (cx - img[:, 0])
-    res[n:] = fy * yz + (cy - img[:, 1])
-    # d(u, v)/d(pc), then d(pc)/d(rotation) = -[R X]x and d(pc)/d(t) = I, written out
-    ju0, ju2 = fx * iz, -fx * xz * iz
-    jv1, jv2 = fy * iz, -fy * yz * iz
-    a0, a1, a2 = rx[:, 0], rx[:, 1], rx[:, 2]
-    jac = np.empty((2 * n, 6))
-    jac[:n, 0], jac[:n, 1], jac[:n, 2] = a1 * ju2, a2 * ju0 - a0 * ju2, -a1 * ju0
-    jac[:n, 3], jac[:n, 4], jac[:n, 5] = ju0, 0.0, ju2
-    jac[n:, 0], jac[n:, 1], jac[n:, 2] = a1 * jv2 - a2 * jv1, -a0 * jv2, a0 * jv1
-    jac[n:, 3], jac[n:, 4], jac[n:, 5] = 0.0, jv1, jv2
-    return res, jac
+    np.multiply(x, fx, out=res[:n])
+    np.multiply(y, fy, out=res[n:])
+    res += offsets
+    # d(u, v)/d(pc) = f / z (1, 0, -x) and f / z (0, 1, -y); times d(pc)/d(pose): P - x Q, S - y Q
+    jt = np.empty((6, 2 * n))
+    q = b[15:21]
+    np.multiply(b[3:9] - x * q, fx * iz, out=jt[:, :n])
+    np.multiply(b[9:15] - y * q, fy * iz, out=jt[:, n:])
+    return res, jt
+
+
+def residuals_rows(
+    rows: np.ndarray, offsets: np.ndarray, k: np.ndarray, r: np.ndarray, t: np.ndarray
+) -> np.ndarray | None:
+    """The residuals of ``reprojection_rows`` alone."""
+    b = _pose_rows(r, t)[:3] @ rows
+    z = b[2]
+    if z.min() <= 1e-6:
+        return None
+    n = len(z)
+    res = b[:2].reshape(-1) / np.concatenate([z, z])
+    res[:n] *= float(k[0, 0])
+    res[n:] *= float(k[1, 1])
+    res += offsets
+    return res
+
+
+def reprojection(
+    model: np.ndarray, img: np.ndarray, k: np.ndarray, r: np.ndarray, t: np.ndarray
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """Pinhole reprojection residuals (undistorted pixels, projected minus observed; all u
+    residuals, then all v) of model points in {P} under the pose (R, t), and their Jacobian
+    (2n, 6) over a rotation update on the left by exp([d]x) and a translation update (camera frame,
+    m). None when a point is not in front of the camera."""
+    out = reprojection_rows(model_rows(model), image_offsets(img, k), k, r, t)
+    return None if out is None else (out[0], out[1].T)
 
 
 def point_sq_errors(res: np.ndarray) -> np.ndarray:
     """Squared reprojection error per point (px^2) from ``reprojection``'s stacked residuals."""
     n = len(res) // 2
     return res[:n] * res[:n] + res[n:] * res[n:]
+
+
+def gauss_newton_step(
+    res: np.ndarray, jt: np.ndarray, r: np.ndarray, t: np.ndarray
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """One Gauss-Newton update of the pose (R, t) from residuals and the transposed Jacobian
+    (``reprojection_rows``); None when the normal equations are singular."""
+    h = jt @ jt.T
+    h.flat[::7] += 1e-9 * h.trace()  # the circle alone leaves the yaw free
+    ok, step = cv2.solve(h, -(jt @ res).reshape(6, 1), flags=cv2.DECOMP_CHOLESKY)
+    if not ok:
+        return None
+    step = step.ravel()
+    return cv2.Rodrigues(step[:3])[0] @ r, t + step[3:]
 
 
 def gauss_newton(
@@ -58,20 +129,17 @@ def gauss_newton(
     0.3 ms a call in set-up alone, and the circle fit calls it once per re-assignment. Returns R, t
     and the mean squared residual (px^2) before the last step."""
     err = math.inf
+    rows, offsets = model_rows(model), image_offsets(img, k)
     for _ in range(iterations):
-        out = reprojection(model, img, k, r, t)
+        out = reprojection_rows(rows, offsets, k, r, t)
         if out is None:
             break
-        res, jac = out
+        res, jt = out
         err = float(res @ res) * 2.0 / len(res)
-        h = jac.T @ jac
-        h.flat[::7] += 1e-9 * h.trace()  # the circle alone leaves the yaw free
-        ok, step = cv2.solve(h, -(jac.T @ res).reshape(6, 1), flags=cv2.DECOMP_CHOLESKY)
-        if not ok:
+        stepped = gauss_newton_step(res, jt, r, t)
+        if stepped is None:
             break
-        step = step.ravel()
-        r = cv2.Rodrigues(step[:3])[0] @ r
-        t = t + step[3:]
+        r, t = stepped
     return r, t, err
 
 
@@ -114,6 +182,62 @@ def circle_plane_error(
     return float(d @ d) / len(d)
 
 
+class CircleFit(NamedTuple):
+    """A pose fitted to ring points and fixed points (``circle_fit``)."""
+
+    model: np.ndarray  # (n, 3) model points in {P}: the circle ones as last assigned, then the fixed
+    img: np.ndarray  # (n, 2) image points in the same order
+    r: np.ndarray
+    t: np.ndarray
+    rows: np.ndarray  # the model points as ``model_rows``
+    offsets: np.ndarray  # the image points as ``image_offsets``
+    info: np.ndarray | None  # J^T J of the last Gauss-Newton step (at the pose before it)
+
+
+def circle_fit(
+    ring_img: np.ndarray,
+    radii: np.ndarray,
+    fixed_model: np.ndarray,
+    fixed_img: np.ndarray,
+    k: np.ndarray,
+    r: np.ndarray,
+    t: np.ndarray,
+    iterations: int,
+    plane: np.ndarray | None = None,
+) -> CircleFit | None:
+    """Pose from points on concentric circles of the plane z = 0 (``radii``, m, one per image point)
+    and points with known model coordinates (``fixed_model``), by alternating the assignment of
+    each circle point to the circle point nearest to it in the plane (a circle's points have no
+    identity) with a Gauss-Newton step; ``iterations`` 0: the assignment alone. ``plane``: the
+    circle points already mapped into the plane of the start pose (``plane_points``), if at hand.
+    None when the plane is lost."""
+    n = len(ring_img)
+    img = np.vstack([ring_img, fixed_img]) if len(fixed_img) else ring_img
+    rows = np.zeros((4, len(img)))
+    rows[:3, n:] = fixed_model.T
+    rows[3] = 1.0
+    offsets = image_offsets(img, k)
+    info = None
+    for i in range(max(iterations, 1)):
+        if i > 0 or plane is None:
+            plane = plane_points(ring_img, k, r, t)
+            if plane is None:
+                return None
+        scale = radii / np.maximum(np.hypot(plane[:, 0], plane[:, 1]), 1e-12)
+        np.multiply(plane[:, 0], scale, out=rows[0, :n])
+        np.multiply(plane[:, 1], scale, out=rows[1, :n])
+        if iterations > 0:
+            out = reprojection_rows(rows, offsets, k, r, t)
+            if out is None:
+                break
+            stepped = gauss_newton_step(out[0], out[1], r, t)
+            if stepped is None:
+                break
+            r, t = stepped
+            info = out[1] @ out[1].T
+    return CircleFit(rows[:3].T, img, r, t, rows, offsets, info)
+
+
 def circle_icp(
     ring_img: np.ndarray,
     radii: np.ndarray,
@@ -124,25 +248,10 @@ def circle_icp(
     t: np.ndarray,
     iterations: int,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
-    """Pose from points on concentric circles of the plane z = 0 (``radii``, m, one per image point)
-    and points with known model coordinates (``fixed_model``), by alternating the assignment of
-    each circle point to the circle point nearest to it in the plane (a circle's points have no
-    identity) with a Gauss-Newton step; ``iterations`` 0: the assignment alone. Returns the model
-    points (circle ones, then fixed ones), the image points in the same order, R and t; None when
-    the plane is lost."""
-    n = len(ring_img)
-    img = np.vstack([ring_img, fixed_img]) if len(fixed_img) else ring_img
-    model = np.zeros((len(img), 3))
-    model[n:] = fixed_model
-    for _ in range(max(iterations, 1)):
-        plane = plane_points(ring_img, k, r, t)
-        if plane is None:
-            return None
-        norm = np.maximum(np.hypot(plane[:, 0], plane[:, 1]), 1e-12)
-        model[:n, :2] = plane * (radii / norm)[:, None]
-        if iterations > 0:
-            r, t, _ = gauss_newton(model, img, k, r, t, 1)
-    return model, img, r, t
+    """``circle_fit``'s model points (circle ones, then fixed ones), image points in the same
+    order, R and t."""
+    out = circle_fit(ring_img, radii, fixed_model, fixed_img, k, r, t, iterations)
+    return None if out is None else (out.model, out.img, out.r, out.t)
 
 
 def circle_poses(
@@ -303,6 +412,7 @@ class RoiFrame:
         self.offset = offset
         self.scale = scale
         self._shift = offset + (0.5 / scale - 0.5)
+        self.shift: tuple[float, float] = (float(self._shift[0]), float(self._shift[1]))
 
     def to_full(self, pts: np.ndarray) -> np.ndarray:
         return pts / self.scale + self._shift
