@@ -60,7 +60,7 @@ MAX_RMS_PX = 2.5
 SIGMA_FLOOR_PX = 0.3
 CHECK_RMS_PX = 0.8  # circle fits looser than this are also checked by a RANSAC homography
 CIRCLE_POINTS = 32  # per ring boundary
-ICP_ITERATIONS = 2
+ICP_ITERATIONS = 1  # ring fit re-assignments; a second one: 0.208 -> 0.195 % median error (eval seed 1), ~0.04 ms
 MAX_CANDIDATES = 8
 LOCAL_RETRY_MAX_FRAC = 1.0 / 16.0  # retry with a local threshold only for candidates this small
 UPSAMPLE_BELOW_PX = 120  # candidates smaller than this (full-resolution px) are searched at 2x
@@ -236,19 +236,23 @@ class TagDetector:
         contours, hierarchy = cv2.findContours(binary, cv2.RETR_TREE, cv2.CHAIN_APPROX_SIMPLE)
         if hierarchy is None:
             return []
-        hier = hierarchy[0]
+        hier_np = hierarchy[0]
+        hier = hier_np.tolist()  # nested lists: element access on them is several times faster
         h, w = small.shape
         min_area = 0.5 * (self.cfg.min_tag_px / DOWNSAMPLE) ** 2
         side_min = 0.5 * self.cfg.min_tag_px / DOWNSAMPLE
         out: list[tuple[float, float, tuple[int, int, int, int], np.ndarray]] = []
         # only contours with something inside can hold the pattern (most are texture speckle); the
         # cheap tests (size, nesting, holes) come before the polygon and the brightness ones
-        for i in np.flatnonzero(hier[:, 2] != -1).tolist():
+        for i in np.flatnonzero(hier_np[:, 2] != -1).tolist():
             c = contours[i]
             x, y, bw, bh = cv2.boundingRect(c)
             if bw < side_min or bh < side_min or (bw >= w - 2 and bh >= h - 2):
                 continue  # too small, or the ground's own outline around the whole frame
-            if self._depth(hier, i) % 2 == 1:
+            depth, p = 0, hier[i][3]
+            while p != -1:
+                depth, p = depth + 1, hier[p][3]
+            if depth % 2 == 1:
                 continue  # a hole
             area = cv2.contourArea(c)
             if area < min_area:
@@ -296,13 +300,6 @@ class TagDetector:
             return False
         patch = small[ya:yb, xa:xb]
         return bool(cv2.mean(patch, mask)[0] >= 1.4 * cv2.mean(patch, around)[0])
-
-    @staticmethod
-    def _depth(hier: np.ndarray, i: int) -> int:
-        d, p = 0, hier[i][3]
-        while p != -1:
-            d, p = d + 1, hier[p][3]
-        return d
 
     def _verify(
         self, gray: np.ndarray, contour: np.ndarray, calib: CameraCalibration, ms: dict[str, float]
@@ -545,7 +542,7 @@ class TagDetector:
             pts.astype(np.float32).reshape(-1, 1, 2),
             (win, win),
             (-1, -1),
-            (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.01),
+            (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 8, 0.03),
         )
         return refined.reshape(-1, 2).astype(np.float64)
 
