@@ -41,7 +41,8 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any
+from collections.abc import Sequence
+from typing import Any, NamedTuple
 
 import cv2
 import numpy as np
@@ -74,6 +75,7 @@ _EYE3 = np.eye(3)
 _NONE3, _NONE2 = np.zeros((0, 3)), np.zeros((0, 2))
 _NEXT12 = np.r_[1:12, 0]  # the next and the previous corner of a 12-gon
 _PREV12 = np.r_[11, 0:11]
+_ROLL12 = [np.roll(np.arange(12), -s) for s in range(12)]  # the 12 corners from corner s on
 
 STAGES = ("threshold", "quadrangle", "circle", "cross", "pnp", "total")
 
@@ -129,6 +131,17 @@ def _sample(contour: np.ndarray, n: int) -> np.ndarray:
     if m <= n:
         return pts.astype(np.float64)
     return pts[(np.arange(n) * m) // n].astype(np.float64)  # evenly along the outline
+
+
+class _Ring(NamedTuple):
+    """The ring found in a candidate: its boundaries (full-image pixels; ``inner`` None when the
+    blurred cross joins the ring), the outer one's ellipse (cv2.fitEllipse form, full-image
+    pixels) and its area in ROI pixels."""
+
+    outer: np.ndarray
+    inner: np.ndarray | None
+    ellipse: tuple[Sequence[float], Sequence[float], float]
+    area_roi_px2: float
 
 
 class TagDetector:
@@ -399,14 +412,14 @@ class TagDetector:
     # ------------------------------------------------------------------ pattern
     def _find_ring(
         self, contours: Any, hier: list[list[int]], w: int, h: int, frame: fit.RoiFrame
-    ) -> tuple[np.ndarray, np.ndarray | None] | None:
+    ) -> _Ring | None:
         """The ring's outer and inner boundaries (full-image pixels) when the ring is whole; the inner
         one is None when the cross, blurred, joins the ring."""
         g = self.geometry
         cross_ratio = (2 * g.cross_length_m * g.cross_width_m - g.cross_width_m**2) / (
             math.pi * g.ring_inner_radius_m**2
         )
-        best = None
+        best: _Ring | None = None
         for i, c in enumerate(contours):
             parent = hier[i][3]
             if parent == -1 or len(c) < 12 or hier[i][2] == -1:
@@ -475,9 +488,16 @@ class TagDetector:
                 outer_pts = outer_pts - 0.5 / frame.scale * d / np.maximum(
                     np.linalg.norm(d, axis=1, keepdims=True), 1e-9
                 )
-            if best is None or a_out > best[0]:
-                best = (a_out, outer_pts, inner_pts)
-        return None if best is None else (best[1], best[2])
+            if best is None or a_out > best.area_roi_px2:
+                # the outer boundary's ellipse in full-image pixels, for the circle's closed-form
+                # poses (moved in with the outline when that was)
+                (ecx, ecy), (ea, eb), eang = ell_out
+                shrink = 0.0 if inner_pts is not None else 1.0
+                centre = frame.to_full(np.array([ecx, ecy])).tolist()
+                ell_full = ((centre[0], centre[1]), (ea / frame.scale - shrink / frame.scale,
+                            eb / frame.scale - shrink / frame.scale), eang)  # fmt: skip
+                best = _Ring(outer_pts, inner_pts, ell_full, a_out)
+        return best
 
     def _find_cross(
         self,
@@ -487,17 +507,17 @@ class TagDetector:
         w: int,
         h: int,
         frame: fit.RoiFrame,
-        ring: tuple[np.ndarray, np.ndarray | None] | None,
+        ring: _Ring | None,
     ) -> np.ndarray | None:
         """The cross outline's 12 corners in model order (full-image pixels, sub-pixel), or None."""
         best = None
+        max_area = math.inf
         if ring is not None:
-            centre = ring[0].mean(axis=0)
-            ring_area_px2 = cv2.contourArea(ring[0].astype(np.float32))
-            ring_size = 0.8 * math.sqrt(ring_area_px2)
             # the cross covers a sixth of the ring's outer disk: a hole over half of it (the ring
             # itself) is not the cross (areas in ROI pixels)
-            max_area = 0.5 * ring_area_px2 * frame.scale**2
+            max_area = 0.5 * ring.area_roi_px2
+            ring_size_px = math.sqrt(ring.area_roi_px2) / frame.scale
+            (cx, cy) = ring.ellipse[0]
         for i, c in enumerate(contours):
             if hier[i][3] == -1 or len(c) < 12:
                 continue
@@ -507,7 +527,7 @@ class TagDetector:
             if depth % 2 != 1:
                 continue  # the cross is a hole in white
             area = cv2.contourArea(c)
-            if (best is not None and area <= best[0]) or (ring is not None and area > max_area):
+            if (best is not None and area <= best[0]) or area > max_area:
                 continue
             peri = cv2.arcLength(c, True)
             poly = cv2.approxPolyDP(c, max(0.8, 0.015 * peri), True).reshape(-1, 2).astype(np.float64)
@@ -517,19 +537,21 @@ class TagDetector:
             if _touches_border(pts, w, h):
                 continue
             if ring is not None:
-                if np.linalg.norm(pts.mean(axis=0) - centre) > 0.2 * ring_size:
-                    continue
+                mx, my = pts.mean(axis=0).tolist()
+                if math.hypot(mx - cx, my - cy) > 0.16 * ring_size_px:
+                    continue  # not at the ring's centre (within a fifth of its size, 0.8 sqrt(area))
             # alternating convexity: every third corner is concave (the inner corners)
             d1 = pts[_NEXT12] - pts
             d0 = pts - pts[_PREV12]
-            turn = np.sign(d0[:, 0] * d1[:, 1] - d0[:, 1] * d1[:, 0])
-            major = 1.0 if np.count_nonzero(turn > 0) == 8 else -1.0
-            concave = np.flatnonzero(turn != major)
-            if len(concave) != 4 or np.any(concave % 3 != concave[0] % 3):
+            turn = (d0[:, 0] * d1[:, 1] - d0[:, 1] * d1[:, 0]) > 0
+            n_pos = int(np.count_nonzero(turn))
+            if n_pos not in (4, 8):
                 continue
-            start = int(concave[0]) - 2  # model order starts two corners before an inner corner
-            order = np.roll(np.arange(12), -start)
-            pts = pts[order]
+            concave = np.flatnonzero(turn) if n_pos == 4 else np.flatnonzero(~turn)
+            if np.any(concave % 3 != concave[0] % 3):
+                continue
+            # model order starts two corners before an inner corner
+            pts = pts[_ROLL12[(int(concave[0]) - 2) % 12]]
             best = (area, pts)
         if best is None:
             return None
@@ -605,11 +627,14 @@ class TagDetector:
         return float(np.mean(ok)) >= 0.9
 
     # ------------------------------------------------------------------ pose
-    def _undistort(self, pts: np.ndarray, calib: CameraCalibration) -> np.ndarray:
+    def _is_distorted(self, calib: CameraCalibration) -> bool:
         distorted = self._distorted.get(id(calib))
         if distorted is None:
             distorted = self._distorted[id(calib)] = calib.has_distortion
-        if not distorted:
+        return distorted
+
+    def _undistort(self, pts: np.ndarray, calib: CameraCalibration) -> np.ndarray:
+        if not self._is_distorted(calib):
             return pts
         out = cv2.undistortPoints(pts.reshape(-1, 1, 2), calib.k, calib.dist, P=calib.k)
         return out.reshape(-1, 2).astype(np.float64)
@@ -657,7 +682,7 @@ class TagDetector:
 
     def _solve_circle(
         self,
-        ring: tuple[np.ndarray, np.ndarray | None],
+        ring: _Ring,
         cross_img: np.ndarray | None,
         calib: CameraCalibration,
         ms: dict[str, float],
@@ -680,7 +705,12 @@ class TagDetector:
         # comparing poses at one distance this ranks like the reprojection error, at a fraction of
         # the cost); the cross corners are mapped with them
         best = None
-        inits = fit.circle_poses(cv2.fitEllipseDirect(outer.astype(np.float32)), k, g.ring_outer_radius_m)
+        # the outer boundary's ellipse, fitted to the whole outline in the ring search (refitted to
+        # the undistorted points under lens distortion)
+        ellipse = ring.ellipse
+        if self._is_distorted(calib):
+            ellipse = cv2.fitEllipseDirect(outer.astype(np.float32))
+        inits = fit.circle_poses(ellipse, k, g.ring_outer_radius_m)
         for rot, t in inits:
             if rot[2, 2] <= 0:
                 continue
