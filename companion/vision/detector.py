@@ -338,7 +338,9 @@ class TagDetector:
         mask: np.ndarray = np.zeros(roi.shape, np.uint8)
         cv2.drawContours(mask, [np.round(frame.to_roi(contour)).astype(np.int32)], 0, 255, -1)
         mask = cv2.dilate(mask, self._dilate5)
-        values = roi[mask > 0]
+        # Otsu's level from every other row and column (the same level to a gray step or two, at a
+        # quarter of the pixels)
+        values = roi[::2, ::2][mask[::2, ::2] > 0]
         if values.size < 16:
             return None
         level, _ = cv2.threshold(values.reshape(1, -1), 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
