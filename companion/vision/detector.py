@@ -8,7 +8,7 @@
    first, those holding a white region inside a hole (the inner disk in the ring) before the others;
    last, white elliptical disks holding a cross-sized hole (the ring's inner disk, when the square
    and the ring are cut by the image border).
-3. circle: in the candidate at full resolution (enlarged twice below 120 px; an Otsu threshold
+3. circle: in the candidate at full resolution (enlarged twice below 90 px; an Otsu threshold
    inside the candidate puts the edges at the mid level between white and black; if that fails on a
    small candidate, a threshold against the local mean), the ring: a dark ellipse holding a white
    ellipse holding the dark cross (or, blurred, 2 to 4 white pieces that the cross cuts the disk
@@ -64,7 +64,9 @@ CIRCLE_POINTS = 32  # per ring boundary
 ICP_ITERATIONS = 1  # ring fit re-assignments; a second one: 0.208 -> 0.195 % median error (eval seed 1), ~0.04 ms
 MAX_CANDIDATES = 8
 LOCAL_RETRY_MAX_FRAC = 1.0 / 16.0  # retry with a local threshold only for candidates this small
-UPSAMPLE_BELOW_PX = 120  # candidates smaller than this (full-resolution px) are searched at 2x
+# candidates smaller than this (full-resolution px) are searched at 2x; at 120, the median error on
+# the evaluation set (seed 1) was 0.189 instead of 0.196 % of the range, for ~0.02 ms more a frame
+UPSAMPLE_BELOW_PX = 90
 HALVE_ABOVE_PX = 400  # and larger than this at half resolution
 # the range-scaled part of the covariance (1 sigma, fraction of the range): lateral, along the line
 # of sight; calibrated on the evaluation set (benchmarks/vision_eval.md), where the errors are
