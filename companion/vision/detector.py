@@ -74,7 +74,7 @@ HALVE_ABOVE_PX = 400  # and larger than this at half resolution
 RANGE_SIGMA = {"circle": (0.0015, 0.004), "cross": (0.002, 0.008), "quad": (0.003, 0.012)}
 
 _EYE3 = np.eye(3)
-_NONE3, _NONE2 = np.zeros((0, 3)), np.zeros((0, 2))
+_NONE3 = np.zeros((0, 3))
 _NEXT12 = np.r_[1:12, 0]  # the next and the previous corner of a 12-gon
 _PREV12 = np.r_[11, 0:11]
 _ROLL12 = [np.roll(np.arange(12), -s) for s in range(12)]  # the 12 corners from corner s on
@@ -729,17 +729,15 @@ class TagDetector:
             ms["pnp"] += _ms(t0)
             return None
         _, rot, t, plane = best
-        extra_model, extra_img = _NONE3, _NONE2
+        extra_model, fit_pts = _NONE3, pts[:n_ring]
         if cross_img is not None:
             # the circle fixes the plane; each cross corner takes the nearest model corner in it
             # (the smallest |m|^2 - 2 p.m), and the cross corners then take part in the
             # re-assignment steps
             nearest = np.argmin(self._cross_sq - 2.0 * (plane[n_ring:] @ self._cross_xy_t), axis=1)
             if len(set(nearest.tolist())) == len(nearest):
-                extra_model, extra_img = self._cross_model[nearest], pts[n_ring:]
-        fitted = fit.circle_fit(
-            pts[:n_ring], radii, extra_model, extra_img, k, rot, t, ICP_ITERATIONS, plane[:n_ring]
-        )
+                extra_model, fit_pts = self._cross_model[nearest], pts
+        fitted = fit.circle_fit(fit_pts, radii, extra_model, k, rot, t, ICP_ITERATIONS, plane[:n_ring])
         if fitted is None:
             ms["pnp"] += _ms(t0)
             return None
@@ -825,9 +823,7 @@ class TagDetector:
         if not ok:
             return None
         cov = (0.5 * sigma2) * (inv[3:, 3:] + inv[3:, 3:].T)
-        rng_m = math.sqrt(float(t @ t))
-        u = t / rng_m
         s_lat, s_los = RANGE_SIGMA[method.value]
-        los = u[:, None] * u
-        cov = cov + (s_lat * rng_m) ** 2 * (_EYE3 - los) + (s_los * rng_m) ** 2 * los
+        # + (s_lat r)^2 (I - u u^T) + (s_los r)^2 u u^T, u the line of sight: r^2 u u^T = t t^T
+        cov = cov + (s_lat**2 * float(t @ t)) * _EYE3 + (s_los**2 - s_lat**2) * (t[:, None] * t)
         return method, cv2.Rodrigues(rot)[0], t.reshape(3, 1).copy(), cov

@@ -195,25 +195,25 @@ class CircleFit(NamedTuple):
 
 
 def circle_fit(
-    ring_img: np.ndarray,
+    img: np.ndarray,
     radii: np.ndarray,
     fixed_model: np.ndarray,
-    fixed_img: np.ndarray,
     k: np.ndarray,
     r: np.ndarray,
     t: np.ndarray,
     iterations: int,
     plane: np.ndarray | None = None,
 ) -> CircleFit | None:
-    """Pose from points on concentric circles of the plane z = 0 (``radii``, m, one per image point)
-    and points with known model coordinates (``fixed_model``), by alternating the assignment of
-    each circle point to the circle point nearest to it in the plane (a circle's points have no
-    identity) with a Gauss-Newton step; ``iterations`` 0: the assignment alone. ``plane``: the
-    circle points already mapped into the plane of the start pose (``plane_points``), if at hand.
-    None when the plane is lost."""
-    n = len(ring_img)
-    img = np.vstack([ring_img, fixed_img]) if len(fixed_img) else ring_img
-    rows = np.zeros((4, len(img)))
+    """Pose from image points on concentric circles of the plane z = 0 (the first ``len(radii)``
+    rows of ``img``; ``radii`` in m, one per point) and image points of known model points (the
+    other rows, ``fixed_model``), by alternating the assignment of each circle point to the circle
+    point nearest to it in the plane (a circle's points have no identity) with a Gauss-Newton step;
+    ``iterations`` 0: the assignment alone. ``plane``: the circle points already mapped into the
+    plane of the start pose (``plane_points``), if at hand. None when the plane is lost."""
+    n = len(radii)
+    ring_img = img[:n]
+    rows = np.empty((4, len(img)))
+    rows[2, :n] = 0.0
     rows[:3, n:] = fixed_model.T
     rows[3] = 1.0
     offsets = image_offsets(img, k)
@@ -250,7 +250,8 @@ def circle_icp(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
     """``circle_fit``'s model points (circle ones, then fixed ones), image points in the same
     order, R and t."""
-    out = circle_fit(ring_img, radii, fixed_model, fixed_img, k, r, t, iterations)
+    img = np.vstack([ring_img, fixed_img]) if len(fixed_img) else ring_img
+    out = circle_fit(img, radii, fixed_model, k, r, t, iterations)
     return None if out is None else (out.model, out.img, out.r, out.t)
 
 
