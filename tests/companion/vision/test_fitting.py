@@ -139,3 +139,45 @@ def test_circle_plane_error_ranks_the_true_pose_first():
     best_r = poses[int(np.argmin(errs))][0]
     np.testing.assert_allclose(best_r[:, 2], r_true[:, 2], atol=1e-3)
     assert max(errs) > 100 * min(errs)
+
+
+def test_reprojection_rows_match_reprojection_and_residuals_alone():
+    model = np.vstack([_circle(0.5, 8), [[0.3, 0.06, 0.0], [-0.06, 0.3, 0.0]]])
+    r = fit.exp_so3(np.array([0.2, -0.1, 0.7]))
+    t = np.array([0.4, -0.3, 6.0])
+    img = _project(model, r, t) + np.linspace(-0.7, 0.9, len(model))[:, None]
+    res, jac = fit.reprojection(model, img, K, r, t)
+    rows, offsets = fit.model_rows(model), fit.image_offsets(img, K)
+    out = fit.reprojection_rows(rows, offsets, K, r, t)
+    assert out is not None
+    np.testing.assert_allclose(out[0], res, atol=1e-12)
+    np.testing.assert_allclose(out[1], jac.T, atol=1e-12)
+    only = fit.residuals_rows(rows, offsets, K, r, t)
+    assert only is not None
+    np.testing.assert_allclose(only, res, atol=1e-12)
+    # the residuals are projected minus observed: u's first, then v's
+    n = len(model)
+    np.testing.assert_allclose(res[:n], -np.linspace(-0.7, 0.9, n), atol=1e-9)
+    assert fit.residuals_rows(rows, offsets, K, r, np.array([0.0, 0.0, -6.0])) is None
+
+
+def test_circle_fit_information_matches_the_jacobian_at_the_fitted_pose():
+    r_true = fit.exp_so3(np.array([0.25, -0.15, 1.1]))
+    t_true = np.array([0.7, -0.4, 7.0])
+    outer, inner = _project(_circle(0.5, 32, 0.05), r_true, t_true), _project(_circle(0.4, 32, 0.11), r_true, t_true)
+    corners = np.array([[0.3, 0.06, 0.0], [0.06, 0.3, 0.0], [-0.06, -0.06, 0.0], [0.06, -0.06, 0.0]])
+    img = np.vstack([outer, inner, _project(corners, r_true, t_true)])
+    radii = np.r_[np.full(32, 0.5), np.full(32, 0.4)]
+    start_r = fit.exp_so3(np.array([0.2, -0.1, 1.1]))
+    out = fit.circle_fit(img, radii, corners, K, start_r, t_true * 1.03, 6)
+    assert out is not None and out.info is not None
+    np.testing.assert_allclose(out.t, t_true, atol=2e-3)
+    _, jac = fit.reprojection(out.model, out.img, K, out.r, out.t)
+    # J^T J of the last step (taken at the pose just before it) is that of the fitted pose
+    jtj = jac.T @ jac
+    assert np.linalg.norm(out.info - jtj) < 1e-3 * np.linalg.norm(jtj)
+    # with the start pose's plane points given, the first assignment uses them
+    plane = fit.plane_points(img[:64], K, start_r, t_true * 1.03)
+    again = fit.circle_fit(img, radii, corners, K, start_r, t_true * 1.03, 6, plane)
+    assert again is not None
+    np.testing.assert_allclose(again.t, out.t, atol=1e-12)
