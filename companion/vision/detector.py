@@ -1,6 +1,6 @@
 """The paper's tag detector (Falanga et al. 2017, Sec. II-B, Algorithm 1), with OpenCV.
 
-1. threshold: the frame, halved (INTER_AREA), is thresholded against its local mean (51 px block):
+1. threshold: the frame, halved (pyrDown), is thresholded against its local mean (51 px block):
    a pixel is black when clearly darker than its surroundings. Uniform areas, such as the inside of
    the white square even at close range, stay white; the dark pad border, ring and cross turn black.
 2. quadrangle: white regions with holes; candidates are convex quadrangles (or regions cut by the
@@ -13,10 +13,11 @@
    small candidate, a threshold against the local mean), the ring: a dark ellipse holding a white
    ellipse holding the dark cross (or, blurred, 2 to 4 white pieces that the cross cuts the disk
    into). The ring's two boundaries, sampled as polygons of 32 corners, are matched to the circles of
-   radius 0.5 and 0.4 m by alternating Gauss-Newton pose steps and re-assignment of each corner to
-   the nearest circle point (a circle's points have no identity), from the two poses of the circle
-   whose image is the outer boundary's ellipse (closed form, fitting.circle_poses); the one whose
-   assignment fits better is kept, and the cross corners join the fit once it has fixed the plane.
+   radius 0.5 and 0.4 m by assigning each corner to the nearest circle point (a circle's points have
+   no identity) and a Gauss-Newton pose step (ICP_ITERATIONS times), from the two poses of the
+   circle whose image is the outer boundary's ellipse (fitted to the whole outline; closed form,
+   fitting.circle_poses); the one whose assignment fits better is kept, and the cross corners join
+   the fit once it has fixed the plane.
 4. cross: the 12 corners of the cross outline (sub-pixel), its 4 inner corners at (±0.06, ±0.06);
    used alone when the circle is not whole (then checked against the tag's pattern around it), and
    with the circle when both are seen.
@@ -28,7 +29,8 @@
    2.5 px or a tag not facing the camera is rejected; a RANSAC homography would find the same
    consensus at several times the cost), then the pose refined on the inliers. Covariance of the
    tag centre in the camera frame: the reprojection one, sigma^2 (J^T J)^-1 with sigma from the
-   residuals (at least 0.3 px), plus a range-scaled term (RANGE_SIGMA, lateral and along the line
+   residuals (at least 0.3 px; for the circle with every point an inlier, J of the fit's last step),
+   plus a range-scaled term (RANGE_SIGMA, lateral and along the line
    of sight) calibrated on the rendered evaluation set, whose errors come mostly from blur and
    threshold biases the residuals do not show.
 
