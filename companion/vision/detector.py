@@ -1,6 +1,6 @@
 """The paper's tag detector (Falanga et al. 2017, Sec. II-B, Algorithm 1), with OpenCV.
 
-1. threshold: the frame, halved (INTER_AREA), is thresholded against its local mean (51 px block):
+1. threshold: the frame, halved (pyrDown), is thresholded against its local mean (51 px block):
    a pixel is black when clearly darker than its surroundings. Uniform areas, such as the inside of
    the white square even at close range, stay white; the dark pad border, ring and cross turn black.
 2. quadrangle: white regions with holes; candidates are convex quadrangles (or regions cut by the
@@ -8,15 +8,16 @@
    first, those holding a white region inside a hole (the inner disk in the ring) before the others;
    last, white elliptical disks holding a cross-sized hole (the ring's inner disk, when the square
    and the ring are cut by the image border).
-3. circle: in the candidate at full resolution (enlarged twice below 120 px; an Otsu threshold
+3. circle: in the candidate at full resolution (enlarged twice below 90 px; an Otsu threshold
    inside the candidate puts the edges at the mid level between white and black; if that fails on a
    small candidate, a threshold against the local mean), the ring: a dark ellipse holding a white
    ellipse holding the dark cross (or, blurred, 2 to 4 white pieces that the cross cuts the disk
    into). The ring's two boundaries, sampled as polygons of 32 corners, are matched to the circles of
-   radius 0.5 and 0.4 m by alternating Gauss-Newton pose steps and re-assignment of each corner to
-   the nearest circle point (a circle's points have no identity), from the two poses of the circle
-   whose image is the outer boundary's ellipse (closed form, fitting.circle_poses); the one whose
-   assignment fits better is kept, and the cross corners join the fit once it has fixed the plane.
+   radius 0.5 and 0.4 m by assigning each corner to the nearest circle point (a circle's points have
+   no identity) and a Gauss-Newton pose step (ICP_ITERATIONS times), from the two poses of the
+   circle whose image is the outer boundary's ellipse (fitted to the whole outline; closed form,
+   fitting.circle_poses); the one whose assignment fits better is kept, and the cross corners join
+   the fit once it has fixed the plane.
 4. cross: the 12 corners of the cross outline (sub-pixel), its 4 inner corners at (±0.06, ±0.06);
    used alone when the circle is not whole (then checked against the tag's pattern around it), and
    with the circle when both are seen.
@@ -28,7 +29,8 @@
    2.5 px or a tag not facing the camera is rejected; a RANSAC homography would find the same
    consensus at several times the cost), then the pose refined on the inliers. Covariance of the
    tag centre in the camera frame: the reprojection one, sigma^2 (J^T J)^-1 with sigma from the
-   residuals (at least 0.3 px), plus a range-scaled term (RANGE_SIGMA, lateral and along the line
+   residuals (at least 0.3 px; for the circle with every point an inlier, J of the fit's last step),
+   plus a range-scaled term (RANGE_SIGMA, lateral and along the line
    of sight) calibrated on the rendered evaluation set, whose errors come mostly from blur and
    threshold biases the residuals do not show.
 
@@ -41,7 +43,8 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any
+from collections.abc import Sequence
+from typing import Any, NamedTuple
 
 import cv2
 import numpy as np
@@ -60,10 +63,12 @@ MAX_RMS_PX = 2.5
 SIGMA_FLOOR_PX = 0.3
 CHECK_RMS_PX = 0.8  # circle fits looser than this are also checked by a RANSAC homography
 CIRCLE_POINTS = 32  # per ring boundary
-ICP_ITERATIONS = 2
+ICP_ITERATIONS = 1  # ring fit re-assignments; a second one: 0.208 -> 0.195 % median error (eval seed 1), ~0.04 ms
 MAX_CANDIDATES = 8
 LOCAL_RETRY_MAX_FRAC = 1.0 / 16.0  # retry with a local threshold only for candidates this small
-UPSAMPLE_BELOW_PX = 120  # candidates smaller than this (full-resolution px) are searched at 2x
+# candidates smaller than this (full-resolution px) are searched at 2x; at 120, the median error on
+# the evaluation set (seed 1) was 0.189 instead of 0.196 % of the range, for ~0.02 ms more a frame
+UPSAMPLE_BELOW_PX = 90
 HALVE_ABOVE_PX = 400  # and larger than this at half resolution
 # the range-scaled part of the covariance (1 sigma, fraction of the range): lateral, along the line
 # of sight; calibrated on the evaluation set (benchmarks/vision_eval.md), where the errors are
@@ -71,8 +76,10 @@ HALVE_ABOVE_PX = 400  # and larger than this at half resolution
 RANGE_SIGMA = {"circle": (0.0015, 0.004), "cross": (0.002, 0.008), "quad": (0.003, 0.012)}
 
 _EYE3 = np.eye(3)
+_NONE3 = np.zeros((0, 3))
 _NEXT12 = np.r_[1:12, 0]  # the next and the previous corner of a 12-gon
 _PREV12 = np.r_[11, 0:11]
+_ROLL12 = [np.roll(np.arange(12), -s) for s in range(12)]  # the 12 corners from corner s on
 
 STAGES = ("threshold", "quadrangle", "circle", "cross", "pnp", "total")
 
@@ -97,11 +104,20 @@ def to_gray(image: np.ndarray) -> np.ndarray:
 
 
 def _touches_border(pts: np.ndarray, w: int, h: int, margin: float = 1.5) -> bool:
-    return bool(
-        pts[:, 0].min() <= margin
-        or pts[:, 1].min() <= margin
-        or pts[:, 0].max() >= w - 1 - margin
-        or pts[:, 1].max() >= h - 1 - margin
+    (x0, y0), (x1, y1) = pts.min(axis=0).tolist(), pts.max(axis=0).tolist()
+    return x0 <= margin or y0 <= margin or x1 >= w - 1 - margin or y1 >= h - 1 - margin
+
+
+def _roi_touches_border(c: np.ndarray, frame: fit.RoiFrame, w: int, h: int, margin: float = 1.5) -> bool:
+    """``_touches_border`` of an integer ROI contour mapped to the full image (the map is a shift
+    and a scale, so the bounding box maps to the bounding box)."""
+    x, y, bw, bh = cv2.boundingRect(c)
+    s, (ox, oy) = frame.scale, frame.shift
+    return (
+        x / s + ox <= margin
+        or y / s + oy <= margin
+        or (x + bw - 1) / s + ox >= w - 1 - margin
+        or (y + bh - 1) / s + oy >= h - 1 - margin
     )
 
 
@@ -121,6 +137,17 @@ def _sample(contour: np.ndarray, n: int) -> np.ndarray:
     return pts[(np.arange(n) * m) // n].astype(np.float64)  # evenly along the outline
 
 
+class _Ring(NamedTuple):
+    """The ring found in a candidate: its boundaries (full-image pixels; ``inner`` None when the
+    blurred cross joins the ring), the outer one's ellipse (cv2.fitEllipse form, full-image
+    pixels) and its area in ROI pixels."""
+
+    outer: np.ndarray
+    inner: np.ndarray | None
+    ellipse: tuple[Sequence[float], Sequence[float], float]
+    area_roi_px2: float
+
+
 class TagDetector:
     """Algorithm 1 on gray frames; ``detect`` returns the tag centre in the camera frame or None."""
 
@@ -135,6 +162,9 @@ class TagDetector:
         self.last_stage_ms: dict[str, float] = {}
         g = self.geometry
         self._cross_model = g.cross_corners()
+        self._cross_xy_t = np.ascontiguousarray(self._cross_model[:, :2].T)
+        self._cross_sq = np.sum(self._cross_model[:, :2] ** 2, axis=1)
+        self._radii_for: dict[tuple[int, int], np.ndarray] = {}
         self._square_model = g.square_corners()
         # points of the tag in {P} (x, y) with their colour, for checking a quadrangle's inside
         h = 0.5 * g.square_m
@@ -192,9 +222,9 @@ class TagDetector:
         if result is None:
             return None
         method, rvec, tvec, cov = result
-        r = cv2.Rodrigues(rvec)[0]
         yaw = math.nan
         if method in (DetectionMethod.CROSS, DetectionMethod.QUAD):
+            r = cv2.Rodrigues(rvec)[0]
             # the tag is symmetric under quarter turns: the yaw is known modulo 90 degrees
             yaw = (math.atan2(r[1, 0], r[0, 0]) + math.pi / 4) % (math.pi / 2) - math.pi / 4
         return TagDetection(
@@ -223,19 +253,23 @@ class TagDetector:
         contours, hierarchy = cv2.findContours(binary, cv2.RETR_TREE, cv2.CHAIN_APPROX_SIMPLE)
         if hierarchy is None:
             return []
-        hier = hierarchy[0]
+        hier_np = hierarchy[0]
+        hier = hier_np.tolist()  # nested lists: element access on them is several times faster
         h, w = small.shape
         min_area = 0.5 * (self.cfg.min_tag_px / DOWNSAMPLE) ** 2
         side_min = 0.5 * self.cfg.min_tag_px / DOWNSAMPLE
         out: list[tuple[float, float, tuple[int, int, int, int], np.ndarray]] = []
         # only contours with something inside can hold the pattern (most are texture speckle); the
         # cheap tests (size, nesting, holes) come before the polygon and the brightness ones
-        for i in np.flatnonzero(hier[:, 2] != -1).tolist():
+        for i in np.flatnonzero(hier_np[:, 2] != -1).tolist():
             c = contours[i]
             x, y, bw, bh = cv2.boundingRect(c)
             if bw < side_min or bh < side_min or (bw >= w - 2 and bh >= h - 2):
                 continue  # too small, or the ground's own outline around the whole frame
-            if self._depth(hier, i) % 2 == 1:
+            depth, p = 0, hier[i][3]
+            while p != -1:
+                depth, p = depth + 1, hier[p][3]
+            if depth % 2 == 1:
                 continue  # a hole
             area = cv2.contourArea(c)
             if area < min_area:
@@ -284,13 +318,6 @@ class TagDetector:
         patch = small[ya:yb, xa:xb]
         return bool(cv2.mean(patch, mask)[0] >= 1.4 * cv2.mean(patch, around)[0])
 
-    @staticmethod
-    def _depth(hier: np.ndarray, i: int) -> int:
-        d, p = 0, hier[i][3]
-        while p != -1:
-            d, p = d + 1, hier[p][3]
-        return d
-
     def _verify(
         self, gray: np.ndarray, contour: np.ndarray, calib: CameraCalibration, ms: dict[str, float]
     ) -> tuple[DetectionMethod, np.ndarray, np.ndarray, np.ndarray] | None:
@@ -315,7 +342,9 @@ class TagDetector:
         mask: np.ndarray = np.zeros(roi.shape, np.uint8)
         cv2.drawContours(mask, [np.round(frame.to_roi(contour)).astype(np.int32)], 0, 255, -1)
         mask = cv2.dilate(mask, self._dilate5)
-        values = roi[mask > 0]
+        # Otsu's level from every other row and column (the same level to a gray step or two, at a
+        # quarter of the pixels)
+        values = roi[::2, ::2][mask[::2, ::2] > 0]
         if values.size < 16:
             return None
         level, _ = cv2.threshold(values.reshape(1, -1), 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
@@ -389,14 +418,14 @@ class TagDetector:
     # ------------------------------------------------------------------ pattern
     def _find_ring(
         self, contours: Any, hier: list[list[int]], w: int, h: int, frame: fit.RoiFrame
-    ) -> tuple[np.ndarray, np.ndarray | None] | None:
+    ) -> _Ring | None:
         """The ring's outer and inner boundaries (full-image pixels) when the ring is whole; the inner
         one is None when the cross, blurred, joins the ring."""
         g = self.geometry
         cross_ratio = (2 * g.cross_length_m * g.cross_width_m - g.cross_width_m**2) / (
             math.pi * g.ring_inner_radius_m**2
         )
-        best = None
+        best: _Ring | None = None
         for i, c in enumerate(contours):
             parent = hier[i][3]
             if parent == -1 or len(c) < 12 or hier[i][2] == -1:
@@ -421,12 +450,12 @@ class TagDetector:
             split_inner = 2 <= n_white <= 4 and 0.25 < a_white / max(a_out, 1e-9) < 0.7
             if not (whole_inner or split_inner):
                 continue  # anything else inside the ring is not the tag (tested before the fits)
+            if _roi_touches_border(c, frame, w, h):
+                continue
             fill_out, ell_out = _ellipse_fill(c)
             if not 0.93 < fill_out < 1.07:
                 continue
             outer_pts = frame.to_full(c.reshape(-1, 2))
-            if _touches_border(outer_pts, w, h):
-                continue
             inner_pts = None
             if whole_inner:
                 k = hier[inner][2]
@@ -465,9 +494,16 @@ class TagDetector:
                 outer_pts = outer_pts - 0.5 / frame.scale * d / np.maximum(
                     np.linalg.norm(d, axis=1, keepdims=True), 1e-9
                 )
-            if best is None or a_out > best[0]:
-                best = (a_out, outer_pts, inner_pts)
-        return None if best is None else (best[1], best[2])
+            if best is None or a_out > best.area_roi_px2:
+                # the outer boundary's ellipse in full-image pixels, for the circle's closed-form
+                # poses (moved in with the outline when that was)
+                (ecx, ecy), (ea, eb), eang = ell_out
+                shrink = 0.0 if inner_pts is not None else 1.0
+                centre = frame.to_full(np.array([ecx, ecy])).tolist()
+                ell_full = ((centre[0], centre[1]), (ea / frame.scale - shrink / frame.scale,
+                            eb / frame.scale - shrink / frame.scale), eang)  # fmt: skip
+                best = _Ring(outer_pts, inner_pts, ell_full, a_out)
+        return best
 
     def _find_cross(
         self,
@@ -477,17 +513,17 @@ class TagDetector:
         w: int,
         h: int,
         frame: fit.RoiFrame,
-        ring: tuple[np.ndarray, np.ndarray | None] | None,
+        ring: _Ring | None,
     ) -> np.ndarray | None:
         """The cross outline's 12 corners in model order (full-image pixels, sub-pixel), or None."""
         best = None
+        max_area = math.inf
         if ring is not None:
-            centre = ring[0].mean(axis=0)
-            ring_area_px2 = cv2.contourArea(ring[0].astype(np.float32))
-            ring_size = 0.8 * math.sqrt(ring_area_px2)
             # the cross covers a sixth of the ring's outer disk: a hole over half of it (the ring
             # itself) is not the cross (areas in ROI pixels)
-            max_area = 0.5 * ring_area_px2 * frame.scale**2
+            max_area = 0.5 * ring.area_roi_px2
+            ring_size_px = math.sqrt(ring.area_roi_px2) / frame.scale
+            (cx, cy) = ring.ellipse[0]
         for i, c in enumerate(contours):
             if hier[i][3] == -1 or len(c) < 12:
                 continue
@@ -497,7 +533,7 @@ class TagDetector:
             if depth % 2 != 1:
                 continue  # the cross is a hole in white
             area = cv2.contourArea(c)
-            if (best is not None and area <= best[0]) or (ring is not None and area > max_area):
+            if (best is not None and area <= best[0]) or area > max_area:
                 continue
             peri = cv2.arcLength(c, True)
             poly = cv2.approxPolyDP(c, max(0.8, 0.015 * peri), True).reshape(-1, 2).astype(np.float64)
@@ -507,19 +543,21 @@ class TagDetector:
             if _touches_border(pts, w, h):
                 continue
             if ring is not None:
-                if np.linalg.norm(pts.mean(axis=0) - centre) > 0.2 * ring_size:
-                    continue
+                mx, my = pts.mean(axis=0).tolist()
+                if math.hypot(mx - cx, my - cy) > 0.16 * ring_size_px:
+                    continue  # not at the ring's centre (within a fifth of its size, 0.8 sqrt(area))
             # alternating convexity: every third corner is concave (the inner corners)
             d1 = pts[_NEXT12] - pts
             d0 = pts - pts[_PREV12]
-            turn = np.sign(d0[:, 0] * d1[:, 1] - d0[:, 1] * d1[:, 0])
-            major = 1.0 if np.count_nonzero(turn > 0) == 8 else -1.0
-            concave = np.flatnonzero(turn != major)
-            if len(concave) != 4 or np.any(concave % 3 != concave[0] % 3):
+            turn = (d0[:, 0] * d1[:, 1] - d0[:, 1] * d1[:, 0]) > 0
+            n_pos = int(np.count_nonzero(turn))
+            if n_pos not in (4, 8):
                 continue
-            start = int(concave[0]) - 2  # model order starts two corners before an inner corner
-            order = np.roll(np.arange(12), -start)
-            pts = pts[order]
+            concave = np.flatnonzero(turn) if n_pos == 4 else np.flatnonzero(~turn)
+            if np.any(concave % 3 != concave[0] % 3):
+                continue
+            # model order starts two corners before an inner corner
+            pts = pts[_ROLL12[(int(concave[0]) - 2) % 12]]
             best = (area, pts)
         if best is None:
             return None
@@ -532,7 +570,7 @@ class TagDetector:
             pts.astype(np.float32).reshape(-1, 1, 2),
             (win, win),
             (-1, -1),
-            (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.01),
+            (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 8, 0.03),
         )
         return refined.reshape(-1, 2).astype(np.float64)
 
@@ -595,11 +633,14 @@ class TagDetector:
         return float(np.mean(ok)) >= 0.9
 
     # ------------------------------------------------------------------ pose
-    def _undistort(self, pts: np.ndarray, calib: CameraCalibration) -> np.ndarray:
+    def _is_distorted(self, calib: CameraCalibration) -> bool:
         distorted = self._distorted.get(id(calib))
         if distorted is None:
             distorted = self._distorted[id(calib)] = calib.has_distortion
-        if not distorted:
+        return distorted
+
+    def _undistort(self, pts: np.ndarray, calib: CameraCalibration) -> np.ndarray:
+        if not self._is_distorted(calib):
             return pts
         out = cv2.undistortPoints(pts.reshape(-1, 1, 2), calib.k, calib.dist, P=calib.k)
         return out.reshape(-1, 2).astype(np.float64)
@@ -647,7 +688,7 @@ class TagDetector:
 
     def _solve_circle(
         self,
-        ring: tuple[np.ndarray, np.ndarray | None],
+        ring: _Ring,
         cross_img: np.ndarray | None,
         calib: CameraCalibration,
         ms: dict[str, float],
@@ -656,68 +697,94 @@ class TagDetector:
         g = self.geometry
         k = calib.k
         outer = self._undistort(_sample(ring[0], CIRCLE_POINTS), calib)
-        inner = np.zeros((0, 2)) if ring[1] is None else self._undistort(_sample(ring[1], CIRCLE_POINTS), calib)
-        cross = None if cross_img is None else self._undistort(cross_img, calib)
-        radii = np.concatenate(
-            [np.full(len(outer), g.ring_outer_radius_m), np.full(len(inner), g.ring_inner_radius_m)]
-        )
-        ring_pts = np.vstack([outer, inner])
+        parts = [outer]
+        if ring[1] is not None:
+            parts.append(self._undistort(_sample(ring[1], CIRCLE_POINTS), calib))
+        n_ring = sum(len(p) for p in parts)
+        radii = self._radii(len(outer), n_ring - len(outer))
+        if cross_img is not None:
+            parts.append(self._undistort(cross_img, calib))
+        pts = np.vstack(parts) if len(parts) > 1 else outer
         # the two poses of the circle whose image is the outer boundary's ellipse (they differ in
         # the plane's tilt); the ring's points mapped into each plane, the one where they lie closer
-        # to their circles (through the perspective of the concentric inner circle) is kept
-        none3, none2 = np.zeros((0, 3)), np.zeros((0, 2))
+        # to their circles (through the perspective of the concentric inner circle) is kept (for
+        # comparing poses at one distance this ranks like the reprojection error, at a fraction of
+        # the cost); the cross corners are mapped with them
         best = None
-        inits = fit.circle_poses(cv2.fitEllipseDirect(outer.astype(np.float32)), k, g.ring_outer_radius_m)
+        # the outer boundary's ellipse, fitted to the whole outline in the ring search (refitted to
+        # the undistorted points under lens distortion)
+        ellipse = ring.ellipse
+        if self._is_distorted(calib):
+            ellipse = cv2.fitEllipseDirect(outer.astype(np.float32))
+        inits = fit.circle_poses(ellipse, k, g.ring_outer_radius_m)
         for rot, t in inits:
-            err = fit.circle_plane_error(ring_pts, radii, k, rot, t)
-            if rot[2, 2] > 0 and err < math.inf and (best is None or err < best[0]):
-                best = (err, rot, t)
+            if rot[2, 2] <= 0:
+                continue
+            plane = fit.plane_points(pts, k, rot, t)
+            if plane is None:
+                continue
+            d = np.hypot(plane[:n_ring, 0], plane[:n_ring, 1]) - radii
+            err = float(d @ d)
+            if best is None or err < best[0]:
+                best = (err, rot, t, plane)
         if best is None:
             ms["pnp"] += _ms(t0)
             return None
-        _, rot, t = best
-        extra_model, extra_img = none3, none2
-        if cross is not None:
-            # the circle fixes the plane; each cross corner takes the nearest model corner in it,
-            # and the cross corners then take part in the re-assignment steps
-            plane = fit.plane_points(cross, k, rot, t)
-            if plane is not None:
-                d2 = np.sum((plane[:, None, :] - self._cross_model[None, :, :2]) ** 2, axis=2)
-                nearest = np.argmin(d2, axis=1)
-                if np.bincount(nearest, minlength=len(self._cross_model)).max() == 1:
-                    extra_model, extra_img = self._cross_model[nearest], cross
-        fitted = fit.circle_icp(ring_pts, radii, extra_model, extra_img, k, rot, t, ICP_ITERATIONS)
+        _, rot, t, plane = best
+        extra_model, fit_pts = _NONE3, pts[:n_ring]
+        if cross_img is not None:
+            # the circle fixes the plane; each cross corner takes the nearest model corner in it
+            # (the smallest |m|^2 - 2 p.m), and the cross corners then take part in the
+            # re-assignment steps
+            nearest = np.argmin(self._cross_sq - 2.0 * (plane[n_ring:] @ self._cross_xy_t), axis=1)
+            if len(set(nearest.tolist())) == len(nearest):
+                extra_model, fit_pts = self._cross_model[nearest], pts
+        fitted = fit.circle_fit(fit_pts, radii, extra_model, k, rot, t, ICP_ITERATIONS, plane[:n_ring])
         if fitted is None:
             ms["pnp"] += _ms(t0)
             return None
-        return self._verify_circle(*fitted, k, ms, t0)
+        return self._verify_circle(fitted, k, ms, t0)
+
+    def _radii(self, n_outer: int, n_inner: int) -> np.ndarray:
+        """The circle radius (m) of each ring point: ``n_outer`` on the outer boundary, then
+        ``n_inner`` on the inner one (cached: the counts are nearly always CIRCLE_POINTS)."""
+        radii = self._radii_for.get((n_outer, n_inner))
+        if radii is None:
+            g = self.geometry
+            radii = np.concatenate([np.full(n_outer, g.ring_outer_radius_m), np.full(n_inner, g.ring_inner_radius_m)])
+            self._radii_for[(n_outer, n_inner)] = radii
+        return radii
 
     def _verify_circle(
-        self, all_model: np.ndarray, all_img: np.ndarray, rot: np.ndarray, t: np.ndarray, k: np.ndarray,
-        ms: dict[str, float], t0: float,
-    ) -> tuple[DetectionMethod, np.ndarray, np.ndarray, np.ndarray] | None:  # fmt: skip
-        """Geometric verification of the circle fit, a last step on the inliers, the covariance."""
-        reproj = fit.reprojection(all_model, all_img, k, rot, t)
-        if reproj is None:
+        self, fitted: fit.CircleFit, k: np.ndarray, ms: dict[str, float], t0: float
+    ) -> tuple[DetectionMethod, np.ndarray, np.ndarray, np.ndarray] | None:
+        """Geometric verification of the circle fit, a last step on the inliers, the covariance
+        (with the information matrix of the fit's last step when every point is an inlier: that
+        step is small, and J^T J hardly changes over it)."""
+        all_model, all_img, rot, t = fitted.model, fitted.img, fitted.r, fitted.t
+        res = fit.residuals_rows(fitted.rows, fitted.offsets, k, rot, t)
+        if res is None:
             ms["pnp"] += _ms(t0)
             return None
-        sq = fit.point_sq_errors(reproj[0])
+        sq = fit.point_sq_errors(res)
         inl = sq < self.cfg.ransac_reproj_px**2
-        if inl.mean() < MIN_INLIER_FRAC:
+        n_inl = int(np.count_nonzero(inl))
+        if n_inl < MIN_INLIER_FRAC * len(sq):
             ms["pnp"] += _ms(t0)
             return None
-        if float(np.mean(sq)) > CHECK_RMS_PX**2:
+        if float(sq.sum()) > CHECK_RMS_PX**2 * len(sq):
             # a loose fit (a ring decoy of other proportions can be fitted to 1.5 px): the RANSAC
             # homography on the fit's correspondences must agree too
             _, mask = cv2.findHomography(all_model[:, :2], all_img, cv2.RANSAC, self.cfg.ransac_reproj_px)
             if mask is None or mask.mean() < MIN_INLIER_FRAC:
                 ms["pnp"] += _ms(t0)
                 return None
-        if not inl.all():
+        if n_inl < len(sq) or fitted.info is None:
             all_model, all_img = all_model[inl], all_img[inl]
             rot, t, _ = fit.gauss_newton(all_model, all_img, k, rot, t, 1)
-            reproj = None
-        out = self._finish(DetectionMethod.CIRCLE, all_model, all_img, k, rot, t, reproj)
+            out = self._finish(DetectionMethod.CIRCLE, all_model, all_img, k, rot, t)
+        else:
+            out = self._covariance(DetectionMethod.CIRCLE, res, fitted.info, rot, t)
         ms["pnp"] += _ms(t0)
         return out
 
@@ -739,22 +806,26 @@ class TagDetector:
         if out is None:
             return None
         res, j = out
-        n = len(img)
+        return self._covariance(method, res, j.T @ j, rot, t)
+
+    def _covariance(
+        self, method: DetectionMethod, res: np.ndarray, info: np.ndarray, rot: np.ndarray, t: np.ndarray
+    ) -> tuple[DetectionMethod, np.ndarray, np.ndarray, np.ndarray] | None:
+        """``_finish`` from the residuals (px) and the information matrix J^T J of the pose."""
+        n = len(res) // 2
         sq = float(res @ res)
         rms = math.sqrt(sq / n)
         if rms > MAX_RMS_PX or t[2] <= 0 or rot[2, 2] <= 0.2:
             return None
         dof = max(1, 2 * n - 6)
         sigma2 = max(sq / dof, SIGMA_FLOOR_PX**2)
-        info = j.T @ j
+        info = info.copy()
         info.flat[::7] += 1e-9 * info.trace()  # the circle alone leaves the yaw free
         ok, inv = cv2.invert(info, flags=cv2.DECOMP_CHOLESKY)
         if not ok:
             return None
         cov = (0.5 * sigma2) * (inv[3:, 3:] + inv[3:, 3:].T)
-        rng_m = math.sqrt(float(t @ t))
-        u = t / rng_m
         s_lat, s_los = RANGE_SIGMA[method.value]
-        los = u[:, None] * u
-        cov = cov + (s_lat * rng_m) ** 2 * (_EYE3 - los) + (s_los * rng_m) ** 2 * los
+        # + (s_lat r)^2 (I - u u^T) + (s_los r)^2 u u^T, u the line of sight: r^2 u u^T = t t^T
+        cov = cov + (s_lat**2 * float(t @ t)) * _EYE3 + (s_los**2 - s_lat**2) * (t[:, None] * t)
         return method, cv2.Rodrigues(rot)[0], t.reshape(3, 1).copy(), cov
