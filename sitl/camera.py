@@ -16,7 +16,10 @@ CONTRACTS.md. The camera pose is ``R_wc = R_wb R_bc`` and ``C = p + R_wb t_bc``.
 from __future__ import annotations
 
 import math
+import queue
+import threading
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -40,6 +43,7 @@ FULL_SCALE = 255.0
 PAD_TEXELS = 2048  # the finest pad texture level: 1.5 m over 2048 texels (0.7 mm)
 GROUND_RES_M = 0.025  # the finest ground texel
 GROUND_MARGIN_M = 25.0  # ground texture beyond the mission area on each side
+GROUND_CACHE_SIZE = 2  # ground textures kept for the next renderer (~26 MB each at the default area)
 
 
 @dataclass(frozen=True, slots=True)
@@ -53,20 +57,30 @@ class Decoy:
     angle_rad: float
 
 
-def _value_noise(shape: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
-    """Multi-octave value noise in [-1, 1] (float32), for an asphalt / grass-like ground.
+OCTAVES = ((6, 1.0), (25, 0.6), (100, 0.45), (400, 0.35), (1600, 0.3))  # (cells, amplitude)
+FINE_AMP = 0.25  # the per-texel noise
 
-    The texture is ~20 M texels and made while a run starts, so the arithmetic is in place in one
-    scratch buffer and the fine noise is drawn in row blocks (the same draws in the same order as
-    one draw of the whole shape): the values are those of the plain expressions, with less memory
-    traffic."""
+
+# (shape, origin, decoys, generator state) -> (pyramid levels, decoys, generator state after)
+_GROUND_CACHE: dict[tuple[Any, ...], tuple[list[np.ndarray], tuple[Decoy, ...], dict[str, Any]]] = {}
+
+
+def _octave_grid_shape(shape: tuple[int, int], cells: int) -> tuple[int, int]:
+    h, w = shape
+    return max(2, h * cells // max(h, w)), max(2, w * cells // max(h, w))
+
+
+def _value_noise(shape: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
+    """Multi-octave value noise in [-1, 1] (float32), for an asphalt / grass-like ground: the
+    octave grids upsampled (bicubic) and summed with their amplitudes, plus per-texel noise drawn
+    in row blocks (the same draws in the same order as one draw of the whole shape). The ground
+    texture itself is made by ``_ground_levels_u8``, the same arithmetic fused with the ground's."""
     h, w = shape
     out = np.zeros(shape, np.float32)
     buf = np.empty(shape, np.float32)
     amp_total = 0.0
-    for cells, amp in ((6, 1.0), (25, 0.6), (100, 0.45), (400, 0.35), (1600, 0.3)):
-        gh, gw = max(2, h * cells // max(h, w)), max(2, w * cells // max(h, w))
-        grid = rng.standard_normal((gh, gw)).astype(np.float32)
+    for cells, amp in OCTAVES:
+        grid = rng.standard_normal(_octave_grid_shape(shape, cells)).astype(np.float32)
         cv2.resize(grid, (w, h), dst=buf, interpolation=cv2.INTER_CUBIC)
         np.multiply(buf, amp, out=buf)
         out += buf
@@ -74,10 +88,74 @@ def _value_noise(shape: tuple[int, int], rng: np.random.Generator) -> np.ndarray
     block = max(1, (1 << 20) // max(w, 1))
     for r0 in range(0, h, block):
         fine = rng.standard_normal((min(block, h - r0), w)).astype(np.float32)
-        fine *= 0.25
+        fine *= FINE_AMP
         out[r0 : r0 + fine.shape[0]] += fine
     out /= amp_total
     return np.clip(out, -1.0, 1.0, out=out)
+
+
+def _ground_u8(shape: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
+    """The ground's gray levels before the decoys: ``(0.34 + 0.10 * _value_noise) * 255`` clipped
+    to uint8, element for element the float32 operations of the plain expressions, and ``rng``
+    left where they leave it.
+
+    The ~20 M texels are made while a run starts, so the work is split and fused: a thread makes
+    the random draws in their order (the octave grids, then the per-texel noise in row blocks;
+    numpy releases the GIL while it draws) while this one upsamples the grids and sums them in
+    place (the first octave straight into the sum: 0 + x is x), then finishes each row block
+    (per-texel noise, scale, clip, offset, clip, uint8) while it is in the cache."""
+    h, w = shape
+    block = max(1, (1 << 20) // max(w, 1))
+    grids: queue.Queue[Any] = queue.Queue()
+    fines: queue.Queue[Any] = queue.Queue()
+
+    def draw() -> None:
+        try:
+            for cells, _ in OCTAVES:
+                grids.put(rng.standard_normal(_octave_grid_shape(shape, cells)).astype(np.float32))
+            for r0 in range(0, h, block):
+                fine = rng.standard_normal((min(block, h - r0), w)).astype(np.float32)
+                fine *= FINE_AMP
+                fines.put(fine)
+        except BaseException as exc:  # handed to the consumer, which raises it
+            grids.put(exc)
+            fines.put(exc)
+
+    def take(q: queue.Queue[Any]) -> np.ndarray:
+        item = q.get()
+        if isinstance(item, BaseException):
+            raise item
+        return item  # type: ignore[no-any-return]
+
+    drawer = threading.Thread(target=draw, name="ground-draws", daemon=True)
+    drawer.start()
+    try:
+        out = np.empty(shape, np.float32)
+        buf = np.empty(shape, np.float32)
+        amp_total = 0.0
+        for i, (_, amp) in enumerate(OCTAVES):
+            dst = out if i == 0 else buf
+            cv2.resize(take(grids), (w, h), dst=dst, interpolation=cv2.INTER_CUBIC)
+            np.multiply(dst, amp, out=dst)
+            if i:
+                out += buf
+            amp_total += amp
+        del buf
+        ground = np.empty(shape, np.uint8)
+        for r0 in range(0, h, block):
+            fine = take(fines)
+            rows = out[r0 : r0 + fine.shape[0]]
+            rows += fine
+            rows /= amp_total
+            np.clip(rows, -1.0, 1.0, out=rows)
+            rows *= 0.10
+            rows += 0.34
+            rows *= FULL_SCALE
+            np.clip(rows, 0, 255, out=rows)
+            ground[r0 : r0 + fine.shape[0]] = rows  # float32 -> uint8 truncates, as astype does
+    finally:
+        drawer.join()
+    return ground
 
 
 def _pyramid(img: np.ndarray, min_size: int) -> list[np.ndarray]:
@@ -169,8 +247,24 @@ class CameraRenderer:
         self._ground_origin = (area_m[0][0] - GROUND_MARGIN_M, area_m[1][0] - GROUND_MARGIN_M)
         size_x = area_m[0][1] - area_m[0][0] + 2 * GROUND_MARGIN_M
         size_y = area_m[1][1] - area_m[1][0] + 2 * GROUND_MARGIN_M
-        ground = self._make_ground((int(size_x / GROUND_RES_M), int(size_y / GROUND_RES_M)))
-        self._ground_levels = _pyramid(ground, 64)
+        shape = (int(size_x / GROUND_RES_M), int(size_y / GROUND_RES_M))
+        # the ground is a function of the generator's state, the area and the decoy count: a run
+        # that starts from the same ones (the same scenario and seed again in this process) takes
+        # the texture made before and leaves the generator where making it would have
+        key = (shape, self._ground_origin, render_cfg.decoys, repr(rng.bit_generator.state))
+        made = _GROUND_CACHE.pop(key, None)
+        if made is None:
+            levels = _pyramid(self._make_ground(shape), 64)
+            for level in levels:
+                level.flags.writeable = False  # shared by the renderers of this key
+            made = (levels, tuple(self.decoys), rng.bit_generator.state)
+        else:
+            rng.bit_generator.state = made[2]
+        _GROUND_CACHE[key] = made
+        while len(_GROUND_CACHE) > GROUND_CACHE_SIZE:
+            del _GROUND_CACHE[next(iter(_GROUND_CACHE))]  # the least recently used
+        self._ground_levels = list(made[0])
+        self.decoys = list(made[1])
         n = self.canvas_w * self.canvas_h
         self._noise = (rng.standard_normal(n + 8192) * render_cfg.noise_std).astype(np.float32)
         yy, xx = np.mgrid[0 : self.height, 0 : self.width].astype(np.float32)
@@ -205,11 +299,7 @@ class CameraRenderer:
 
     def _make_ground(self, shape: tuple[int, int]) -> np.ndarray:
         rng = self.rng
-        ground = _value_noise(shape, rng)
-        ground *= 0.10  # (0.34 + 0.10 * noise) * FULL_SCALE, in place
-        ground += 0.34
-        ground *= FULL_SCALE
-        ground_u8 = np.clip(ground, 0, 255, out=ground).astype(np.uint8)
+        ground_u8 = _ground_u8(shape, rng)
         x0, y0 = self._ground_origin
         h, w = shape
         kinds = ("square", "disk", "square_dot", "stripe", "dashes", "zebra", "ring")

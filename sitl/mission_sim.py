@@ -116,12 +116,14 @@ def simulate(
     if faults is None and scenario.faults:
         # a fifth child: the four above (and so a run without faults) are unchanged
         faults = FaultInjector(FaultSpec.parse(scenario.faults, scenario.source or "scenario"), root.spawn(1)[0])
+    # the renderer is built here, before the camera worker is forked: the child renders with this
+    # process's copy (its ground texture, which the next run of the same scenario and seed in this
+    # process reuses: sitl/camera.py)
+    renderer = build_renderer(sitl_cfg, cfg, scenario, r_cam) if camera else None
     worker = None
     if camera and camera_process and faults is None and camera_worker_available():
-        # forked first: the child builds the renderer (its ground texture) while this process builds
-        # the emulator and the core
         def make_camera() -> tuple[Any, Any, Any]:
-            renderer = build_renderer(sitl_cfg, cfg, scenario, r_cam)
+            assert renderer is not None
             return renderer.render, build_detector(cfg).detect, renderer.skip
 
         worker = CameraWorker(make_camera)
@@ -146,9 +148,8 @@ def simulate(
             },
         )
     core = CompanionCore(cfg, area, r_core, policy=policy, log=log, image_width_px=calib.width, fx_px=calib.fx)
-    render = detect = renderer = None
-    if camera and worker is None:
-        renderer = build_renderer(sitl_cfg, cfg, scenario, r_cam)
+    render = detect = None
+    if renderer is not None and worker is None:
         detector = build_detector(cfg)
         render = renderer.render
         detect = detector.detect

@@ -3,6 +3,7 @@ import numpy as np
 from companion.vision.calibration import CameraCalibration
 from companion.vision.config import CameraConfig, VisionConfig
 from companion.vision.tag import TagGeometry
+from sitl import camera
 from sitl.camera import CameraRenderer
 from sitl.config import RenderConfig
 from tests.companion.vision.conftest import make_platform, make_renderer, make_truth
@@ -70,3 +71,38 @@ def test_skip_draws_what_render_draws():
     a.render(truth, plat, 0.1, gain=1.2)
     b.skip(truth, plat, 0.1, gain=1.2)  # a fixed gain draws no exposure jitter
     assert a.rng.bit_generator.state == b.rng.bit_generator.state
+
+
+def test_fused_ground_equals_the_plain_expressions():
+    """The ground builder (a drawing thread, fused row blocks) gives the texels and leaves the
+    generator as the plain float32 expressions over the whole texture do."""
+    for shape, seed in (((300, 517), 2), ((1000, 37), 3), ((2, 2), 4)):
+        ra, rb = np.random.default_rng(seed), np.random.default_rng(seed)
+        plain = camera._value_noise(shape, ra)
+        plain *= 0.10
+        plain += 0.34
+        plain *= camera.FULL_SCALE
+        expected = np.clip(plain, 0, 255, out=plain).astype(np.uint8)
+        got = camera._ground_u8(shape, rb)
+        np.testing.assert_array_equal(got, expected)
+        assert ra.bit_generator.state == rb.bit_generator.state
+
+
+def test_ground_reused_for_the_same_generator_state():
+    """A second renderer from the same seed takes the first one's ground texture (the same arrays,
+    read-only) and leaves its generator where building the texture would: the frames are those of
+    a renderer built from scratch."""
+    camera._GROUND_CACHE.clear()
+    cold = make_renderer(seed=11, decoys=6)
+    cold_state = cold.rng.bit_generator.state
+    warm = make_renderer(seed=11, decoys=6)
+    assert warm._ground_levels[0] is cold._ground_levels[0] and not warm._ground_levels[0].flags.writeable
+    assert warm.rng.bit_generator.state == cold_state and warm.decoys == cold.decoys
+    camera._GROUND_CACHE.clear()
+    fresh = make_renderer(seed=11, decoys=6)
+    assert fresh._ground_levels[0] is not cold._ground_levels[0]
+    truth, plat = make_truth([0.5, 0.2, -4.0], (0.05, 0.0, 0.2)), make_platform()
+    np.testing.assert_array_equal(warm.render(truth, plat, 0.0), fresh.render(truth, plat, 0.0))
+    other = make_renderer(seed=12, decoys=6)  # another seed: another texture
+    assert other._ground_levels[0] is not fresh._ground_levels[0]
+    assert len(camera._GROUND_CACHE) <= camera.GROUND_CACHE_SIZE
