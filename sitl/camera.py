@@ -62,7 +62,8 @@ FINE_AMP = 0.25  # the per-texel noise
 
 
 # (shape, origin, decoys, generator state) -> (pyramid levels, decoys, generator state after)
-_GROUND_CACHE: dict[tuple[Any, ...], tuple[list[np.ndarray], tuple[Decoy, ...], dict[str, Any]]] = {}
+_GroundEntry = tuple[list[np.ndarray], tuple[Decoy, ...], Any]
+_GROUND_CACHE: dict[tuple[Any, ...], _GroundEntry] = {}
 
 
 def _octave_grid_shape(shape: tuple[int, int], cells: int) -> tuple[int, int]:
@@ -252,13 +253,14 @@ class CameraRenderer:
         # that starts from the same ones (the same scenario and seed again in this process) takes
         # the texture made before and leaves the generator where making it would have
         key = (shape, self._ground_origin, render_cfg.decoys, repr(rng.bit_generator.state))
-        made = _GROUND_CACHE.pop(key, None)
-        if made is None:
+        cached = _GROUND_CACHE.pop(key, None)
+        if cached is None:
             levels = _pyramid(self._make_ground(shape), 64)
             for level in levels:
                 level.flags.writeable = False  # shared by the renderers of this key
-            made = (levels, tuple(self.decoys), rng.bit_generator.state)
+            made: _GroundEntry = (levels, tuple(self.decoys), rng.bit_generator.state)
         else:
+            made = cached
             rng.bit_generator.state = made[2]
         _GROUND_CACHE[key] = made
         while len(_GROUND_CACHE) > GROUND_CACHE_SIZE:

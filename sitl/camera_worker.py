@@ -3,8 +3,11 @@
 A frame is rendered from the truth at its capture time and its detection is due
 ``detector_latency_s`` later on the simulated clock; between the two the main process keeps
 stepping the emulator and the companion. ``CameraWorker`` runs the renderer and the detector in a
-child process (``fork``: the child starts with copies of their random generators and state, and
-builds the renderer itself, so its ground texture is made beside the main process's set-up).
+child process (``fork``: the child starts with copies of their random generators and state; the
+lockstep run builds the renderer, its ground texture included, before it forks, so the first
+detection does not wait for the texture). An OpenCV thread pool the parent has used is copied
+without its threads: the child's OpenCV loops then run on its one thread, and the child must not
+call ``cv2.setNumThreads`` (it would wait for the missing threads for ever).
 Jobs are served strictly in submission order and every frame makes its random draws, lost or not
 (a lost frame only draws, with the factory's ``skip``, or is rendered without one), so the
 renderer's draws are the ones the in-process path makes: a seeded run gives the same frames and the

@@ -117,8 +117,9 @@ def simulate(
         # a fifth child: the four above (and so a run without faults) are unchanged
         faults = FaultInjector(FaultSpec.parse(scenario.faults, scenario.source or "scenario"), root.spawn(1)[0])
     # the renderer is built here, before the camera worker is forked: the child renders with this
-    # process's copy (its ground texture, which the next run of the same scenario and seed in this
-    # process reuses: sitl/camera.py)
+    # process's copy, so the first detection does not wait for the ground texture (which the next
+    # run of the same scenario and seed in this process reuses: sitl/camera.py); this process
+    # waited for the child's texture anyway (the first detection is due 65 ms in)
     renderer = build_renderer(sitl_cfg, cfg, scenario, r_cam) if camera else None
     worker = None
     if camera and camera_process and faults is None and camera_worker_available():
