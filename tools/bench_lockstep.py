@@ -4,8 +4,8 @@ Run: ``.venv/bin/python -m tools.bench_lockstep [--repeat N] [--only fly|default
 the best of ``--repeat`` (3): ``deckland fly``'s check flight (no camera, seed 7) and
 ``deckland sim --scenario default`` (the figure-8 landing with the rendered camera). Wall time is
 the whole call (construction included: the renderer's ground texture, JSBSim's model load), CPU
-time is this process's alone (a camera worker process's time is not in it), the camera wait is the
-wall time this process was blocked on the worker's detections, and the real-time factor is
+time is this process's alone (the camera worker process's is given on its own), the camera wait
+is the wall time this process was blocked on the worker's detections, and the real-time factor is
 simulated seconds per wall second. The machine is shared, so the 1-minute load average
 is printed before each run.
 """
@@ -16,6 +16,7 @@ import argparse
 import datetime
 import os
 import platform
+import resource
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -30,6 +31,7 @@ class Timing:
     outcome: str
     load_1min: float
     camera_wait_s: float  # wall time this process spent blocked on the camera worker's detections
+    worker_cpu_s: float  # CPU time of the camera worker process (render and detect), 0 without one
 
 
 def _time(run: Callable[[], tuple[float, str]]) -> Timing:
@@ -48,12 +50,16 @@ def _time(run: Callable[[], tuple[float, str]]) -> Timing:
     load = os.getloadavg()[0]
     CameraWorker.result = timed_result  # type: ignore[method-assign,assignment]
     try:
+        # the worker is joined when the run ends, so its CPU time is in this process's children's
+        k0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         w0, c0 = time.perf_counter(), time.process_time()
         sim_s, outcome = run()
         wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+        k1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     finally:
         CameraWorker.result = result  # type: ignore[method-assign]
-    return Timing(wall, cpu, sim_s, outcome, load, waited[0])
+    worker = (k1.ru_utime + k1.ru_stime) - (k0.ru_utime + k0.ru_stime)
+    return Timing(wall, cpu, sim_s, outcome, load, waited[0], worker)
 
 
 def _fly() -> tuple[float, str]:
@@ -92,6 +98,7 @@ def main(argv: list[str] | None = None) -> None:
             t = _time(run)
             timings.append(t)
             print(f"{name} #{i + 1}: wall {t.wall_s:.2f} s, cpu {t.cpu_s:.2f} s, camera wait {t.camera_wait_s:.2f} s, "
+                  f"worker cpu {t.worker_cpu_s:.2f} s, "
                   f"sim {t.sim_s:.2f} s, {t.sim_s / t.wall_s:.1f}x, {t.outcome}, load {t.load_1min:.2f}", flush=True)
         best = min(timings, key=lambda t: t.wall_s)
         rows.append((label, best, timings))
@@ -103,19 +110,21 @@ def main(argv: list[str] | None = None) -> None:
         f"`.venv/bin/python -m tools.bench_lockstep`.",
         "",
         f"Best of {args.repeat} by wall time (construction included). CPU is the main process only; "
-        "camera wait is the wall time it spent blocked on the camera worker's detections; "
+        "camera wait is the wall time it spent blocked on the camera worker's detections; worker cpu is "
+        "the camera worker process's CPU time (render and detect); "
         "load is the 1-minute load average when that run started (2 means both cores busy); "
         "min cpu is the least main-process CPU time of the repeats (the least load-dependent number).",
         "",
-        "| run | outcome | sim s | wall s | cpu s | camera wait s | x real time | load | all wall s | min cpu s |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| run | outcome | sim s | wall s | cpu s | camera wait s | worker cpu s | x real time | load | all wall s "
+        "| min cpu s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for label, best, timings in rows:
         walls = ", ".join(f"{t.wall_s:.2f}" for t in timings)
         min_cpu = min(t.cpu_s for t in timings)
         lines.append(f"| {label} | {best.outcome} | {best.sim_s:.2f} | {best.wall_s:.2f} | {best.cpu_s:.2f} | "
-                     f"{best.camera_wait_s:.2f} | {best.sim_s / best.wall_s:.1f} | {best.load_1min:.2f} | {walls} | "
-                     f"{min_cpu:.2f} |")
+                     f"{best.camera_wait_s:.2f} | {best.worker_cpu_s:.2f} | {best.sim_s / best.wall_s:.1f} | "
+                     f"{best.load_1min:.2f} | {walls} | {min_cpu:.2f} |")
     text = "\n".join(lines) + "\n"
     print(text)
     if not args.no_write:
