@@ -44,6 +44,7 @@ _IDX_POSE = np.array([0, 1, 2, 6, 7, 8])
 _IDX_Z = np.array([2])
 _EYE3 = np.eye(3)
 _EYE15 = np.eye(15)
+_Q_CACHE_SIZE = 256  # process noise matrices kept per IMU step length
 # the (rows, columns) index grids of the measured states, made once (np.ix_ per update costs more
 # than the 6x6 inverse)
 _IX_POSE, _IX_Z = np.ix_(_IDX_POSE, _IDX_POSE), np.ix_(_IDX_Z, _IDX_Z)
@@ -109,13 +110,12 @@ class VehicleEkf:
         self._q_dens = q_dens  # v, theta, ba, bg noise densities squared
         # per second of propagation: white noise on v, theta, ba, bg; its integral on p
         self._q_rate = np.diag(np.concatenate([np.zeros(3), q_dens]))
-        self._q_dt = math.nan
+        self._q_cache: dict[float, np.ndarray] = {}  # dt -> Q over dt (_process_noise)
         # every change of the buffer bumps the version; health and state reuse the covariance
         # summaries computed once per version (they are read at the control rate)
         self._version = 0
         self._summary_version = -1
         self._summary = (False, math.inf, math.nan)  # (all finite, max position variance, pos std)
-        self._q_step = self._q_rate
         self._state_cache: tuple[float, int, VehicleState] | None = None
 
     # ---------------------------------------------------------------------------------- inputs
@@ -356,13 +356,17 @@ class VehicleEkf:
         return xn, 0.5 * (pn + pn.T)
 
     def _process_noise(self, dt: float) -> np.ndarray:
-        """Q over ``dt``: white noise on v, theta, ba, bg and its integral on p (cached per dt, as
-        the IMU steps are nearly all one length)."""
-        if dt != self._q_dt:
+        """Q over ``dt``: white noise on v, theta, ba, bg and its integral on p (shared, do not
+        modify). Cached per dt: the IMU steps are all 5 ms, but the differences of their
+        timestamps take a few dozen values a few ulps apart, which alternate."""
+        q = self._q_cache.get(dt)
+        if q is None:
             q = self._q_rate * dt
             q[_P, _P] += _EYE3 * (self._q_dens[0] * dt**3 / 3.0)  # the p block of q_rate is zero
-            self._q_dt, self._q_step = dt, q
-        return self._q_step
+            if len(self._q_cache) >= _Q_CACHE_SIZE:
+                self._q_cache.clear()
+            self._q_cache[dt] = q
+        return q
 
     def _submit(self, t_m: float, meas: _Measurement) -> None:
         if not self._buf:

@@ -271,3 +271,17 @@ def test_visual_pose_lost_then_back_reanchors(flight_run):
     h = ekf.health(t)
     assert not h.vio_lost and not h.estimate_invalid
     assert np.linalg.norm(ekf.state(t).p_m - streams.truth[k - 1].p_m) < 0.05
+
+
+def test_process_noise_kept_per_step_length():
+    """Q over each IMU step length is made once and equals the formula (Q = Q_rate dt, plus the
+    integrated velocity noise dt^3 / 3 on the position block), for step lengths a few ulps apart."""
+    ekf = VehicleEkf(VehicleEstimationConfig())
+    a, b = 0.005000000000002558, 0.004999999999999005  # timestamp differences seen in flight
+    qa, qb = ekf._process_noise(a), ekf._process_noise(b)
+    assert ekf._process_noise(a) is qa and ekf._process_noise(b) is qb
+    for dt, q in ((a, qa), (b, qb)):
+        expected = ekf._q_rate * dt
+        expected[0:3, 0:3] += np.eye(3) * (ekf._q_dens[0] * dt**3 / 3.0)
+        assert np.array_equal(q, expected)
+    assert not np.array_equal(qa, qb)
