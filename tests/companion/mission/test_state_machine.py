@@ -493,7 +493,7 @@ def test_config_bounds_and_cross_checks() -> None:
 
 
 def test_exploration_looks_around_at_the_top_of_the_climb() -> None:
-    f = FlightScript()
+    f = FlightScript(cfg=replace(MissionConfig(), look_around=True))
     f.run_until(S.EXPLORATION, 20.0)
     start_xy = f.p_m[:2].copy()
     z_top = -f.cfg.exploration_height_m
