@@ -43,6 +43,11 @@ FULL_SCALE = 255.0
 PAD_TEXELS = 2048  # the finest pad texture level: 1.5 m over 2048 texels (0.7 mm)
 GROUND_RES_M = 0.025  # the finest ground texel
 GROUND_MARGIN_M = 25.0  # ground texture beyond the mission area on each side
+# the textured square's side at most (before the margins), centred on the mission area: beyond it
+# the ground mirrors (BORDER_REFLECT). A campaign's straight road needs a 900 m area: textured
+# whole at GROUND_RES_M that was 1.4 G texels, 18 GB while it was made, and two of them at once
+# stalled the machine
+GROUND_MAX_SIDE_M = 150.0
 GROUND_CACHE_SIZE = 2  # ground textures kept for the next renderer (~26 MB each at the default area)
 
 
@@ -64,6 +69,15 @@ FINE_AMP = 0.25  # the per-texel noise
 # (shape, origin, decoys, generator state) -> (pyramid levels, decoys, generator state after)
 _GroundEntry = tuple[list[np.ndarray], tuple[Decoy, ...], Any]
 _GROUND_CACHE: dict[tuple[Any, ...], _GroundEntry] = {}
+
+
+def _capped(span_m: tuple[float, float]) -> tuple[float, float]:
+    """One axis of the mission area, cut to ``GROUND_MAX_SIDE_M`` round its centre (m)."""
+    lo, hi = float(span_m[0]), float(span_m[1])
+    if hi - lo <= GROUND_MAX_SIDE_M:
+        return lo, hi
+    mid = 0.5 * (lo + hi)
+    return mid - 0.5 * GROUND_MAX_SIDE_M, mid + 0.5 * GROUND_MAX_SIDE_M
 
 
 def _octave_grid_shape(shape: tuple[int, int], cells: int) -> tuple[int, int]:
@@ -245,9 +259,10 @@ class CameraRenderer:
         )
         self._pad_levels = _pyramid(pad, 16)
         self.decoys: list[Decoy] = []
-        self._ground_origin = (area_m[0][0] - GROUND_MARGIN_M, area_m[1][0] - GROUND_MARGIN_M)
-        size_x = area_m[0][1] - area_m[0][0] + 2 * GROUND_MARGIN_M
-        size_y = area_m[1][1] - area_m[1][0] + 2 * GROUND_MARGIN_M
+        (ax0, ax1), (ay0, ay1) = _capped(area_m[0]), _capped(area_m[1])
+        self._ground_origin = (ax0 - GROUND_MARGIN_M, ay0 - GROUND_MARGIN_M)
+        size_x = ax1 - ax0 + 2 * GROUND_MARGIN_M
+        size_y = ay1 - ay0 + 2 * GROUND_MARGIN_M
         shape = (int(size_x / GROUND_RES_M), int(size_y / GROUND_RES_M))
         # the ground is a function of the generator's state, the area and the decoy count: a run
         # that starts from the same ones (the same scenario and seed again in this process) takes

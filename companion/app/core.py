@@ -464,7 +464,7 @@ class CompanionCore:
                 self._reference_source = locked
                 return
             height, durations, predictor = self._tracking_plan(target, t_s, state)
-            goal = offset_target(predictor, np.array([0.0, 0.0, -height]))
+            goal = self._inside_area(offset_target(predictor, np.array([0.0, 0.0, -height])))
             yaw = self._yaw_hold(state)
             # the earliest intercept (a jerk-optimal one takes the longest duration every cycle, its
             # end recedes and the vehicle trails a fast platform by metres), first with a gentler
@@ -504,6 +504,33 @@ class CompanionCore:
                 n_feasible=result.n_feasible,
             )
         self._reference_source = _trajectory_source(result.chosen)
+
+    def _inside_area(
+        self, target: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
+    ) -> Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """The tracking goal kept inside the mission area: an end state outside it is moved to its
+        edge and stopped there. A young estimate of a platform on a tight fast circle, a straight
+        line through three detections, predicts it tens of metres off along the tangent; chased at
+        14 m/s that took the vehicle out of the area (campaign run 166)."""
+        x_min, x_max, y_min, y_max = self.area_m
+
+        def inside(times_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            p, v, a = target(times_s)
+            out = (p[:, 0] < x_min) | (p[:, 0] > x_max) | (p[:, 1] < y_min) | (p[:, 1] > y_max)
+            if not out.any():
+                return p, v, a
+            p = p.copy()
+            p[:, 0] = np.clip(p[:, 0], x_min, x_max)
+            p[:, 1] = np.clip(p[:, 1], y_min, y_max)
+            if v is not None:
+                v = v.copy()
+                v[out] = 0.0
+            if a is not None:
+                a = a.copy()
+                a[out] = 0.0
+            return p, v, a
+
+        return inside
 
     def _platform_confident(self, t_s: float, slack: float = 1.0) -> bool:
         """True once the platform filter knows position, heading and speed well enough to predict

@@ -106,3 +106,12 @@ def test_ground_reused_for_the_same_generator_state():
     other = make_renderer(seed=12, decoys=6)  # another seed: another texture
     assert other._ground_levels[0] is not fresh._ground_levels[0]
     assert len(camera._GROUND_CACHE) <= camera.GROUND_CACHE_SIZE
+
+
+def test_a_very_large_mission_area_gets_a_capped_ground_texture() -> None:
+    # a campaign's straight road: a 900 m square area; textured whole at 2.5 cm it was 1.4 G texels
+    from sitl import camera as camera_module
+
+    assert camera_module._capped((-455.0, 455.0)) == (-75.0, 75.0)
+    assert camera_module._capped((-40.0, 40.0)) == (-40.0, 40.0)  # the usual areas: unchanged
+    assert camera_module._capped((100.0, 400.0)) == (175.0, 325.0)  # round the area's centre

@@ -38,3 +38,17 @@ def test_a_landing_left_with_nothing_to_plan_holds_the_reference_height() -> Non
     assert core._reference_source is not None
     later: Reference = core._reference_source(12.0)
     assert later.p_m[2] == pytest.approx(z_then) and np.allclose(later.v_m_s, 0.0)
+
+
+def test_the_tracking_goal_stays_inside_the_mission_area() -> None:
+    core = CompanionCore(load_companion_config(), (-40.0, 40.0, -40.0, 40.0), np.random.default_rng(0))
+
+    def runaway(times_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        t = np.asarray(times_s, float)[:, None]
+        v = np.array([[0.0, 15.0, 0.0]])  # a diverging straight-line prediction
+        return np.array([[10.0, 30.0, -0.5]]) + v * t, np.repeat(v, len(t), 0), np.zeros((len(t), 3))
+
+    p, v, a = core._inside_area(runaway)(np.array([0.0, 0.5, 2.0]))
+    np.testing.assert_allclose(p[:, 1], [30.0, 37.5, 40.0])  # the last one moved to the edge
+    np.testing.assert_allclose(v[2], 0.0) and np.testing.assert_allclose(a[2], 0.0)
+    np.testing.assert_allclose(v[:2, 1], 15.0)  # inside: unchanged
