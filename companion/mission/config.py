@@ -57,6 +57,10 @@ class MissionConfig:
     deck_mismatch_m: float = bounded(0.3, 0.05, 5.0, "m")
     deck_check_height_m: float = bounded(1.5, 0.1, 20.0, "m")
     deck_mismatch_time_s: float = bounded(0.3, 0.0, 5.0, "s")
+    # ... and a reading counts only where the rangefinder's ray (body z, tilted with the vehicle)
+    # meets the estimated deck this close to its centre: leaning 25 deg into a fast turn 2 m up,
+    # the ray lands 0.9 m to the side, past the 1.5 m pad's edge, on the road
+    deck_check_radius_m: float = bounded(0.6, 0.05, 5.0, "m")
     # sinking this much faster than the reference for sink_error_time_s: PX4 holds the vehicle
     max_sink_error_m_s: float = bounded(1.0, 0.1, 10.0, "m/s")
     sink_error_time_s: float = bounded(0.3, 0.0, 10.0, "s")

@@ -581,13 +581,35 @@ class MissionStateMachine:
         estimates put under the vehicle (within ``deck_check_height_m`` of it); 0 when it does not."""
         cfg = self.cfg
         est_h = self._estimated_height_above_deck_m(inp)
-        missing = est_h < cfg.deck_check_height_m and _range_vertical_m(inp) - est_h > cfg.deck_mismatch_m
+        missing = (
+            est_h < cfg.deck_check_height_m
+            and _range_vertical_m(inp) - est_h > cfg.deck_mismatch_m
+            and self._ray_on_deck_m(inp) <= cfg.deck_check_radius_m
+        )
         if not missing:  # NaN (no reading, no estimate) is not evidence
             self._deck_missing_since_t_s = math.nan
             return 0.0
         if math.isnan(self._deck_missing_since_t_s):
             self._deck_missing_since_t_s = inp.t_s
         return inp.t_s - self._deck_missing_since_t_s
+
+    def _ray_on_deck_m(self, inp: MissionInputs) -> float:
+        """How far from the estimated deck centre (horizontally, m) the rangefinder's ray meets the
+        deck's plane, by the vehicle and platform estimates (inf when it does not, NaN without them)."""
+        platform = inp.platform if inp.platform is not None else self._last_platform
+        if platform is None:
+            return math.nan
+        w, x, y, z = inp.vehicle.q_wxyz
+        # body z in the world (NED): the third column of the rotation
+        d = (2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y))
+        p = inp.vehicle.p_m
+        drop = float(platform.p_m[2]) - float(p[2])
+        if d[2] <= 1e-6:
+            return math.inf
+        centre = platform_position_at(platform, inp.t_s)
+        hx = float(p[0]) + d[0] * drop / d[2] - float(centre[0])
+        hy = float(p[1]) + d[1] * drop / d[2] - float(centre[1])
+        return math.hypot(hx, hy)
 
     def _height_above_deck_m(self, inp: MissionInputs) -> float:
         """Rangefinder when valid, else the estimate against the platform's deck height (NaN if neither)."""

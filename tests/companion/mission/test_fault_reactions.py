@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
+import numpy as np
 import pytest
 
 from companion.messages import CommandKind as K
@@ -23,6 +24,7 @@ class FaultyScript(FlightScript):
     link_delay_s: float = 0.0
     no_deck: bool = False  # the platform estimate is a look-alike: the rangefinder sees the ground
     range_spike_m: float = math.nan  # the next reading only
+    roll_rad: float = 0.0  # the vehicle banked (the rangefinder's ray tilts with it)
 
     def range_m(self) -> float:
         if not math.isnan(self.range_spike_m):
@@ -33,7 +35,13 @@ class FaultyScript(FlightScript):
         return super().range_m()
 
     def inputs(self) -> MissionInputs:
-        return replace(super().inputs(), link_delay_s=self.link_delay_s)
+        inp = replace(super().inputs(), link_delay_s=self.link_delay_s)
+        if self.roll_rad:
+            cy, sy = math.cos(0.5 * self.yaw_rad), math.sin(0.5 * self.yaw_rad)
+            cr, sr = math.cos(0.5 * self.roll_rad), math.sin(0.5 * self.roll_rad)
+            q = np.array([cy * cr, cy * sr, sy * sr, sy * cr])  # yaw, then roll about the body x
+            inp = replace(inp, vehicle=replace(inp.vehicle, q_wxyz=q))
+        return inp
 
 
 def test_a_slow_link_for_half_a_second_hands_to_px4_hold() -> None:
@@ -117,3 +125,19 @@ def test_sinking_faster_than_commanded_hands_to_px4_hold() -> None:
     t_hold = f.run_until(S.PX4_HOLD, 2.0)
     assert t_hold - t0 == pytest.approx(f.cfg.sink_error_time_s, abs=f.dt_s + 1e-9)
     assert f.machine.history[-1].reason == "sinking 1.5 m/s faster than commanded: PX4 holds"
+
+
+def test_a_banked_rangefinder_ray_past_the_deck_edge_is_no_evidence_of_a_look_alike() -> None:
+    """The campaign's fast figure-8s: leaning 25 deg into the turn 1.2 m above the deck, the ray
+    meets the deck's plane 0.56 m to the side and the ground well past the pad: a reading of the
+    road there says nothing about the deck under the vehicle."""
+    f = FaultyScript()
+    _landing(f)
+    while -f.p_m[2] > -DECK_Z_M + 1.3:
+        f.tick()
+    f.no_deck, f.roll_rad = True, math.radians(40.0)  # 1.3 m up: 1.1 m to the side
+    f.advance(3.0 * f.cfg.deck_mismatch_time_s)
+    assert f.machine.state is S.LANDING
+    f.roll_rad = 0.0  # level again, the ray under the vehicle: the reading is evidence now
+    f.run_until(S.TRACKING, 2.0 * f.cfg.deck_mismatch_time_s)
+    assert f.machine.history[-1].reason == "landing aborted: the rangefinder sees no deck below"
