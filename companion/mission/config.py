@@ -10,7 +10,8 @@ from companion.config.schema import bounded, choice
 @dataclass(frozen=True)
 class MissionConfig:
     takeoff_height_m: float = bounded(2.0, 0.5, 50.0, "m")
-    takeoff_time_s: float = bounded(4.0, 0.5, 60.0, "s")
+    # 2 m in 2.5 s: a minimum-jerk climb peaking at 1.5 m/s, PX4's MPC_TKO_SPEED default
+    takeoff_time_s: float = bounded(2.5, 0.5, 60.0, "s")
     exploration_height_m: float = bounded(11.0, 1.0, 50.0, "m")
     exploration_speed_m_s: float = bounded(7.0, 0.2, 20.0, "m/s")
     tracking_height_m: float = bounded(3.0, 0.5, 20.0, "m")  # above the deck

@@ -485,7 +485,7 @@ def test_exploration_flies_the_lawnmower_and_sweeps_again() -> None:
 
 def test_config_bounds_and_cross_checks() -> None:
     with pytest.raises(ConfigError, match="mission.takeoff_timeout_s"):
-        from_mapping(MissionConfig, {"takeoff_timeout_s": 3.0}, "test.yaml", prefix="mission")
+        from_mapping(MissionConfig, {"takeoff_timeout_s": 2.0}, "test.yaml", prefix="mission")
     with pytest.raises(ConfigError, match="battery_action"):
         from_mapping(MissionConfig, {"battery_action": "panic"}, "test.yaml")
     with pytest.raises(ConfigError, match="lane_overlap_frac"):
