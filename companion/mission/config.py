@@ -46,6 +46,9 @@ class MissionConfig:
     search_time_s: float = bounded(25.0, 0.0, 300.0, "s")
     # the search follows the platform's prediction while its horizontal std is within this, then stays
     search_centre_std_m: float = bounded(8.0, 0.1, 100.0, "m")
+    # ... and for at most this long after the last detection (a filter sure of a wrong model: a
+    # straight line through a fast tight circle ran 150 m off while the platform circled)
+    search_follow_s: float = bounded(4.0, 0.0, 300.0, "s")
     battery_low_frac: float = bounded(0.2, 0.0, 1.0)
     area_margin_m: float = bounded(10.0, 0.0, 100.0, "m")
     # the link to PX4 slower than this (data age or round trip): PX4 holds the vehicle (fault injection

@@ -466,16 +466,21 @@ class MissionStateMachine:
         """Where the search spiral is centred (world NED): the platform filter's prediction while its
         horizontal standard deviation is within ``search_centre_std_m``, then the last prediction that
         was. A fit to a few detections extrapolated for the whole search would drag the spiral tens of
-        metres along a tangent away from a platform that turns."""
+        metres along a tangent away from a platform that turns; so does a filter sure of a wrong
+        model (a straight line through a fast tight circle): the prediction is followed for at most
+        ``search_follow_s`` after the last detection."""
         platform = inp.platform
+        t_until = inp.t_s
+        if math.isfinite(inp.last_detection_t_s):
+            t_until = min(inp.t_s, inp.last_detection_t_s + self.cfg.search_follow_s)
         if platform is not None and np.all(np.isfinite(platform.p_m)):
             cov = np.asarray(platform.cov, dtype=float)
             std_m = math.sqrt(max(0.0, float(cov[0, 0] + cov[1, 1]))) if cov.shape[0] >= 2 else math.inf
             if std_m <= self.cfg.search_centre_std_m or self._search_centre_m is None:
-                self._search_centre_m = np.asarray(platform.p_m, dtype=float).copy()
+                self._search_centre_m = platform_position_at(platform, t_until)
         elif self._search_centre_m is None:
             self._search_centre_m = (
-                p_m.copy() if self._last_platform is None else platform_position_at(self._last_platform, inp.t_s)
+                p_m.copy() if self._last_platform is None else platform_position_at(self._last_platform, t_until)
             )
         return self._search_centre_m
 

@@ -375,7 +375,8 @@ def test_one_short_rangefinder_reading_does_not_stop_the_motors() -> None:
 
 
 def test_search_follows_the_prediction_only_while_it_is_certain_enough() -> None:
-    f = FlightScript(platform_std_growth_m_s=1.0)  # per axis: the 8 m bound is crossed 5.66 s after the last detection
+    # per axis: the 8 m bound is crossed 5.66 s after the last detection (the time cap set beyond it)
+    f = FlightScript(cfg=replace(MissionConfig(), search_follow_s=30.0), platform_std_growth_m_s=1.0)
     _tracking(f)
     f.tracking_offset_m = np.array([5.0, 0.0, 0.0])
     f.advance(1.0)
@@ -396,6 +397,21 @@ def test_search_follows_the_prediction_only_while_it_is_certain_enough() -> None
     assert all(np.allclose(c, frozen[0]) for c in frozen)
     t_freeze = f.last_detection_t_s + f.cfg.search_centre_std_m / (1.0 * math.sqrt(2.0))
     assert np.allclose(frozen[0][:2], f.platform_p_m(t_freeze)[:2], atol=f.platform_speed_m_s * f.dt_s + 1e-6)
+
+
+def test_search_follows_even_a_confident_prediction_only_for_search_follow_s() -> None:
+    f = FlightScript()  # an estimate that never grows uncertain: a filter sure of its model
+    _tracking(f)
+    f.tracking_offset_m = np.array([5.0, 0.0, 0.0])
+    f.advance(1.0)
+    f.platform_visible = False
+    f.run_until(S.SEARCH, 5.0)
+    f.advance(f.cfg.search_follow_s + 1.0)
+    centre = f.machine._search_centre_m.copy()
+    t_cap = f.last_detection_t_s + f.cfg.search_follow_s
+    np.testing.assert_allclose(centre[:2], f.platform_p_m(t_cap)[:2], atol=1e-6)
+    f.advance(3.0)
+    np.testing.assert_allclose(f.machine._search_centre_m, centre)  # no longer follows it
 
 
 @pytest.mark.parametrize("seen_in", [S.LOST, S.SEARCH])
