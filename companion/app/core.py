@@ -66,6 +66,7 @@ from companion.mission.commands import (
 from companion.mission.state_machine import MissionStateMachine
 from companion.planning.feasibility import Plane
 from companion.planning.search import CandidateSearch, offset_target
+from companion.planning.search import Target as PlanTarget
 from companion.planning.trajectory import Trajectory
 from companion.vision.pose import to_world
 from px4_bridge.commands import CommandTicket
@@ -505,16 +506,14 @@ class CompanionCore:
             )
         self._reference_source = _trajectory_source(result.chosen)
 
-    def _inside_area(
-        self, target: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
-    ) -> Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    def _inside_area(self, target: PlanTarget) -> PlanTarget:
         """The tracking goal kept inside the mission area: an end state outside it is moved to its
         edge and stopped there. A young estimate of a platform on a tight fast circle, a straight
         line through three detections, predicts it tens of metres off along the tangent; chased at
         14 m/s that took the vehicle out of the area (campaign run 166)."""
         x_min, x_max, y_min, y_max = self.area_m
 
-        def inside(times_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        def inside(times_s: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
             p, v, a = target(times_s)
             out = (p[:, 0] < x_min) | (p[:, 0] > x_max) | (p[:, 1] < y_min) | (p[:, 1] > y_max)
             if not out.any():
