@@ -67,7 +67,9 @@ class MissionConfig:
     deck_check_radius_m: float = bounded(0.6, 0.05, 5.0, "m")
     # sinking this much faster than the reference for sink_error_time_s: PX4 holds the vehicle
     max_sink_error_m_s: float = bounded(1.0, 0.1, 10.0, "m/s")
-    sink_error_time_s: float = bounded(0.3, 0.0, 10.0, "s")
+    # (0.6 s: a vehicle leaning 44 deg into a figure-8's turn reversal after a landing abort sinks
+    # 1.1 m/s too fast for 0.4 s and recovers; the fault campaign's diverging links still hand over)
+    sink_error_time_s: float = bounded(0.6, 0.0, 10.0, "s")
     # --- added with the state machine ---
     takeoff_timeout_s: float = bounded(12.0, 1.0, 120.0, "s")  # TAKEOFF longer than this -> PX4 land
     takeoff_tolerance_m: float = bounded(0.15, 0.01, 2.0, "m")  # takeoff height reached within this
