@@ -432,11 +432,11 @@ class CompanionCore:
                 hold_at, hold_yaw = ref_now.p_m.copy(), ref_now.yaw_rad
                 self._reference_source = lambda t: _hold_reference(t, hold_at, hold_yaw)
             self._descent = None
-            if self._locked and isinstance(target, TrackPlatform) and self.reference is not None:
+            if self._locked and isinstance(target, TrackPlatform) and ref_now is not None:
                 # back from a landing abort still locked: on to the tracking height from where the
                 # descent left the reference, not from where the lock was taken (long done: a step
                 # down under a vehicle that is already sinking)
-                self._lock_z0 = (t_s, float(self.reference.p_m[2]))
+                self._lock_z0 = (t_s, float(ref_now.p_m[2]))
         self._target_key = key
         if isinstance(target, Descend):
             self._reference_source = self._landing_reference(target, t_s, state)
@@ -627,8 +627,8 @@ class CompanionCore:
             # from the height the lock was taken at (or a landing abort left the reference at) to the
             # tracking height at a steady rate, down or up
             t0, z0 = self._lock_z0
-            rate = math.copysign(mcfg.lock_descent_m_s, z_track - z0)
-            t_end = t0 + (z_track - z0) / rate if rate != 0.0 else t0
+            rate = math.copysign(mcfg.lock_descent_m_s, z_track - z0)  # the config keeps it above 0
+            t_end = t0 + (z_track - z0) / rate
 
             def z_of_t(t: float) -> float:
                 return z_track if t >= t_end else z0 + rate * max(0.0, t - t0)

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.geometry import euler_from_quat
+from companion.geometry import euler_from_quat, quat_to_rot
 from companion.messages import AutoSubMode, CommandKind, LandedState, MainMode, PlatformEstimate
 from companion.mission.commands import (
     Descend,
@@ -407,11 +407,16 @@ class MissionStateMachine:
         height = np.array([0.0, 0.0, self._ground_z_m - cfg.exploration_height_m])
         offset, yaw = self._pattern[self._pattern_index]
         wp = self._inside_area(np.array([centre[0], centre[1], 0.0]) + offset + height)
-        if float(np.linalg.norm(p - wp)) < max(cfg.waypoint_radius_m, cfg.corner_radius_m):
+        if float(np.linalg.norm(p - wp)) < self._corner_reach_m:
             self._pattern_index = (self._pattern_index + 1) % len(self._pattern)
             offset, yaw = self._pattern[self._pattern_index]
             wp = self._inside_area(np.array([centre[0], centre[1], 0.0]) + offset + height)
         return Waypoint(wp, yaw, cfg.exploration_speed_m_s), True
+
+    @property
+    def _corner_reach_m(self) -> float:
+        """How far out a corner of the exploration and search patterns counts as reached."""
+        return max(self.cfg.waypoint_radius_m, self.cfg.corner_radius_m)
 
     def _pattern_point_reached(self, inp: MissionInputs, p_m: np.ndarray) -> bool:
         """A corner counts within ``corner_radius_m`` (the next leg starts at speed); a point repeated
@@ -424,7 +429,7 @@ class MissionStateMachine:
         )
         dist = float(np.linalg.norm(p_m - wp))
         if not in_place:
-            return dist < max(cfg.waypoint_radius_m, cfg.corner_radius_m)
+            return dist < self._corner_reach_m
         yaw_err = abs(math.remainder(euler_from_quat(inp.vehicle.q_wxyz)[2] - yaw, 2.0 * math.pi))
         return dist < cfg.waypoint_radius_m and yaw_err < math.radians(cfg.look_around_yaw_tolerance_deg)
 
@@ -604,16 +609,14 @@ class MissionStateMachine:
         platform = inp.platform if inp.platform is not None else self._last_platform
         if platform is None:
             return math.nan
-        w, x, y, z = inp.vehicle.q_wxyz
-        # body z in the world (NED): the third column of the rotation
-        d = (2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y))
+        d = quat_to_rot(inp.vehicle.q_wxyz)[:, 2]  # body z in the world (NED)
         p = inp.vehicle.p_m
         drop = float(platform.p_m[2]) - float(p[2])
         if d[2] <= 1e-6:
             return math.inf
         centre = platform_position_at(platform, inp.t_s)
-        hx = float(p[0]) + d[0] * drop / d[2] - float(centre[0])
-        hy = float(p[1]) + d[1] * drop / d[2] - float(centre[1])
+        hx = float(p[0] + d[0] * drop / d[2] - centre[0])
+        hy = float(p[1] + d[1] * drop / d[2] - centre[1])
         return math.hypot(hx, hy)
 
     def _height_above_deck_m(self, inp: MissionInputs) -> float:
