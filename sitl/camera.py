@@ -85,34 +85,13 @@ def _octave_grid_shape(shape: tuple[int, int], cells: int) -> tuple[int, int]:
     return max(2, h * cells // max(h, w)), max(2, w * cells // max(h, w))
 
 
-def _value_noise(shape: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
-    """Multi-octave value noise in [-1, 1] (float32), for an asphalt / grass-like ground: the
-    octave grids upsampled (bicubic) and summed with their amplitudes, plus per-texel noise drawn
-    in row blocks (the same draws in the same order as one draw of the whole shape). The ground
-    texture itself is made by ``_ground_levels_u8``, the same arithmetic fused with the ground's."""
-    h, w = shape
-    out = np.zeros(shape, np.float32)
-    buf = np.empty(shape, np.float32)
-    amp_total = 0.0
-    for cells, amp in OCTAVES:
-        grid = rng.standard_normal(_octave_grid_shape(shape, cells)).astype(np.float32)
-        cv2.resize(grid, (w, h), dst=buf, interpolation=cv2.INTER_CUBIC)
-        np.multiply(buf, amp, out=buf)
-        out += buf
-        amp_total += amp
-    block = max(1, (1 << 20) // max(w, 1))
-    for r0 in range(0, h, block):
-        fine = rng.standard_normal((min(block, h - r0), w)).astype(np.float32)
-        fine *= FINE_AMP
-        out[r0 : r0 + fine.shape[0]] += fine
-    out /= amp_total
-    return np.clip(out, -1.0, 1.0, out=out)
-
-
 def _ground_u8(shape: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
-    """The ground's gray levels before the decoys: ``(0.34 + 0.10 * _value_noise) * 255`` clipped
-    to uint8, element for element the float32 operations of the plain expressions, and ``rng``
-    left where they leave it.
+    """The ground's gray levels before the decoys: ``(0.34 + 0.10 * noise) * 255`` clipped to
+    uint8, where ``noise`` is multi-octave value noise in [-1, 1] (the ``OCTAVES`` grids drawn in
+    order, upsampled bicubic and summed with their amplitudes, plus ``FINE_AMP`` per-texel noise
+    drawn in row blocks, over the amplitudes' sum, clipped): an asphalt / grass-like ground. Element
+    for element the float32 operations of those plain expressions (tests/sitl/test_camera.py keeps
+    them as the reference), and ``rng`` left where they leave it.
 
     The ~20 M texels are made while a run starts, so the work is split and fused: a thread makes
     the random draws in their order (the octave grids, then the per-texel noise in row blocks;

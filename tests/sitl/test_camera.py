@@ -1,3 +1,4 @@
+import cv2
 import numpy as np
 
 from companion.vision.calibration import CameraCalibration
@@ -73,12 +74,36 @@ def test_skip_draws_what_render_draws():
     assert a.rng.bit_generator.state == b.rng.bit_generator.state
 
 
+def _plain_value_noise(shape: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
+    """The ground's value noise as plain float32 expressions over the whole texture, the reference
+    for ``camera._ground_u8``: the octave grids upsampled (bicubic) and summed with their
+    amplitudes, plus per-texel noise drawn in row blocks (the same draws in the same order as one
+    draw of the whole shape), over the amplitudes' sum, clipped to [-1, 1]."""
+    h, w = shape
+    out = np.zeros(shape, np.float32)
+    buf = np.empty(shape, np.float32)
+    amp_total = 0.0
+    for cells, amp in camera.OCTAVES:
+        grid = rng.standard_normal(camera._octave_grid_shape(shape, cells)).astype(np.float32)
+        cv2.resize(grid, (w, h), dst=buf, interpolation=cv2.INTER_CUBIC)
+        np.multiply(buf, amp, out=buf)
+        out += buf
+        amp_total += amp
+    block = max(1, (1 << 20) // max(w, 1))
+    for r0 in range(0, h, block):
+        fine = rng.standard_normal((min(block, h - r0), w)).astype(np.float32)
+        fine *= camera.FINE_AMP
+        out[r0 : r0 + fine.shape[0]] += fine
+    out /= amp_total
+    return np.clip(out, -1.0, 1.0, out=out)
+
+
 def test_fused_ground_equals_the_plain_expressions():
     """The ground builder (a drawing thread, fused row blocks) gives the texels and leaves the
     generator as the plain float32 expressions over the whole texture do."""
     for shape, seed in (((300, 517), 2), ((1000, 37), 3), ((2, 2), 4)):
         ra, rb = np.random.default_rng(seed), np.random.default_rng(seed)
-        plain = camera._value_noise(shape, ra)
+        plain = _plain_value_noise(shape, ra)
         plain *= 0.10
         plain += 0.34
         plain *= camera.FULL_SCALE
