@@ -29,6 +29,7 @@ from companion.control.controller import PositionController
 from companion.control.thrust_model import HoverThrustModel
 from companion.estimation.platform_ekf import PlatformEkf
 from companion.estimation.px4_estimate import Px4EstimateSource
+from companion.estimation.reversals import TurnReversals
 from companion.estimation.vehicle_ekf import VehicleEkf
 from companion.geometry import GRAVITY_NED, tilt_rad
 from companion.messages import (
@@ -176,6 +177,12 @@ class CompanionCore:
         # the newest detection in the world, fused or not (the mission looks round a glimpse)
         self._sighting_t_s = math.nan
         self._sighting_p_m: np.ndarray | None = None
+        # the platform's turn reversals, for the landing window (estimation/reversals.py)
+        m = cfg.mission
+        self.reversals = TurnReversals(
+            m.reversal_turn_rate_rad_s, m.reversal_min_interval_s, math.radians(m.reversal_prior_sweep_deg)
+        )
+        self._reversal_inits = 0
         self.t_first_detection_s: float | None = None
         self.t_landing_start_s: float | None = None
         self.finished = False
@@ -318,6 +325,8 @@ class CompanionCore:
             start_requested=self.start_requested,
             sighting_p_m=self._sighting_p_m,
             sighting_t_s=self._sighting_t_s,
+            last_reversal_t_s=self.reversals.last_s,
+            reversal_interval_s=self.reversals.interval_s,
         )
 
     def request_start(self, t_s: float) -> None:
@@ -362,6 +371,10 @@ class CompanionCore:
         if self.log is not None:
             self.log.event(t_s, "tp")
         state = self.estimator.state(t_s)
+        if self.platform.counters.inits != self._reversal_inits:  # a new track: a new history
+            self._reversal_inits = self.platform.counters.inits
+            self.reversals.reset()
+        self.reversals.update(self.platform.estimate(t_s) if self.platform.initialised else None)
         inputs = self.mission_inputs(t_s, state)
         if self.log is not None:  # the estimates at the plan rate, for `deckland plot` (world NED)
             pe = inputs.platform

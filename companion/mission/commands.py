@@ -71,6 +71,10 @@ class MissionInputs:
     # has started from it or not (it needs a few): where exploration looks after a glimpse
     sighting_p_m: np.ndarray | None = None
     sighting_t_s: float = math.nan
+    # the platform's turn reversals (a figure-8's lobe changes) as the estimate showed them: the
+    # newest one's time and the interval before it (NaN until seen; estimation/reversals.py)
+    last_reversal_t_s: float = math.nan
+    reversal_interval_s: float = math.nan
 
 
 @dataclass(frozen=True, slots=True, eq=False)

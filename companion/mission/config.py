@@ -42,6 +42,13 @@ class MissionConfig:
     match_velocity_m_s: float = bounded(0.7, 0.01, 5.0, "m/s")
     abort_error_m: float = bounded(0.8, 0.05, 5.0, "m")
     commit_height_m: float = bounded(0.6, 0.0, 5.0, "m")
+    # landing above the commit height without a detection for blind_abort_s (the tag out of view)
+    # while the prediction's horizontal std is above blind_max_std_m: aborted. A straight or steady
+    # platform is predicted to millimetres and landed on blind (the paper's Fig. 9); one that has
+    # just reversed its turn is not: 2 s blind after a figure-8's lobe change put the default
+    # landing 0.9 m off the pad's centre
+    blind_abort_s: float = bounded(0.4, 0.0, 10.0, "s")
+    blind_max_std_m: float = bounded(0.1, 0.001, 10.0, "m")
     lost_predict_s: float = bounded(2.0, 0.0, 30.0, "s")
     search_time_s: float = bounded(25.0, 0.0, 300.0, "s")
     # the search follows the platform's prediction while its horizontal std is within this, then stays
@@ -93,6 +100,21 @@ class MissionConfig:
     glimpse_repeat_s: float = bounded(10.0, 0.0, 600.0, "s")
     glimpse_max_age_s: float = bounded(2.0, 0.0, 60.0, "s")
     match_dwell_s: float = bounded(0.5, 0.0, 10.0, "s")  # matched this long before LANDING
+    # a platform that reverses its turn (a figure-8): the landing starts only when it can be done
+    # before the next reversal (the newest plus the interval before it; see reversal_prior_sweep_deg
+    # before the second) with landing_window_margin_s to spare, or in the first landing_window_min_s
+    # after a reversal when a lobe is shorter than that; no wait once the next reversal is
+    # reversal_overdue_s late (one gone unseen). Reversals are sign flips of the estimated turn rate
+    # beyond reversal_turn_rate_rad_s, reversal_min_interval_s apart at least (a flip back sooner was
+    # a hypothesis the filter tried and dropped)
+    landing_window: bool = True
+    landing_window_margin_s: float = bounded(1.0, 0.0, 30.0, "s")
+    landing_window_min_s: float = bounded(1.0, 0.0, 30.0, "s")
+    reversal_overdue_s: float = bounded(2.0, 0.0, 60.0, "s")
+    reversal_turn_rate_rad_s: float = bounded(0.2, 0.01, 5.0, "rad/s")
+    reversal_min_interval_s: float = bounded(2.0, 0.0, 60.0, "s")
+    # before two reversals are seen, a lobe is taken to turn through this much (a loop)
+    reversal_prior_sweep_deg: float = bounded(360.0, 30.0, 1080.0, "deg")
     preflight_timeout_s: float = bounded(30.0, 1.0, 600.0, "s")  # arm + OFFBOARD within this
     preflight_attempts: int = bounded(3, 1, 100)  # PREFLIGHT entries before giving up
     request_interval_s: float = bounded(2.0, 0.1, 30.0, "s")  # re-send an unanswered request after

@@ -107,6 +107,7 @@ class MissionStateMachine:
         self._last_platform: PlatformEstimate | None = None
         self._search_centre_m: np.ndarray | None = None  # SEARCH: the spiral's centre, world NED
         self._glimpse_t_s = -math.inf  # EXPLORATION: the sighting the last glimpse spiral went round
+        self._waiting_reversal_t_s = math.nan  # TRACKING: the reversal after which a landing waited
         self._below_motor_off_since_t_s = math.nan  # LANDING: since when below the motor-off height
         self._handover_confirmed = False
         self._slow_link_since_t_s = math.nan  # since when the link has been slower than allowed
@@ -343,7 +344,8 @@ class MissionStateMachine:
             elif e_xy < cfg.match_position_m and e_v < cfg.match_velocity_m_s:
                 if math.isnan(self._matched_since_t_s):
                     self._matched_since_t_s = inp.t_s
-                if inp.t_s - self._matched_since_t_s >= cfg.match_dwell_s - _TIME_EPS_S:
+                dwelt = inp.t_s - self._matched_since_t_s >= cfg.match_dwell_s - _TIME_EPS_S
+                if dwelt and self._landing_window_open(inp):
                     self._transition(S.LANDING, inp.t_s, f"above the deck ({e_xy:.2f} m, {e_v:.2f} m/s)")
             else:
                 self._matched_since_t_s = math.nan
@@ -363,8 +365,13 @@ class MissionStateMachine:
             self._transition(S.LANDED, inp.t_s, f"{height:.2f} m above the deck: motors off")
         elif platform is not None and not committed:
             e_xy, _ = self._match_errors(inp, platform)
+            blind_s = inp.t_s - inp.last_detection_t_s  # NaN without a detection: not blind
+            std_m = _horizontal_std_m(platform)
             if e_xy > cfg.abort_error_m:
                 self._transition(S.TRACKING, inp.t_s, f"landing aborted: {e_xy:.2f} m off the deck")
+            elif blind_s >= cfg.blind_abort_s - _TIME_EPS_S and std_m > cfg.blind_max_std_m:
+                why = f"landing aborted: the tag out of view {blind_s:.1f} s, predicted to {std_m:.2f} m"
+                self._transition(S.TRACKING, inp.t_s, why)
         # the last decimetres slower, so that the drop after the motors stop stays gentle; above the
         # tracking height (matched during the lock's descent from the chase height) at the lock's
         # rate, so that a landing begun high does not spend seconds more under a turning platform
@@ -373,6 +380,38 @@ class MissionStateMachine:
         if height > cfg.tracking_height_m + cfg.takeoff_tolerance_m:
             return Descend(max(cfg.landing_descent_m_s, cfg.lock_descent_m_s)), True
         return Descend(cfg.landing_descent_m_s), True
+
+    def _landing_time_s(self, height_m: float) -> float:
+        """How long a landing begun ``height_m`` above the deck takes to the motor stop, at the
+        descent rates ``_landing`` commands (an unknown height: from the tracking height)."""
+        cfg = self.cfg
+        h = height_m if math.isfinite(height_m) else cfg.tracking_height_m
+        t = 0.0
+        if h > cfg.tracking_height_m:
+            t += (h - cfg.tracking_height_m) / max(cfg.landing_descent_m_s, cfg.lock_descent_m_s)
+            h = cfg.tracking_height_m
+        if h > cfg.final_approach_height_m:
+            t += (h - cfg.final_approach_height_m) / cfg.landing_descent_m_s
+            h = cfg.final_approach_height_m
+        return t + max(0.0, h - cfg.motor_off_height_m) / cfg.final_descent_m_s
+
+    def _landing_window_open(self, inp: MissionInputs) -> bool:
+        """True when a landing begun now ends before the platform's next turn reversal (see
+        ``MissionConfig.landing_window``): always for a platform not seen reversing twice."""
+        cfg = self.cfg
+        last, interval = inp.last_reversal_t_s, inp.reversal_interval_s
+        if not cfg.landing_window or not (math.isfinite(last) and math.isfinite(interval)):
+            return True
+        since = inp.t_s - last
+        if since > interval + cfg.reversal_overdue_s:
+            return True
+        spare = interval - self._landing_time_s(self._height_above_deck_m(inp)) - cfg.landing_window_margin_s
+        if since <= max(spare, cfg.landing_window_min_s):
+            return True
+        if self._waiting_reversal_t_s != last:  # said once per reversal waited for
+            self._waiting_reversal_t_s = last
+            self._texts.append(f"matched; waiting for the platform's turn reversal (every {interval:.1f} s)")
+        return False
 
     def _below_motor_off_s(self, inp: MissionInputs, height_m: float) -> float:
         """For how long the height above the deck has been below the motor-off height (-inf when it
@@ -661,3 +700,12 @@ def _outside_area(inp: MissionInputs, margin_m: float) -> bool:
     x_min, x_max, y_min, y_max = inp.area_m
     x, y = float(inp.vehicle.p_m[0]), float(inp.vehicle.p_m[1])
     return not (x_min - margin_m <= x <= x_max + margin_m and y_min - margin_m <= y <= y_max + margin_m)
+
+
+def _horizontal_std_m(platform: PlatformEstimate) -> float:
+    """The larger horizontal standard deviation of the platform estimate's position (m; inf when the
+    covariance does not say)."""
+    cov = np.asarray(platform.cov, dtype=float)
+    if cov.ndim != 2 or cov.shape[0] < 2:
+        return math.inf
+    return math.sqrt(max(0.0, float(cov[0, 0]), float(cov[1, 1])))

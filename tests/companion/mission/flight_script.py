@@ -70,6 +70,10 @@ class FlightScript:
     # the newest sighting handed to the mission (world NED position, capture time)
     sighting_p_m: np.ndarray | None = None
     sighting_t_s: float = math.nan
+    # the platform's turn reversals as the core would report them (by hand)
+    last_reversal_t_s: float = math.nan
+    reversal_interval_s: float = math.nan
+    lost_after_s: float = 0.5  # the estimate's lost flag this long after the last detection
 
     def __post_init__(self) -> None:
         self.machine = MissionStateMachine(self.cfg, t_s=self.t_s)
@@ -104,7 +108,7 @@ class FlightScript:
             speed_m_s=self.platform_speed_m_s,
             turn_rate_rad_s=0.0,
             cov=np.eye(4) * (0.01 + (self.platform_std_growth_m_s * (self.t_s - self.last_detection_t_s)) ** 2),
-            lost=self.t_s - self.last_detection_t_s > 0.5,
+            lost=self.t_s - self.last_detection_t_s > self.lost_after_s,
         )
 
     def inputs(self) -> MissionInputs:
@@ -136,6 +140,8 @@ class FlightScript:
             area_m=self.area_m,
             sighting_p_m=self.sighting_p_m,
             sighting_t_s=self.sighting_t_s,
+            last_reversal_t_s=self.last_reversal_t_s,
+            reversal_interval_s=self.reversal_interval_s,
         )
 
     def _px4(self, cmd: MissionCommand) -> None:

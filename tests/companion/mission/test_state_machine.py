@@ -573,3 +573,61 @@ def test_a_stale_sighting_or_a_started_filter_gets_no_glimpse_spiral() -> None:
     f.sighting_t_s = f.t_s
     f.platform_visible = True
     f.run_until(S.TRACKING, 1.0)
+
+
+def test_landing_waits_for_the_platforms_turn_reversal_when_it_would_come_mid_landing() -> None:
+    f = FlightScript()
+    t_track = _tracking(f)
+    # a figure-8 reversing every 7.6 s, the last reversal 3 s ago: a landing from the tracking height
+    # takes 4.9 s (2.4 m at 0.6 m/s, then 0.35 m at 0.4 m/s), so it would still be going on at the next
+    f.last_reversal_t_s, f.reversal_interval_s = t_track - 3.0, 7.6
+    assert f.machine._landing_time_s(f.cfg.tracking_height_m) == pytest.approx(2.4 / 0.6 + 0.35 / 0.4)
+    t_next = f.last_reversal_t_s + 7.6
+    while f.t_s < t_next - 1e-9:
+        assert f.tick().state is S.TRACKING  # matched, but waiting
+    assert any(c.statustext and "waiting for the platform's turn reversal" in c.statustext for c in f.log)
+    f.last_reversal_t_s = f.t_s  # the reversal comes (and the core reports it)
+    t_land = f.run_until(S.LANDING, 1.0)
+    assert t_land - t_next < 0.11
+    f.run_until(S.LANDED, 10.0)
+
+
+def test_landing_window_opens_when_the_reversal_is_overdue_or_the_lobes_are_short() -> None:
+    f = FlightScript()
+    _tracking(f)
+    f.tracking_offset_m = np.array([0.0, 0.5, 0.0])  # unmatched (0.4 m), still over the deck for the rangefinder
+    f.advance(3.0)  # at the tracking height: a landing takes 4.9 s from here
+    inp = f.inputs()
+    t = inp.t_s
+    assert f.machine.state is S.TRACKING
+    assert f.machine._landing_time_s(f.machine._height_above_deck_m(inp)) == pytest.approx(4.875, abs=0.01)
+
+    def open_at(last_s: float, interval_s: float) -> bool:
+        return f.machine._landing_window_open(replace(inp, last_reversal_t_s=last_s, reversal_interval_s=interval_s))
+
+    assert open_at(math.nan, math.nan) and open_at(t - 1.0, math.nan)  # no reversal pattern known
+    # 7.6 s lobes: open for the first 7.6 - 4.9 - 1.0 = 1.7 s after a reversal, then shut until the next
+    assert open_at(t - 1.7, 7.6) and not open_at(t - 1.8, 7.6) and not open_at(t - 9.5, 7.6)
+    assert open_at(t - 9.7, 7.6)  # the next one 2 s overdue: gone unseen, no wait
+    # lobes shorter than a landing: the first landing_window_min_s (1 s) after each reversal
+    assert open_at(t - 0.9, 3.0) and not open_at(t - 1.1, 3.0)
+    f2 = FlightScript(cfg=replace(MissionConfig(), landing_window=False))
+    assert f2.machine._landing_window_open(replace(inp, last_reversal_t_s=t - 3.0, reversal_interval_s=7.6))
+
+
+def test_landing_blind_aborts_on_an_unsure_prediction_and_lands_blind_on_a_sure_one() -> None:
+    f = FlightScript(lost_after_s=3.0, platform_std_growth_m_s=1.0)
+    _landing(f)
+    f.advance(0.5)  # well above the commit height
+    f.platform_visible = False
+    t_hidden = f.t_s
+    t_abort = f.run_until(S.TRACKING, 1.0)
+    assert t_abort - t_hidden == pytest.approx(f.cfg.blind_abort_s, abs=0.06)
+    assert "the tag out of view" in f.machine.history[-1].reason
+    # a straight platform predicted to the millimetre: the landing goes on blind (the paper's Fig. 9)
+    g = FlightScript(lost_after_s=30.0, platform_std_growth_m_s=0.0)
+    _landing(g)
+    g.advance(0.5)
+    g.platform_visible = False
+    g.run_until(S.LANDED, 10.0)
+    assert g.states()[-2:] == [S.LANDING, S.LANDED]
