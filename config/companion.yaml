@@ -14,12 +14,13 @@ estimation:
     source: ekf                      # ekf (IMU + visual-inertial pose) | px4 (PX4's own estimate)
   platform:
     model: ctrv                      # nonholonomic (the paper's) | ctrv (turn rate in the state)
+    init_detections: 2
 planning:
   rate_hz: 50
   n_candidates: 200
 control:
   rate_hz: 100
 mission:
-  exploration_height_m: 11.0
+  exploration_height_m: 13.0
 log:
   directory: logs
