@@ -9,6 +9,9 @@ pack's internal resistance.
 
 from __future__ import annotations
 
+import bisect
+import math
+
 import numpy as np
 
 from sitl.config import BatteryConfig
@@ -16,6 +19,23 @@ from sitl.config import BatteryConfig
 # open-circuit voltage per cell at remaining fractions 0, 0.1, ..., 1
 _OCV_FRAC = np.linspace(0.0, 1.0, 11)
 _OCV_CELL_V = np.array([3.30, 3.55, 3.65, 3.70, 3.73, 3.77, 3.80, 3.86, 3.94, 4.06, 4.20])
+_FRAC, _CELL_V = _OCV_FRAC.tolist(), _OCV_CELL_V.tolist()
+
+
+def _ocv_cell_v(frac: float) -> float:
+    """``np.interp(frac, _OCV_FRAC, _OCV_CELL_V)`` bit for bit (numpy's formula, slope * (x - x_j) +
+    y_j) in plain floats: the telemetry reads the voltage every physics step."""
+    if math.isnan(frac):
+        return frac
+    if frac <= _FRAC[0]:
+        return _CELL_V[0]
+    if frac >= _FRAC[-1]:
+        return _CELL_V[-1]
+    j = bisect.bisect_right(_FRAC, frac) - 1
+    if _FRAC[j] == frac:
+        return _CELL_V[j]
+    slope = (_CELL_V[j + 1] - _CELL_V[j]) / (_FRAC[j + 1] - _FRAC[j])
+    return slope * (frac - _FRAC[j]) + _CELL_V[j]
 
 
 class Battery:
@@ -42,5 +62,5 @@ class Battery:
     @property
     def voltage_v(self) -> float:
         c = self.cfg
-        ocv = float(np.interp(self.remaining_frac, _OCV_FRAC, _OCV_CELL_V)) * c.cells
+        ocv = _ocv_cell_v(self.remaining_frac) * c.cells
         return max(0.0, ocv - self.current_a * c.internal_resistance_ohm)

@@ -81,19 +81,20 @@ class Imu:
 
     def sample(self, truth: VehicleTruth, t_s: float) -> ImuReading:
         c, s = self.cfg, self._scale
-        accel = (
-            truth.specific_force_m_s2
-            + self.accel_bias_m_s2
-            + self._accel_step
-            + self._rng.normal(0.0, c.accel_noise_m_s2 * s, 3)
-        )
-        gyro = (
-            truth.rates_rad_s
-            + self.gyro_bias_rad_s
-            + self._gyro_step
-            + self._rng.normal(0.0, c.gyro_noise_rad_s * s, 3)
-        )
-        return ImuReading(t_s, accel, gyro)
+        # plain floats, summed in the order of the array expression (truth + bias + step + noise)
+        accel_noise = self._rng.normal(0.0, c.accel_noise_m_s2 * s, 3).tolist()
+        gyro_noise = self._rng.normal(0.0, c.gyro_noise_rad_s * s, 3).tolist()
+        accel = [
+            ((f + b) + st) + n
+            for f, b, st, n in zip(truth.specific_force_m_s2.tolist(), self.accel_bias_m_s2.tolist(),
+                                   self._accel_step.tolist(), accel_noise, strict=True)
+        ]
+        gyro = [
+            ((w + b) + st) + n
+            for w, b, st, n in zip(truth.rates_rad_s.tolist(), self.gyro_bias_rad_s.tolist(),
+                                   self._gyro_step.tolist(), gyro_noise, strict=True)
+        ]
+        return ImuReading(t_s, np.array(accel), np.array(gyro))
 
     def poll(self, truth: VehicleTruth, t_s: float) -> ImuReading | None:
         return self.sample(truth, t_s) if self._schedule.due(t_s) else None
@@ -130,7 +131,9 @@ class Px4Estimate:
         s = float(noise_scale)
         self._sigma = (cfg.estimate_pos_noise_m * s, cfg.estimate_vel_noise_m_s * s, cfg.estimate_att_noise_rad * s)
         self._gyro_sigma = cfg.gyro_noise_rad_s * s
-        self._err = [rng.normal(0.0, sig, 3) for sig in self._sigma]
+        # the three error vectors (position, velocity, attitude) as one list of 9 floats: they advance
+        # every physics step, where numpy's per-call cost on 3-vectors would dominate
+        self._err = [e for sig in self._sigma for e in rng.normal(0.0, sig, 3).tolist()]
         self._t_s: float | None = None
         sp, sv, sa = self._sigma
         self._pos_var, self._vel_var, self._att_var = np.full(3, sp * sp), np.full(3, sv * sv), np.full(3, sa * sa)
@@ -139,39 +142,50 @@ class Px4Estimate:
         if self._t_s is not None and t_s > self._t_s:
             a = math.exp(-(t_s - self._t_s) / ESTIMATE_CORRELATION_S)
             b = math.sqrt(max(0.0, 1.0 - a * a))
-            draw = self._rng.standard_normal(9)  # one draw per call: this runs every physics step
+            draw = self._rng.standard_normal(9).tolist()  # one draw per call: this runs every physics step
+            err = self._err
             for i, sig in enumerate(self._sigma):
-                self._err[i] = a * self._err[i] + (b * sig) * draw[3 * i : 3 * i + 3]
+                k = b * sig
+                for j in range(3 * i, 3 * i + 3):
+                    err[j] = a * err[j] + k * draw[j]
         self._t_s = t_s if self._t_s is None else max(self._t_s, t_s)
 
     def sample(self, truth: VehicleTruth, t_s: float) -> EstimateReading:
         self._advance(t_s)
-        e_p, e_v, e_att = self._err
-        q = _rotate_by_small_angle(truth.q_wxyz, e_att)
-        rates = truth.rates_rad_s + self._gyro_sigma * self._rng.standard_normal(3)
+        e = self._err
+        px, py, pz = truth.p_m.tolist()
+        vx, vy, vz = truth.v_m_s.tolist()
+        q = _rotate_by_small_angle(truth.q_wxyz, e[6], e[7], e[8])
+        wx, wy, wz = truth.rates_rad_s.tolist()
+        sig = self._gyro_sigma
+        nx, ny, nz = self._rng.standard_normal(3).tolist()
         return EstimateReading(
-            t_s, truth.p_m + e_p, truth.v_m_s + e_v, q, rates, self._pos_var, self._vel_var, self._att_var
+            t_s,
+            np.array((px + e[0], py + e[1], pz + e[2])),
+            np.array((vx + e[3], vy + e[4], vz + e[5])),
+            q,
+            np.array((wx + sig * nx, wy + sig * ny, wz + sig * nz)),
+            self._pos_var,
+            self._vel_var,
+            self._att_var,
         )
 
 
-def _rotate_by_small_angle(q_wxyz: np.ndarray, rotvec: np.ndarray) -> np.ndarray:
-    """``q * exp(rotvec / 2)`` (body-frame error), normalised; plain floats for speed."""
+def _rotate_by_small_angle(q_wxyz: np.ndarray, rx: float, ry: float, rz: float) -> np.ndarray:
+    """``q * exp(rotvec / 2)`` (body-frame error rotation vector ``(rx, ry, rz)``), normalised;
+    plain floats for speed (the norm's sum of squares in the order of numpy's 4-element dot)."""
     w, x, y, z = q_wxyz.tolist()
-    rx, ry, rz = rotvec.tolist()
     angle = math.sqrt(rx * rx + ry * ry + rz * rz)
     if angle < 1e-12:
         return q_wxyz.copy()
     k = math.sin(0.5 * angle) / angle
     bw, bx, by, bz = math.cos(0.5 * angle), rx * k, ry * k, rz * k
-    out = np.array(
-        (
-            w * bw - x * bx - y * by - z * bz,
-            w * bx + x * bw + y * bz - z * by,
-            w * by - x * bz + y * bw + z * bx,
-            w * bz + x * by - y * bx + z * bw,
-        )
-    )
-    return out / math.sqrt(float(out @ out))
+    ow = w * bw - x * bx - y * by - z * bz
+    ox = w * bx + x * bw + y * bz - z * by
+    oy = w * by - x * bz + y * bw + z * bx
+    oz = w * bz + x * by - y * bx + z * bw
+    n = math.sqrt(ow * ow + ox * ox + oy * oy + oz * oz)
+    return np.array((ow / n, ox / n, oy / n, oz / n))
 
 
 # ------------------------------------------------------------------------- visual-inertial odometry
@@ -222,7 +236,7 @@ class VisualInertialOdometry:
         """Measure now (``t_s`` is the truth's time); the reading is available after the latency."""
         self._drift_to(t_s)
         p = truth.p_m + self.origin_drift_m + self._rng.normal(0.0, self._pos_sigma, 3)
-        q = _rotate_by_small_angle(truth.q_wxyz, self._rng.normal(0.0, self._att_sigma, 3))
+        q = _rotate_by_small_angle(truth.q_wxyz, *self._rng.normal(0.0, self._att_sigma, 3).tolist())
         return VioReading(
             t_s,
             t_s + self.latency_s,

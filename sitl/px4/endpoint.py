@@ -206,6 +206,10 @@ class _Link:
         self.vio_mav = mavlink.MAVLink(self.queue, system_id, vio_component_id)
         self.rates: dict[int, float] = dict(DEFAULT_RATES_HZ[name])  # Hz
         self.next_due: dict[int, float] = {}
+        # the streamed messages (rate > 0) in ``rates`` order with their intervals, and the earliest
+        # of their next due times (-inf: one has none yet); ``set_rate`` invalidates both
+        self._streams: list[tuple[int, float]] | None = None
+        self.streams_due_s = -math.inf
         self.one_shot: list[int] = []
         self.next_heartbeat_s = 0.0
         self.peers: dict[tuple[int, int], tuple[float, int]] = {}  # (sys, comp) -> (t_s, MAV_TYPE)
@@ -214,6 +218,20 @@ class _Link:
         # as pymavlink's message objects, which cost more than the physics at these rates
         self.fast = FastSender(self.mav, mavlink)
         self.vio_fast = FastSender(self.vio_mav, mavlink)
+
+    def set_rate(self, msg_id: int, rate_hz: float) -> None:
+        """Stream ``msg_id`` at ``rate_hz`` (0: not at all), starting at the next emit."""
+        self.rates[msg_id] = rate_hz
+        self.next_due.pop(msg_id, None)
+        self._streams = None
+        self.streams_due_s = -math.inf
+
+    @property
+    def streams(self) -> list[tuple[int, float]]:
+        """(message id, interval s) of the streamed messages, in ``rates`` order."""
+        if self._streams is None:
+            self._streams = [(msg_id, 1.0 / rate) for msg_id, rate in self.rates.items() if rate > 0.0]
+        return self._streams
 
     def send(self, msg: mavlink.MAVLink_message, vio: bool = False) -> None:
         (self.vio_mav if vio else self.mav).send(msg)
@@ -455,12 +473,11 @@ class Px4Endpoint:
                 self._ack(lk, cmd, ACCEPTED)  # heartbeat stays at 1 Hz, as PX4
                 return True
             if interval_us < 0:
-                lk.rates[msg_id] = 0.0
+                lk.set_rate(msg_id, 0.0)
             elif interval_us == 0:
-                lk.rates[msg_id] = DEFAULT_RATES_HZ[lk.name].get(msg_id, 0.0)
+                lk.set_rate(msg_id, DEFAULT_RATES_HZ[lk.name].get(msg_id, 0.0))
             else:
-                lk.rates[msg_id] = 1e6 / interval_us
-            lk.next_due.pop(msg_id, None)
+                lk.set_rate(msg_id, 1e6 / interval_us)
             self._next_emit_s = -math.inf  # the schedule changed
             self._ack(lk, cmd, ACCEPTED)
             return True
@@ -548,26 +565,35 @@ class Px4Endpoint:
         earliest = math.inf
         for lk in self.links.values():
             if t >= lk.next_heartbeat_s:
-                lk.send_fields(M.MAVLINK_MSG_ID_HEARTBEAT, self._heartbeat_fields(telemetry))
+                lk.fast.send(M.MAVLINK_MSG_ID_HEARTBEAT, *self._heartbeat_fields(telemetry))
                 lk.next_heartbeat_s = t + 1.0 if t - lk.next_heartbeat_s > 1.0 else lk.next_heartbeat_s + 1.0
-            for msg_id in lk.one_shot:
-                lk.send_fields(msg_id, self._fields(msg_id, telemetry))
-            lk.one_shot = []
+            if lk.one_shot:
+                for msg_id in lk.one_shot:
+                    lk.fast.send(msg_id, *self._fields(msg_id, telemetry))
+                lk.one_shot = []
             if lk.next_heartbeat_s < earliest:
                 earliest = lk.next_heartbeat_s
-            next_due = lk.next_due
-            for msg_id, rate in lk.rates.items():
-                if rate <= 0.0:
-                    continue
-                due = next_due.get(msg_id, t)
-                if t + 1e-9 >= due:
-                    lk.send_fields(msg_id, self._fields(msg_id, telemetry))
-                    interval = 1.0 / rate
-                    due = next_due[msg_id] = due + interval if t - due < interval else t + interval
-                # emit's test is t + 1e-9 >= due: a wider margin keeps the gate conservative
-                if due - 2e-9 < earliest:
-                    earliest = due - 2e-9
+            # a link none of whose streams is due is skipped (the GCS link on most steps)
+            if t + 1e-9 >= lk.streams_due_s:
+                lk.streams_due_s = self._send_streams(lk, telemetry)
+            # emit's test is t + 1e-9 >= due: a wider margin keeps the gate conservative
+            if lk.streams_due_s - 2e-9 < earliest:
+                earliest = lk.streams_due_s - 2e-9
         self._next_emit_s = earliest
+
+    def _send_streams(self, lk: _Link, telemetry: Telemetry) -> float:
+        """Send ``lk``'s streams due at ``telemetry.t_s``; returns the earliest next due time."""
+        t = telemetry.t_s
+        next_due = lk.next_due
+        soonest = math.inf
+        for msg_id, interval in lk.streams:
+            due = next_due.get(msg_id, t)
+            if t + 1e-9 >= due:
+                lk.fast.send(msg_id, *self._fields(msg_id, telemetry))
+                due = next_due[msg_id] = due + interval if t - due < interval else t + interval
+            if due < soonest:
+                soonest = due
+        return soonest
 
     # ----------------------------------------------------------------------------- encoding
     @staticmethod
