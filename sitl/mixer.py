@@ -75,15 +75,22 @@ def _gain(vec: tuple[float, ...], sp: list[float], hi: float) -> float:
     """PX4 computeDesaturationGain: the step along ``vec`` that removes as much saturation as it can."""
     k_min = 0.0
     k_max = 0.0
+    # (``if k < k_min: k_min = k`` is ``min(k_min, k)``, NaN included, without the calls)
     for v, x in zip(vec, sp, strict=True):
         if -0.2 < v < 0.2:  # weakly effective actuators are not used to desaturate
             continue
         if x < 0.0:
             k = -x / v
-            k_min, k_max = min(k_min, k), max(k_max, k)
+            if k < k_min:
+                k_min = k
+            if k > k_max:
+                k_max = k
         if x > hi:
             k = (hi - x) / v
-            k_min, k_max = min(k_min, k), max(k_max, k)
+            if k < k_min:
+                k_min = k
+            if k > k_max:
+                k_max = k
     return k_min + k_max
 
 
@@ -101,7 +108,10 @@ def _desaturate(sp: list[float], vec: tuple[float, ...], increase_only: bool = F
 
 def mix(thrust: float, torque: np.ndarray) -> MixerOutput:
     """Motor commands for collective ``thrust`` (0..1) and normalised body ``torque`` (3, -1..1)."""
-    roll, pitch, yaw = float(torque[0]), float(torque[1]), float(torque[2])
+    if type(torque) is np.ndarray:
+        roll, pitch, yaw = torque.tolist()
+    else:
+        roll, pitch, yaw = float(torque[0]), float(torque[1]), float(torque[2])
     thrust_z = -float(thrust)
     sp = [_ROLL[i] * roll + _PITCH[i] * pitch + _THRUST[i] * thrust_z for i in range(4)]
     _desaturate(sp, _THRUST, increase_only=True)  # only lowers thrust (the column is negative)

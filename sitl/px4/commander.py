@@ -164,6 +164,10 @@ _OFFBOARD_LOSS_ACTION = (
     Action.HOLD, Action.TERMINATE, Action.DISARM,
 )
 
+# COM_LOW_BAT_ACT -> the action at the critical and at the emergency level (others: warn only)
+_CRITICAL_BATTERY_ACTION = {2: Action.LAND, 3: Action.RTL, 1: Action.RTL}
+_EMERGENCY_BATTERY_ACTION = {2: Action.LAND, 3: Action.LAND, 1: Action.RTL}
+
 
 class Takeover(enum.IntEnum):
     ALWAYS = 0
@@ -427,9 +431,9 @@ class Commander:
         if warning == 1:
             return Action.WARN
         if warning == 2:
-            return {2: Action.LAND, 3: Action.RTL, 1: Action.RTL}.get(act, Action.WARN)
+            return _CRITICAL_BATTERY_ACTION.get(act, Action.WARN)
         if warning == 3:
-            return {2: Action.LAND, 3: Action.LAND, 1: Action.RTL}.get(act, Action.WARN)
+            return _EMERGENCY_BATTERY_ACTION.get(act, Action.WARN)
         return Action.NONE
 
     def _update_failsafes(self, t_s: float, dt_s: float, inputs: CommanderInputs) -> None:
@@ -440,14 +444,17 @@ class Commander:
         if self._mode_changed_by_user:
             self._failsafes = {k: v for k, v in self._failsafes.items()
                                if not (v.clear_on_mode_change and not v.condition)}
-        # battery (caller ids differ per warning level, as in failsafe.cpp)
+        # battery (caller ids differ per warning level, as in failsafe.cpp); a check that is neither
+        # active nor registered would change nothing, so it is skipped (this runs every physics step)
         for level, key in ((1, "battery_low"), (2, "battery_critical"), (3, "battery_emergency")):
             active = self.armed and inputs.battery_warning == level
-            self._check(key, active, self._battery_action(level), cause=key.replace("_", " "))
+            if active or key in self._failsafes:
+                self._check(key, active, self._battery_action(level), cause=key.replace("_", " "))
         # mode fallback: offboard signal lost while the user wants OFFBOARD
         lost = self.armed and self.user_mode == NavState.OFFBOARD and not self.offboard_signal(t_s)
-        loss_action = _OFFBOARD_LOSS_ACTION[self.params.get_int("COM_OBL_RC_ACT")]
-        self._check("offboard_loss", lost, loss_action, takeover=Takeover.ALWAYS, cause="offboard loss")
+        if lost or "offboard_loss" in self._failsafes:
+            loss_action = _OFFBOARD_LOSS_ACTION[self.params.get_int("COM_OBL_RC_ACT")]
+            self._check("offboard_loss", lost, loss_action, takeover=Takeover.ALWAYS, cause="offboard loss")
 
         # select (getSelectedAction)
         previous = self._selected

@@ -27,7 +27,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.geometry import vec_norm
 from sitl.px4.commander import LandFlags
 from sitl.px4.params import ParamStore
 
@@ -79,7 +78,9 @@ class LandDetector:
     def update(self, t_s: float, inp: LandDetectorInputs) -> LandFlags:
         prm = self.params
         trig = float(prm["LNDMC_TRIG_TIME"]) / 3.0
-        freefall_now = vec_norm(inp.specific_force_m_s2) < float(prm["LNDMC_FFALL_THR"])
+        # (plain floats: this runs every physics step; the norm is vec_norm's, bit for bit)
+        fx, fy, fz = inp.specific_force_m_s2.tolist()
+        freefall_now = math.sqrt(fx * fx + fy * fy + fz * fz) < float(prm["LNDMC_FFALL_THR"])
         freefall = self._freefall.update(t_s, inp.armed and freefall_now, float(prm["LNDMC_FFALL_TTRI"]))
         if not inp.armed:
             self._contact.state = self._maybe.state = self._landed.state = True
@@ -89,10 +90,9 @@ class LandDetector:
         thr_min = float(prm["MPC_THR_MIN"])
         hover = float(prm["MPC_THR_HOVER"])
         z_limit = float(prm["LNDMC_Z_VEL_MAX"]) * (2.5 if self._maybe.state else 1.0)
-        vertical_movement = abs(float(inp.v_ned_m_s[2])) > z_limit
-        horizontal_movement = math.hypot(float(inp.v_ned_m_s[0]), float(inp.v_ned_m_s[1])) > float(
-            prm["LNDMC_XY_VEL_MAX"]
-        )
+        vn, ve, vd = inp.v_ned_m_s.tolist()
+        vertical_movement = abs(vd) > z_limit
+        horizontal_movement = math.hypot(vn, ve) > float(prm["LNDMC_XY_VEL_MAX"])
         # 30 % of the range between min and hover thrust, 60 % while the hover thrust estimate is valid
         low_thrust = inp.thrust <= thr_min + (hover - thr_min) * (0.6 if inp.hover_thrust_estimate_valid else 0.3)
         contact_now = low_thrust and not vertical_movement and not horizontal_movement
@@ -105,7 +105,8 @@ class LandDetector:
         else:
             min_thrust = float(prm["MPC_MANTHR_MIN"]) + 0.01
         rot_limit = math.radians(float(prm["LNDMC_ROT_MAX"])) * (2.5 if self._maybe.state else 1.0)
-        rotating = math.hypot(float(inp.rates_rad_s[0]), float(inp.rates_rad_s[1])) > rot_limit
+        wx, wy, _ = inp.rates_rad_s.tolist()
+        rotating = math.hypot(wx, wy) > rot_limit
         maybe_now = inp.thrust <= min_thrust and not freefall and not rotating and contact
         maybe = self._maybe.update(t_s, maybe_now, trig)
         landed = self._landed.update(t_s, maybe, trig)
