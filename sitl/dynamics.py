@@ -171,6 +171,8 @@ class Multirotor:
         node("external_reactions/contact_moment/magnitude-lbsft").set_double_value(1.0)
         self._dt_s = 1.0 / cfg.physics_rate_hz
         self._fdm.set_dt(self._dt_s)
+        self._lag_dt_s = math.nan
+        self._lag = (0.0, 0.0)
         self.touchdowns: list[Touchdown] = []
         self.reset(np.asarray(start_p_m, dtype=float), start_yaw_rad)
 
@@ -236,16 +238,13 @@ class Multirotor:
         if dt_s != self._dt_s:
             self._dt_s = dt_s
             self._fdm.set_dt(dt_s)
-        tau = self.cfg.motor_time_constant_s
-        if tau > 0.0:
-            decay = math.exp(-dt_s / tau)
-            mean_gain = tau / dt_s * (1.0 - decay)  # mean over the step of the exact lag response
-        else:
-            decay, mean_gain = 0.0, 0.0
+        decay, mean_gain = self._motor_lag(dt_s)
         yaw_nm = 0.0
         k_yaw = self.cfg.yaw_moment_coeff_m
+        # plain floats (one tolist instead of an element access per motor): this runs every step
+        commands = motors.tolist() if type(motors) is np.ndarray else [float(m) for m in motors]
         for i in range(4):
-            c = float(motors[i])
+            c = float(commands[i])
             c = c if c > 0.0 else 0.0  # also maps NaN to 0
             c = c if c < 1.0 else 1.0
             m0 = self._motors[i]
@@ -254,8 +253,9 @@ class Multirotor:
             self._set_rotor[i](thrust_n * N_TO_LBF)
             yaw_nm += ROTOR_CCW[i] * k_yaw * thrust_n
         self._set_yaw(yaw_nm * NM_TO_LBFFT)
+        wind = wind_m_s.tolist() if type(wind_m_s) is np.ndarray else wind_m_s
         for i in range(3):
-            self._set_wind[i](float(wind_m_s[i]) * M_TO_FT)
+            self._set_wind[i](float(wind[i]) * M_TO_FT)
 
         z_m = -self._get[2]()
         if surface.top_z_m - z_m < self._reach_m:
@@ -288,6 +288,19 @@ class Multirotor:
         fdm.run()
         self._t_s = t_s + dt_s
         self._truth = None
+
+    def _motor_lag(self, dt_s: float) -> tuple[float, float]:
+        """(decay, mean gain) of the motors' first-order lag over ``dt_s``, kept for the last dt."""
+        if self._lag_dt_s != dt_s:
+            tau = self.cfg.motor_time_constant_s
+            if tau > 0.0:
+                decay = math.exp(-dt_s / tau)
+                mean_gain = tau / dt_s * (1.0 - decay)  # mean over the step of the exact lag response
+            else:
+                decay, mean_gain = 0.0, 0.0
+            self._lag = (decay, mean_gain)
+            self._lag_dt_s = dt_s
+        return self._lag
 
     def _rotation(self) -> tuple[float, ...]:
         g = self._get

@@ -132,7 +132,8 @@ class Px4Emulator:
         self._pos_ctl = PositionControl(self.params)
         self._auto = AutoSetpoints(self.params)
         self._rate_ctl = RateControl(self._rate_gains())
-        self._gains_version = self.params.version
+        self._param_wind_m_s = self._wind_from_params()
+        self._params_version = self.params.version
         self._t_s = 0.0
         self._home_m = start.copy()
         self._commands: list[VehicleCommand] = []
@@ -154,6 +155,10 @@ class Px4Emulator:
         self.faults: Any = None
         self.output: CommanderOutput = self.commander.update(0.0, CommanderInputs())
         self._est = self._estimate.sample(self._dyn.truth, 0.0)
+
+    def _wind_from_params(self) -> np.ndarray:
+        """The steady wind of SIM_WIND_N / SIM_WIND_E (world NED, m/s)."""
+        return np.array([self.params["SIM_WIND_N"], self.params["SIM_WIND_E"], 0.0])
 
     def _rate_gains(self) -> RateGains:
         names = ("ROLLRATE", "PITCHRATE", "YAWRATE")
@@ -245,9 +250,10 @@ class Px4Emulator:
 
         out = self._commander_step(t)
         rates_sp, thrust = self._setpoint_source(t, dt_s, out)
-        if self.params.version != self._gains_version:
+        if self.params.version != self._params_version:  # a PARAM_SET since the last step
             self._rate_ctl.set_gains(self._rate_gains())
-            self._gains_version = self.params.version
+            self._param_wind_m_s = self._wind_from_params()
+            self._params_version = self.params.version
         flags = self.land_detector.flags
         if out.armed and not out.terminated:
             torque = self._rate_ctl.update(rates_sp, est.rates_rad_s, self._dyn.angular_accel_rad_s2, dt_s,
@@ -262,7 +268,7 @@ class Px4Emulator:
             motors = np.zeros(4)
             thrust = 0.0
         self._thrust = thrust
-        wind = self._wind.at(t) + np.array([self.params["SIM_WIND_N"], self.params["SIM_WIND_E"], 0.0])
+        wind = self._wind.at(t) + self._param_wind_m_s
         if self.faults is not None:
             wind = wind + self.faults.wind(t)
         self._dyn.step(dt_s, motors, wind, self._surface, t)
@@ -326,7 +332,7 @@ class Px4Emulator:
         if out.nav_state == NavState.OFFBOARD and self._setpoint is not None:
             self._pos_ctl.reset()
             sp = self._setpoint
-            if np.all(np.isfinite(sp.q_wxyz)):
+            if all(math.isfinite(c) for c in sp.q_wxyz.tolist()):
                 rates = attitude_rates(e.q_wxyz, sp.q_wxyz, self.params, float(sp.rates_rad_s[2]))
                 return rates, sp.thrust
             return sp.rates_rad_s.copy(), sp.thrust
@@ -350,10 +356,10 @@ class Px4Emulator:
 
     def _check_onboard_computer(self) -> None:
         """COM_OBC_LOSS_T: an onboard computer's heartbeat loss is only reported, as in PX4."""
-        beats = [t for (_, _), (t, mav_type) in self.endpoint.peers("api").items() if mav_type == ONBOARD_CONTROLLER]
-        if not beats:
+        last = self.endpoint.last_heartbeat_s("api", ONBOARD_CONTROLLER)
+        if last is None:
             return
-        lost = self._t_s - max(beats) > float(self.params["COM_OBC_LOSS_T"])
+        lost = self._t_s - last > float(self.params["COM_OBC_LOSS_T"])
         if lost and not self._obc_lost:
             self.endpoint.statustext(2, "Connection to mission computer lost")
         elif self._obc_lost and not lost:

@@ -50,6 +50,11 @@ class SpeedProfile:
 
     speed_m_s: float
     events: tuple[SpeedEvent, ...] = field(default=())
+    # ``_segments()``, computed once: the platform's state is asked for many times per second
+    _segs: tuple[tuple[float, float, float, float], ...] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_segs", tuple(self._segments()))
 
     def _segments(self) -> list[tuple[float, float, float, float]]:
         """(t_start, s_start, v_start, accel) for each constant-acceleration segment."""
@@ -70,7 +75,7 @@ class SpeedProfile:
 
     def at(self, t_s: float) -> tuple[float, float, float]:
         """Arc length, speed and tangential acceleration at ``t_s``."""
-        segs = self._segments()
+        segs = self._segs
         idx = 0
         for i, seg in enumerate(segs):
             if seg[0] <= t_s:

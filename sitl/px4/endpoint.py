@@ -117,10 +117,16 @@ _SETPOINT_MIN_FRAME = 10 + 1 + 2
 _unpack_setpoint = wire.record_unpacker(mavlink.mavlink_map[M.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET])
 
 
+def _quaternion_norm(q: Any) -> float:
+    """``np.linalg.norm`` of four numbers, bit for bit (the square root of numpy's dot, whose sum of
+    four squares runs in this order) without numpy's per-call cost: every setpoint carries one."""
+    w, x, y, z = (float(c) for c in q)
+    return math.sqrt(w * w + x * x + y * y + z * z)
+
+
 def _valid_quaternion(q: Any) -> bool:
     """A finite attitude quaternion of norm above 0.5 (PX4 normalises what it is given)."""
-    arr = np.array(q, dtype=float)
-    return bool(np.all(np.isfinite(arr)) and np.linalg.norm(arr) > 0.5)
+    return all(math.isfinite(float(c)) for c in q) and _quaternion_norm(q) > 0.5
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -273,6 +279,14 @@ class Px4Endpoint:
     def peers(self, link: str) -> dict[tuple[int, int], tuple[float, int]]:
         """Heard (system, component) -> (last heartbeat time, MAV_TYPE) on ``link``."""
         return dict(self.links[link].peers)
+
+    def last_heartbeat_s(self, link: str, mav_type: int) -> float | None:
+        """The latest heartbeat time of the peers of MAV_TYPE ``mav_type`` on ``link`` (None: none)."""
+        latest = None
+        for t_s, kind in self.links[link].peers.values():
+            if kind == mav_type and (latest is None or t_s > latest):
+                latest = t_s
+        return latest
 
     def drain(self, link: str) -> list[bytes]:
         lk = self.links[link]
@@ -453,8 +467,8 @@ class Px4Endpoint:
             return None
         rates = np.array([0.0 if ign else r for r, ign in zip(rates_l, ignored, strict=True)])
         if attitude_used:
-            q = np.array(msg.q, dtype=float)
-            q_used = q / np.linalg.norm(q)
+            n = _quaternion_norm(msg.q)
+            q_used = np.array([float(c) / n for c in msg.q])
         else:
             q_used = np.full(4, np.nan)
         thrust = min(max(thrust_in, 0.0), 1.0)
