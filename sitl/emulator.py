@@ -52,6 +52,7 @@ from sitl.wind import Wind
 log = logging.getLogger(__name__)
 
 RECORD_PERIOD_S = 0.02  # ground truth at 50 Hz
+_NAN3 = np.full(3, np.nan)  # copied where a vector is unknown (np.full itself costs a few us)
 ONBOARD_CONTROLLER = 18  # MAV_TYPE_ONBOARD_CONTROLLER
 LINKS = ("api", "gcs")
 
@@ -86,12 +87,13 @@ class TruthSample:
 
 def battery_warning(remaining: float, params: ParamStore, previous: int) -> int:
     """PX4's battery warning level from the remaining fraction (latched: it never improves)."""
+    emergency, critical, low = params.floats(("BAT_EMERGEN_THR", "BAT_CRIT_THR", "BAT_LOW_THR"))
     level = 0
-    if remaining < float(params["BAT_EMERGEN_THR"]):
+    if remaining < emergency:
         level = 3
-    elif remaining < float(params["BAT_CRIT_THR"]):
+    elif remaining < critical:
         level = 2
-    elif remaining < float(params["BAT_LOW_THR"]):
+    elif remaining < low:
         level = 1
     return max(level, previous)
 
@@ -244,7 +246,7 @@ class Px4Emulator:
                 if vio is None:
                     continue
             self.endpoint.send_vio(VioMeasurement(
-                vio.t_s, vio.p_m, vio.q_wxyz, np.full(3, np.nan), np.full(3, np.nan),
+                vio.t_s, vio.p_m, vio.q_wxyz, _NAN3.copy(), _NAN3.copy(),
                 math.sqrt(float(vio.pos_var_m2[0])), math.sqrt(float(vio.att_var_rad2[0])),
             ))
 
@@ -359,7 +361,7 @@ class Px4Emulator:
         last = self.endpoint.last_heartbeat_s("api", ONBOARD_CONTROLLER)
         if last is None:
             return
-        lost = self._t_s - last > float(self.params["COM_OBC_LOSS_T"])
+        lost = self._t_s - last > self.params.floats(("COM_OBC_LOSS_T",))[0]
         if lost and not self._obc_lost:
             self.endpoint.statustext(2, "Connection to mission computer lost")
         elif self._obc_lost and not lost:

@@ -95,6 +95,9 @@ def _gain(vec: tuple[float, ...], sp: list[float], hi: float) -> float:
 
 
 def _desaturate(sp: list[float], vec: tuple[float, ...], increase_only: bool = False, hi: float = 1.0) -> None:
+    a, b, c, d = sp
+    if not (a < 0.0 or b < 0.0 or c < 0.0 or d < 0.0 or a > hi or b > hi or c > hi or d > hi):
+        return  # nothing saturated: the gain would be 0 (the usual case, so it is not computed)
     gain = _gain(vec, sp, hi)
     if gain == 0.0 or (increase_only and gain < 0.0):
         return  # nothing saturated along vec (then the second pass would not move either)

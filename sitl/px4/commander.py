@@ -287,7 +287,7 @@ class Commander:
     def offboard_signal(self, t_s: float) -> bool:
         """PX4's offboard signal: a setpoint younger than COM_OF_LOSS_T."""
         last = self._last_setpoint_t
-        return last is not None and t_s < last + float(self.params["COM_OF_LOSS_T"])
+        return last is not None and t_s < last + self.params.floats(("COM_OF_LOSS_T",))[0]
 
     def offboard_stream_ok(self, t_s: float) -> bool:
         """May OFFBOARD be entered now (signal, and with SIM_OFFB_STRICT > 2 Hz for > 1 s)."""
@@ -548,8 +548,7 @@ class Commander:
     def _auto_disarm(self, t_s: float, inputs: CommanderInputs) -> None:
         if not self.armed:
             return
-        land_t = float(self.params["COM_DISARM_LAND"])
-        prflt_t = float(self.params["COM_DISARM_PRFLT"])
+        land_t, prflt_t = self.params.floats(("COM_DISARM_LAND", "COM_DISARM_PRFLT"))
         if inputs.land.landed:
             if self._landed_since_t is None:
                 self._landed_since_t = t_s

@@ -117,6 +117,9 @@ _SETPOINT_MIN_FRAME = 10 + 1 + 2
 _unpack_setpoint = wire.record_unpacker(mavlink.mavlink_map[M.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET])
 
 
+_NAN4 = np.full(4, np.nan)
+
+
 def _quaternion_norm(q: Any) -> float:
     """``np.linalg.norm`` of four numbers, bit for bit (the square root of numpy's dot, whose sum of
     four squares runs in this order) without numpy's per-call cost: every setpoint carries one."""
@@ -271,6 +274,23 @@ class Px4Endpoint:
         self.is_armed: Callable[[], bool] = lambda: bool(self.last_telemetry and self.last_telemetry.armed)
         self.stats.update({"signing_rejected": 0, "setup_signing_refused": 0})
         self._next_emit_s = -math.inf  # no emit before this can send anything (see ``due``)
+        self._cos_lat0 = (math.nan, math.nan)  # (origin latitude deg, its cosine) for ``geodetic``
+        # message id -> its ``MAVLink.<name>_encode`` arguments at a Telemetry (``_fields``)
+        self._field_makers: dict[int, Callable[[Telemetry], tuple[Any, ...]]] = {
+            M.MAVLINK_MSG_ID_HIGHRES_IMU: self._highres_imu,
+            M.MAVLINK_MSG_ID_ATTITUDE: self._attitude,
+            M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: self._attitude_quaternion,
+            M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: self._local_position_ned,
+            M.MAVLINK_MSG_ID_ODOMETRY: self._odometry,
+            M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self._global_position_int,
+            M.MAVLINK_MSG_ID_DISTANCE_SENSOR: self._distance_sensor,
+            M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self._extended_sys_state,
+            M.MAVLINK_MSG_ID_SYS_STATUS: self._sys_status,
+            M.MAVLINK_MSG_ID_HEARTBEAT: self._heartbeat_fields,
+            M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self._autopilot_version,
+            M.MAVLINK_MSG_ID_HOME_POSITION: self._home_position,
+            M.MAVLINK_MSG_ID_BATTERY_STATUS: self._battery_status,
+        }
 
     def mav(self, link: str) -> mavlink.MAVLink:
         """The autopilot's pymavlink object on ``link`` (sequence numbers, signing)."""
@@ -443,8 +463,8 @@ class Px4Endpoint:
 
     def _attitude_target(self, msg: Any, t_s: float, link: str) -> AttitudeTarget | None:
         mask = int(msg.type_mask)
-        rates_l = (float(msg.body_roll_rate), float(msg.body_pitch_rate), float(msg.body_yaw_rate))
-        ignored = (bool(mask & 1), bool(mask & 2), bool(mask & 4))
+        roll, pitch, yaw = float(msg.body_roll_rate), float(msg.body_pitch_rate), float(msg.body_yaw_rate)
+        ignore_roll, ignore_pitch, ignore_yaw = bool(mask & 1), bool(mask & 2), bool(mask & 4)
         thrust_in = float(msg.thrust)
         rates_used = (mask & 0b11) == 0  # PX4 needs roll and pitch rates for the body-rate path
         attitude_used = not mask & 128
@@ -455,7 +475,8 @@ class Px4Endpoint:
             problem = "neither attitude nor body rates"
         elif attitude_used and not _valid_quaternion(msg.q):
             problem = "invalid attitude quaternion"
-        elif not all(math.isfinite(r) for r, ign in zip(rates_l, ignored, strict=True) if not ign):
+        elif not ((ignore_roll or math.isfinite(roll)) and (ignore_pitch or math.isfinite(pitch))
+                  and (ignore_yaw or math.isfinite(yaw))):
             problem = "non-finite body rates"
         elif not math.isfinite(thrust_in):
             problem = "non-finite thrust"
@@ -465,12 +486,12 @@ class Px4Endpoint:
                 self._warned_setpoint = True
                 log.warning("SET_ATTITUDE_TARGET rejected: %s (type_mask %d)", problem, mask)
             return None
-        rates = np.array([0.0 if ign else r for r, ign in zip(rates_l, ignored, strict=True)])
+        rates = np.array((0.0 if ignore_roll else roll, 0.0 if ignore_pitch else pitch, 0.0 if ignore_yaw else yaw))
         if attitude_used:
             n = _quaternion_norm(msg.q)
             q_used = np.array([float(c) / n for c in msg.q])
         else:
-            q_used = np.full(4, np.nan)
+            q_used = _NAN4.copy()  # (np.full costs a few us, and one setpoint comes per control tick)
         thrust = min(max(thrust_in, 0.0), 1.0)
         return AttitudeTarget(t_s, link, mask, rates, thrust, q_used)
 
@@ -633,9 +654,10 @@ class Px4Endpoint:
 
     def geodetic(self, p_m: np.ndarray) -> tuple[float, float, float]:
         """Latitude, longitude (deg) and altitude AMSL (m) of a local NED point (flat earth)."""
-        lat0 = math.radians(self.origin.lat_deg)
+        if self._cos_lat0[0] != self.origin.lat_deg:
+            self._cos_lat0 = (self.origin.lat_deg, math.cos(math.radians(self.origin.lat_deg)))
         lat = self.origin.lat_deg + math.degrees(float(p_m[0]) / EARTH_RADIUS_M)
-        lon = self.origin.lon_deg + math.degrees(float(p_m[1]) / (EARTH_RADIUS_M * math.cos(lat0)))
+        lon = self.origin.lon_deg + math.degrees(float(p_m[1]) / (EARTH_RADIUS_M * self._cos_lat0[1]))
         return lat, lon, self.origin.alt_m - float(p_m[2])
 
     def _encode(self, lk: _Link, msg_id: int, tm: Telemetry) -> mavlink.MAVLink_message:
@@ -648,82 +670,108 @@ class Px4Endpoint:
 
         Rotations are written out in floats, in the order of numpy's 3x3 products (the same bits).
         """
-        t_us = int(tm.t_s * 1e6)
-        t_ms = int(tm.t_s * 1e3) & 0xFFFFFFFF
-        if msg_id == M.MAVLINK_MSG_ID_HIGHRES_IMU:
-            r = _rotation(tm.q_wxyz)
-            # the Zurich field (gauss) in body axes: R^T b
-            mag = [r[j] * 0.21 + r[3 + j] * 0.01 + r[6 + j] * 0.43 for j in range(3)]
-            alt = self.origin.alt_m - float(tm.p_m[2])
-            pressure_hpa = 1013.25 * (1.0 - 2.25577e-5 * alt) ** 5.25588
-            return (t_us, *tm.accel_m_s2.tolist(), *tm.gyro_rad_s.tolist(), *mag, pressure_hpa, 0.0, alt, 25.0,
-                    0x1FFF, 0)
-        if msg_id == M.MAVLINK_MSG_ID_ATTITUDE:
-            roll, pitch, yaw = euler_from_quat(tm.q_wxyz.tolist())  # type: ignore[arg-type]
-            return (t_ms, roll, pitch, yaw, *tm.rates_rad_s.tolist())
-        if msg_id == M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
-            return (t_ms, *tm.q_wxyz.tolist(), *tm.rates_rad_s.tolist(), [0.0, 0.0, 0.0, 0.0])
-        if msg_id == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            return (t_ms, *tm.p_m.tolist(), *tm.v_m_s.tolist())
-        if msg_id == M.MAVLINK_MSG_ID_ODOMETRY:
-            r = _rotation(tm.q_wxyz)
-            vx, vy, vz = tm.v_m_s.tolist()
-            v_body = [r[j] * vx + r[3 + j] * vy + r[6 + j] * vz for j in range(3)]  # PX4 sends body velocity
-            pose_cov = [math.nan] * 21
-            vel_cov = [math.nan] * 21
-            for idx in (0, 6, 11):
-                pose_cov[idx] = tm.pos_std_m**2
-                vel_cov[idx] = tm.vel_std_m_s**2
-            return (
-                t_us, M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_FRD, *tm.p_m.tolist(), tm.q_wxyz.tolist(), *v_body,
-                *tm.rates_rad_s.tolist(), pose_cov, vel_cov, 0, M.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100,
-            )
-        if msg_id == M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-            lat, lon, alt = self.geodetic(tm.p_m)
-            yaw = euler_from_quat(tm.q_wxyz.tolist())[2]  # type: ignore[arg-type]
-            hdg = int(round(math.degrees(yaw) % 360.0 * 100.0)) % 36000
-            return (
-                t_ms, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1e3)),
-                int(round((float(tm.home_m[2]) - float(tm.p_m[2])) * 1e3)),
-                *(int(round(v * 100.0)) for v in tm.v_m_s.tolist()), hdg,
-            )
-        if msg_id == M.MAVLINK_MSG_ID_DISTANCE_SENSOR:
-            valid = math.isfinite(tm.range_m)
-            cm = int(round(tm.range_m * 100.0)) if valid else int(round(tm.range_max_m * 100.0)) + 1
-            return (
-                t_ms, int(round(tm.range_min_m * 100)), int(round(tm.range_max_m * 100)), max(0, min(cm, 65535)),
-                M.MAV_DISTANCE_SENSOR_LASER, 0, M.MAV_SENSOR_ROTATION_PITCH_270, 255, 0.052, 0.052,
-                [0.0, 0.0, 0.0, 0.0], 100 if valid else 1,
-            )
-        if msg_id == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
-            return (M.MAV_VTOL_STATE_UNDEFINED, tm.landed_state)
-        if msg_id == M.MAVLINK_MSG_ID_SYS_STATUS:
-            health = _SENSORS if tm.battery_warning < 2 else _SENSORS & ~M.MAV_SYS_STATUS_SENSOR_BATTERY
-            return (
-                _SENSORS, _SENSORS, health, 200, int(tm.battery_v * 1000), int(tm.battery_a * 100),
-                int(round(tm.battery_remaining * 100)), 0, 0, 0, 0, 0, 0,
-            )
-        if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
-            return self._heartbeat_fields(tm)
-        if msg_id == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            return (
-                CAPABILITIES, FLIGHT_SW_VERSION, FLIGHT_SW_VERSION, 0, 0, [0x64, 0x65, 0x63, 0x6B, 0x6C, 0, 0, 0],
-                [0] * 8, [0] * 8, 0, 0, 0x4445434B4C414E44, [0] * 18,
-            )
-        if msg_id == M.MAVLINK_MSG_ID_HOME_POSITION:
-            lat, lon, alt = self.geodetic(tm.home_m)
-            return (int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1e3)), *tm.home_m.tolist(),
-                    [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, t_us)
-        if msg_id == M.MAVLINK_MSG_ID_BATTERY_STATUS:
-            cell_mv = int(tm.battery_v * 1000 / max(tm.cells, 1))
-            voltages = [cell_mv] * min(tm.cells, 10) + [65535] * (10 - min(tm.cells, 10))
-            charge = (M.MAV_BATTERY_CHARGE_STATE_OK, M.MAV_BATTERY_CHARGE_STATE_LOW,
-                      M.MAV_BATTERY_CHARGE_STATE_CRITICAL, M.MAV_BATTERY_CHARGE_STATE_EMERGENCY)[tm.battery_warning]
-            return (
-                0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, 32767, voltages, int(tm.battery_a * 100),
-                int(tm.battery_used_mah), -1, int(round(tm.battery_remaining * 100)), 0, charge, [0, 0, 0, 0], 0, 0,
-            )
-        raise KeyError(msg_id)
+        return self._field_makers[msg_id](tm)
+
+    def _highres_imu(self, tm: Telemetry) -> tuple[Any, ...]:
+        r = _rotation(tm.q_wxyz)
+        # the Zurich field (gauss) in body axes: R^T b
+        mag_x = r[0] * 0.21 + r[3] * 0.01 + r[6] * 0.43
+        mag_y = r[1] * 0.21 + r[4] * 0.01 + r[7] * 0.43
+        mag_z = r[2] * 0.21 + r[5] * 0.01 + r[8] * 0.43
+        alt = self.origin.alt_m - float(tm.p_m[2])
+        pressure_hpa = 1013.25 * (1.0 - 2.25577e-5 * alt) ** 5.25588
+        ax, ay, az = tm.accel_m_s2.tolist()
+        gx, gy, gz = tm.gyro_rad_s.tolist()
+        return (int(tm.t_s * 1e6), ax, ay, az, gx, gy, gz, mag_x, mag_y, mag_z, pressure_hpa, 0.0, alt, 25.0,
+                0x1FFF, 0)
+
+    @staticmethod
+    def _attitude(tm: Telemetry) -> tuple[Any, ...]:
+        roll, pitch, yaw = euler_from_quat(tm.q_wxyz.tolist())  # type: ignore[arg-type]
+        return (_t_ms(tm), roll, pitch, yaw, *tm.rates_rad_s.tolist())
+
+    @staticmethod
+    def _attitude_quaternion(tm: Telemetry) -> tuple[Any, ...]:
+        return (_t_ms(tm), *tm.q_wxyz.tolist(), *tm.rates_rad_s.tolist(), [0.0, 0.0, 0.0, 0.0])
+
+    @staticmethod
+    def _local_position_ned(tm: Telemetry) -> tuple[Any, ...]:
+        return (_t_ms(tm), *tm.p_m.tolist(), *tm.v_m_s.tolist())
+
+    @staticmethod
+    def _odometry(tm: Telemetry) -> tuple[Any, ...]:
+        r = _rotation(tm.q_wxyz)
+        vx, vy, vz = tm.v_m_s.tolist()
+        v_body = [r[j] * vx + r[3 + j] * vy + r[6 + j] * vz for j in range(3)]  # PX4 sends body velocity
+        pose_cov = [math.nan] * 21
+        vel_cov = [math.nan] * 21
+        for idx in (0, 6, 11):
+            pose_cov[idx] = tm.pos_std_m**2
+            vel_cov[idx] = tm.vel_std_m_s**2
+        return (
+            int(tm.t_s * 1e6), M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_FRD, *tm.p_m.tolist(), tm.q_wxyz.tolist(),
+            *v_body, *tm.rates_rad_s.tolist(), pose_cov, vel_cov, 0, M.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100,
+        )
+
+    def _global_position_int(self, tm: Telemetry) -> tuple[Any, ...]:
+        lat, lon, alt = self.geodetic(tm.p_m)
+        yaw = euler_from_quat(tm.q_wxyz.tolist())[2]  # type: ignore[arg-type]
+        hdg = int(round(math.degrees(yaw) % 360.0 * 100.0)) % 36000
+        return (
+            _t_ms(tm), int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1e3)),
+            int(round((float(tm.home_m[2]) - float(tm.p_m[2])) * 1e3)),
+            *(int(round(v * 100.0)) for v in tm.v_m_s.tolist()), hdg,
+        )
+
+    @staticmethod
+    def _distance_sensor(tm: Telemetry) -> tuple[Any, ...]:
+        valid = math.isfinite(tm.range_m)
+        cm = int(round(tm.range_m * 100.0)) if valid else int(round(tm.range_max_m * 100.0)) + 1
+        return (
+            _t_ms(tm), int(round(tm.range_min_m * 100)), int(round(tm.range_max_m * 100)), max(0, min(cm, 65535)),
+            M.MAV_DISTANCE_SENSOR_LASER, 0, M.MAV_SENSOR_ROTATION_PITCH_270, 255, 0.052, 0.052,
+            [0.0, 0.0, 0.0, 0.0], 100 if valid else 1,
+        )
+
+    @staticmethod
+    def _extended_sys_state(tm: Telemetry) -> tuple[Any, ...]:
+        return (M.MAV_VTOL_STATE_UNDEFINED, tm.landed_state)
+
+    @staticmethod
+    def _sys_status(tm: Telemetry) -> tuple[Any, ...]:
+        health = _SENSORS if tm.battery_warning < 2 else _SENSORS & ~M.MAV_SYS_STATUS_SENSOR_BATTERY
+        return (
+            _SENSORS, _SENSORS, health, 200, int(tm.battery_v * 1000), int(tm.battery_a * 100),
+            int(round(tm.battery_remaining * 100)), 0, 0, 0, 0, 0, 0,
+        )
+
+    @staticmethod
+    def _autopilot_version(tm: Telemetry) -> tuple[Any, ...]:
+        return (
+            CAPABILITIES, FLIGHT_SW_VERSION, FLIGHT_SW_VERSION, 0, 0, [0x64, 0x65, 0x63, 0x6B, 0x6C, 0, 0, 0],
+            [0] * 8, [0] * 8, 0, 0, 0x4445434B4C414E44, [0] * 18,
+        )
+
+    def _home_position(self, tm: Telemetry) -> tuple[Any, ...]:
+        lat, lon, alt = self.geodetic(tm.home_m)
+        return (int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1e3)), *tm.home_m.tolist(),
+                [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(tm.t_s * 1e6))
+
+    @staticmethod
+    def _battery_status(tm: Telemetry) -> tuple[Any, ...]:
+        cell_mv = int(tm.battery_v * 1000 / max(tm.cells, 1))
+        voltages = [cell_mv] * min(tm.cells, 10) + [65535] * (10 - min(tm.cells, 10))
+        charge = (M.MAV_BATTERY_CHARGE_STATE_OK, M.MAV_BATTERY_CHARGE_STATE_LOW,
+                  M.MAV_BATTERY_CHARGE_STATE_CRITICAL, M.MAV_BATTERY_CHARGE_STATE_EMERGENCY)[tm.battery_warning]
+        return (
+            0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, 32767, voltages, int(tm.battery_a * 100),
+            int(tm.battery_used_mah), -1, int(round(tm.battery_remaining * 100)), 0, charge, [0, 0, 0, 0], 0, 0,
+        )
+
+
+def _t_ms(tm: Telemetry) -> int:
+    """time_boot_ms of ``tm`` (uint32, wraps)."""
+    return int(tm.t_s * 1e3) & 0xFFFFFFFF
 
 
 def _rotation(q_wxyz: np.ndarray) -> list[float]:

@@ -45,6 +45,11 @@ class LandDetectorInputs:
     hover_thrust_estimate_valid: bool = False  # PX4's hover thrust estimator runs (position control)
 
 
+# the parameters read at every update, in the order ``update`` unpacks them
+_PARAMS = ("LNDMC_TRIG_TIME", "LNDMC_FFALL_THR", "LNDMC_FFALL_TTRI", "MPC_THR_MIN", "MPC_THR_HOVER",
+           "LNDMC_Z_VEL_MAX", "LNDMC_XY_VEL_MAX", "MPC_MANTHR_MIN", "LNDMC_ROT_MAX")
+
+
 class _Hysteresis:
     """False -> true only after the condition held for ``delay_s``; true -> false at once."""
 
@@ -76,23 +81,22 @@ class LandDetector:
         self.flags = LandFlags()
 
     def update(self, t_s: float, inp: LandDetectorInputs) -> LandFlags:
-        prm = self.params
-        trig = float(prm["LNDMC_TRIG_TIME"]) / 3.0
+        (trig_time, ffall_thr, ffall_ttri, thr_min, hover, z_vel_max, xy_vel_max, manthr_min,
+         rot_max) = self.params.floats(_PARAMS)
+        trig = trig_time / 3.0
         # (plain floats: this runs every physics step; the norm is vec_norm's, bit for bit)
         fx, fy, fz = inp.specific_force_m_s2.tolist()
-        freefall_now = math.sqrt(fx * fx + fy * fy + fz * fz) < float(prm["LNDMC_FFALL_THR"])
-        freefall = self._freefall.update(t_s, inp.armed and freefall_now, float(prm["LNDMC_FFALL_TTRI"]))
+        freefall_now = math.sqrt(fx * fx + fy * fy + fz * fz) < ffall_thr
+        freefall = self._freefall.update(t_s, inp.armed and freefall_now, ffall_ttri)
         if not inp.armed:
             self._contact.state = self._maybe.state = self._landed.state = True
             self._contact._since = self._maybe._since = self._landed._since = t_s - 1e3
             self.flags = LandFlags(landed=True, maybe_landed=True, ground_contact=True, freefall=False)
             return self.flags
-        thr_min = float(prm["MPC_THR_MIN"])
-        hover = float(prm["MPC_THR_HOVER"])
-        z_limit = float(prm["LNDMC_Z_VEL_MAX"]) * (2.5 if self._maybe.state else 1.0)
+        z_limit = z_vel_max * (2.5 if self._maybe.state else 1.0)
         vn, ve, vd = inp.v_ned_m_s.tolist()
         vertical_movement = abs(vd) > z_limit
-        horizontal_movement = math.hypot(vn, ve) > float(prm["LNDMC_XY_VEL_MAX"])
+        horizontal_movement = math.hypot(vn, ve) > xy_vel_max
         # 30 % of the range between min and hover thrust, 60 % while the hover thrust estimate is valid
         low_thrust = inp.thrust <= thr_min + (hover - thr_min) * (0.6 if inp.hover_thrust_estimate_valid else 0.3)
         contact_now = low_thrust and not vertical_movement and not horizontal_movement
@@ -103,8 +107,8 @@ class LandDetector:
         if inp.climb_rate_controlled:
             min_thrust = thr_min + (hover - thr_min) * 0.1
         else:
-            min_thrust = float(prm["MPC_MANTHR_MIN"]) + 0.01
-        rot_limit = math.radians(float(prm["LNDMC_ROT_MAX"])) * (2.5 if self._maybe.state else 1.0)
+            min_thrust = manthr_min + 0.01
+        rot_limit = math.radians(rot_max) * (2.5 if self._maybe.state else 1.0)
         wx, wy, _ = inp.rates_rad_s.tolist()
         rotating = math.hypot(wx, wy) > rot_limit
         maybe_now = inp.thrust <= min_thrust and not freefall and not rotating and contact

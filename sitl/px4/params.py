@@ -189,6 +189,7 @@ class ParamStore:
     def __init__(self, overrides: Mapping[str, float] | None = None, source: str = "config/sitl.yaml") -> None:
         self._values: list[float] = [float(p.default) for p in PARAMS]
         self.version = 0
+        self._groups: dict[tuple[str, ...], tuple[int, tuple[float, ...]]] = {}  # see ``floats``
         for name, value in (overrides or {}).items():
             key = f"params.{name}"
             if name not in _BY_NAME:
@@ -217,6 +218,14 @@ class ParamStore:
 
     def __getitem__(self, name: str) -> float:
         return self._values[_BY_NAME[name]]
+
+    def floats(self, names: tuple[str, ...]) -> tuple[float, ...]:
+        """The values of ``names``, kept until the next change (the per-step readers ask each time)."""
+        group = self._groups.get(names)
+        if group is None or group[0] != self.version:
+            group = (self.version, tuple(self._values[_BY_NAME[n]] for n in names))
+            self._groups[names] = group
+        return group[1]
 
     def get_int(self, name: str) -> int:
         return int(self._values[_BY_NAME[name]])
