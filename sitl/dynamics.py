@@ -104,6 +104,18 @@ def _load_fdm(cfg: VehicleModelConfig) -> tuple[jsbsim.FGFDMExec, tempfile.Tempo
     return fdm, tmp
 
 
+def _rotation_of(phi: float, theta: float, psi: float) -> tuple[float, ...]:
+    """Row-major body -> world rotation of ZYX Euler angles (rad)."""
+    cf, sf = math.cos(phi), math.sin(phi)
+    ct, st = math.cos(theta), math.sin(theta)
+    cp, sp = math.cos(psi), math.sin(psi)
+    return (
+        ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp,
+        ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp,
+        -st, sf * ct, cf * ct,
+    )  # fmt: skip
+
+
 class Multirotor:
     """The quadrotor's dynamics (see the module docstring)."""
 
@@ -304,15 +316,7 @@ class Multirotor:
 
     def _rotation(self) -> tuple[float, ...]:
         g = self._get
-        phi, theta, psi = g[6](), g[7](), g[8]()
-        cf, sf = math.cos(phi), math.sin(phi)
-        ct, st = math.cos(theta), math.sin(theta)
-        cp, sp = math.cos(psi), math.sin(psi)
-        return (
-            ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp,
-            ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp,
-            -st, sf * ct, cf * ct,
-        )  # fmt: skip
+        return _rotation_of(g[6](), g[7](), g[8]())
 
     def _position(self) -> tuple[float, float, float]:
         lat, lon, h = self._get[0](), self._get[1](), self._get[2]()
@@ -441,7 +445,7 @@ class Multirotor:
         )
         k = LBF_TO_N / self._mass_kg
         fx, fy, fz = g[12]() * k, g[13]() * k, g[14]() * k
-        r11, r12, r13, r21, r22, r23, r31, r32, r33 = self._rotation()
+        r11, r12, r13, r21, r22, r23, r31, r32, r33 = _rotation_of(phi, theta, psi)
         grav = g[18]() / M_TO_FT
         return VehicleTruth(
             t_s=self._t_s,

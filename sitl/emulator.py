@@ -381,13 +381,15 @@ class Px4Emulator:
 
     def _telemetry(self) -> Telemetry:
         e = self._est
-        truth = self._dyn.truth
         if self._imu_last is not None:
             accel, gyro = self._imu_last.accel_m_s2, self._imu_last.gyro_rad_s
         else:
+            truth = self._dyn.truth
             accel, gyro = truth.specific_force_m_s2, truth.rates_rad_s
         rng = self._range_last
         out = self.output
+        bat = self._battery
+        sensors = self.cfg.sensors
         return Telemetry(
             t_s=self._t_s,
             armed=out.armed,
@@ -402,12 +404,12 @@ class Px4Emulator:
             accel_m_s2=accel,
             gyro_rad_s=gyro,
             range_m=rng.distance_m if rng is not None else math.nan,
-            range_min_m=self.cfg.sensors.range_min_m,
-            range_max_m=self.cfg.sensors.range_max_m,
-            battery_v=self._battery.voltage_v,
-            battery_a=self._battery.current_a,
-            battery_remaining=self._battery.remaining_frac,
-            battery_used_mah=self._battery.used_mah,
+            range_min_m=sensors.range_min_m,
+            range_max_m=sensors.range_max_m,
+            battery_v=bat.voltage_v,
+            battery_a=bat.current_a,
+            battery_remaining=bat.remaining_frac,
+            battery_used_mah=bat.used_mah,
             battery_warning=self._battery_warning,
             home_m=self._home_m,
             cells=self.cfg.battery.cells,

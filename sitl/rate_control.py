@@ -116,21 +116,23 @@ class RateControl:
         error, so setpoint steps do not kick. The output is not clipped; the mixer saturates it.
         """
         g = self.gains
+        kp, ki, kd, kff, lim = g.p, g.i, g.d, g.ff, g.int_lim
+        sat_pos, sat_neg = self._sat_pos, self._sat_neg
         integ = self._int
         torque = [0.0, 0.0, 0.0]
         # plain floats: this runs every physics step and numpy's per-element cost would dominate
         for i, (sp, w, dw) in enumerate(zip(_floats(rate_sp), _floats(rate), _floats(angular_accel), strict=True)):
             e = sp - w
-            torque[i] = g.p[i] * e + integ[i] - g.d[i] * dw + g.ff[i] * sp
+            torque[i] = kp[i] * e + integ[i] - kd[i] * dw + kff[i] * sp
             if landed:
                 continue
-            if self._sat_pos[i]:
+            if sat_pos[i]:
                 e = min(e, 0.0)
-            if self._sat_neg[i]:
+            if sat_neg[i]:
                 e = max(e, 0.0)
             i_factor = e / I_FACTOR_RATE_RAD_S
             i_factor = max(0.0, 1.0 - i_factor * i_factor)
-            value = integ[i] + i_factor * g.i[i] * e * dt_s
+            value = integ[i] + i_factor * ki[i] * e * dt_s
             if math.isfinite(value):
-                integ[i] = min(g.int_lim[i], max(-g.int_lim[i], value))
+                integ[i] = min(lim[i], max(-lim[i], value))
         return np.array(torque)

@@ -16,7 +16,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.geometry import quat_to_rot
 from sitl.config import SensorConfig
 from sitl.surface import Surface
 from sitl.truth import VehicleTruth
@@ -138,27 +137,32 @@ class Px4Estimate:
         sp, sv, sa = self._sigma
         self._pos_var, self._vel_var, self._att_var = np.full(3, sp * sp), np.full(3, sv * sv), np.full(3, sa * sa)
 
-    def _advance(self, t_s: float) -> None:
-        if self._t_s is not None and t_s > self._t_s:
-            a = math.exp(-(t_s - self._t_s) / ESTIMATE_CORRELATION_S)
-            b = math.sqrt(max(0.0, 1.0 - a * a))
-            draw = self._rng.standard_normal(9).tolist()  # one draw per call: this runs every physics step
-            err = self._err
-            for i, sig in enumerate(self._sigma):
-                k = b * sig
-                for j in range(3 * i, 3 * i + 3):
-                    err[j] = a * err[j] + k * draw[j]
-        self._t_s = t_s if self._t_s is None else max(self._t_s, t_s)
+    def _advance(self, t_s: float, draw: list[float]) -> None:
+        """The errors from ``self._t_s`` to the later ``t_s``, with ``draw[:9]`` standard normals."""
+        assert self._t_s is not None
+        a = math.exp(-(t_s - self._t_s) / ESTIMATE_CORRELATION_S)
+        b = math.sqrt(max(0.0, 1.0 - a * a))
+        err = self._err
+        for i, sig in enumerate(self._sigma):
+            k = b * sig
+            for j in range(3 * i, 3 * i + 3):
+                err[j] = a * err[j] + k * draw[j]
 
     def sample(self, truth: VehicleTruth, t_s: float) -> EstimateReading:
-        self._advance(t_s)
+        moved = self._t_s is not None and t_s > self._t_s
+        # one draw per call, this runs every physics step: 9 for the errors when time moved on, then
+        # 3 for the rate noise (the values of separate draws of 9 and 3, in that order)
+        draw = self._rng.standard_normal(12 if moved else 3).tolist()
+        if moved:
+            self._advance(t_s, draw)
+        self._t_s = t_s if self._t_s is None else max(self._t_s, t_s)
         e = self._err
         px, py, pz = truth.p_m.tolist()
         vx, vy, vz = truth.v_m_s.tolist()
         q = _rotate_by_small_angle(truth.q_wxyz, e[6], e[7], e[8])
         wx, wy, wz = truth.rates_rad_s.tolist()
         sig = self._gyro_sigma
-        nx, ny, nz = self._rng.standard_normal(3).tolist()
+        nx, ny, nz = draw[-3:]
         return EstimateReading(
             t_s,
             np.array((px + e[0], py + e[1], pz + e[2])),
@@ -288,7 +292,9 @@ class Rangefinder:
 
     def sample(self, truth: VehicleTruth, t_s: float, surface: Surface) -> RangeReading:
         c = self.cfg
-        axis = quat_to_rot(truth.q_wxyz)[:, 2]
+        # body z in world axes: quat_to_rot(q)[:, 2], without building the whole matrix
+        w, x, y, z = truth.q_wxyz.tolist()
+        axis = np.array((2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)))
         true_d, kind = surface.ray_distance(truth.p_m, axis, t_s)
         noise = self._rng.normal(0.0, self._sigma)
         dropped = self._rng.random() < c.range_dropout
