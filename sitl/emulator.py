@@ -8,11 +8,12 @@ seed gives the same run every time (all randomness comes from ``rng``, split onc
 
 One step at time t (state at t -> t + dt): sensors sample the truth (PX4's estimate every step; IMU,
 rangefinder, VIO on their schedules; delivered VIO poses go out as ODOMETRY from component 197);
-the commander handles the commands and setpoints received since the last step; the setpoint source
-is the offboard setpoint in OFFBOARD (body rates + thrust, or attitude + thrust) and the internal
-position control in Hold / Land / Takeoff / Return / the fallbacks, nothing when disarmed or
-terminated; rate control -> mixer -> ``Multirotor.step``; battery; land detector; telemetry due at
-t + dt; a ground-truth sample every ``RECORD_PERIOD_S``.
+the commander (every ``COMMANDER_PERIOD_S``, and at once when a command waits, as PX4's loop)
+handles the commands and setpoints received since its last cycle; the setpoint source is the
+offboard setpoint in OFFBOARD (body rates + thrust, or attitude + thrust) and the internal position
+control in Hold / Land / Takeoff / Return / the fallbacks, nothing when disarmed or terminated; rate
+control -> mixer -> ``Multirotor.step``; battery; land detector (every ``LAND_DETECTOR_PERIOD_S``);
+telemetry due at t + dt; a ground-truth sample every ``RECORD_PERIOD_S``.
 """
 
 from __future__ import annotations
@@ -52,6 +53,11 @@ from sitl.wind import Wind
 log = logging.getLogger(__name__)
 
 RECORD_PERIOD_S = 0.02  # ground truth at 50 Hz
+# PX4's loop periods: the commander sleeps COMMANDER_MONITORING_INTERVAL (10 ms) between cycles
+# unless a vehicle command is waiting (then it runs at once); the land detector runs on
+# LAND_DETECTOR_UPDATE_INTERVAL (20 ms)
+COMMANDER_PERIOD_S = 0.01
+LAND_DETECTOR_PERIOD_S = 0.02
 _NAN3 = np.full(3, np.nan)  # copied where a vector is unknown (np.full itself costs a few us)
 ONBOARD_CONTROLLER = 18  # MAV_TYPE_ONBOARD_CONTROLLER
 LINKS = ("api", "gcs")
@@ -150,6 +156,8 @@ class Px4Emulator:
         self._flying = False  # PX4's takeoff state "flight" (mc_pos_control Takeoff)
         self._last_position_control_s = -math.inf  # PX4's hover thrust estimate lives 1 s after
         self._next_record_s = 0.0
+        self._next_commander_s = 0.0
+        self._next_land_detector_s = 0.0
         self._obc_lost = False
         self.unsupported_commands: dict[int, int] = {}  # MAV_CMD id -> times answered UNSUPPORTED
         self.recorder: list[TruthSample] = []
@@ -250,7 +258,11 @@ class Px4Emulator:
                 math.sqrt(float(vio.pos_var_m2[0])), math.sqrt(float(vio.att_var_rad2[0])),
             ))
 
-        out = self._commander_step(t)
+        if self._commands or t + 1e-9 >= self._next_commander_s:
+            out = self._commander_step(t)
+            self._next_commander_s = t + COMMANDER_PERIOD_S
+        else:
+            out = self.output
         rates_sp, thrust = self._setpoint_source(t, dt_s, out)
         if self.params.version != self._params_version:  # a PARAM_SET since the last step
             self._rate_ctl.set_gains(self._rate_gains())
@@ -277,16 +289,18 @@ class Px4Emulator:
         m0, m1, m2, m3 = np.asarray(motors, dtype=float).tolist()
         self._battery.step(dt_s, (((m0 + m1) + m2) + m3) / 4.0)  # np.mean's sum order, bit for bit
         self._t_s = t + dt_s
-        self.land_detector.update(self._t_s, LandDetectorInputs(
-            armed=out.armed and not out.terminated,
-            v_ned_m_s=est.v_m_s,
-            rates_rad_s=est.rates_rad_s,
-            specific_force_m_s2=self._dyn.truth.specific_force_m_s2,
-            thrust=thrust,
-            climb_rate_controlled=self._climb_controlled,
-            descent_commanded=self._descent,
-            hover_thrust_estimate_valid=self._t_s - self._last_position_control_s < 1.0,
-        ))
+        if self._t_s + 1e-9 >= self._next_land_detector_s:
+            self.land_detector.update(self._t_s, LandDetectorInputs(
+                armed=out.armed and not out.terminated,
+                v_ned_m_s=est.v_m_s,
+                rates_rad_s=est.rates_rad_s,
+                specific_force_m_s2=self._dyn.truth.specific_force_m_s2,
+                thrust=thrust,
+                climb_rate_controlled=self._climb_controlled,
+                descent_commanded=self._descent,
+                hover_thrust_estimate_valid=self._t_s - self._last_position_control_s < 1.0,
+            ))
+            self._next_land_detector_s = self._t_s + LAND_DETECTOR_PERIOD_S
         self._check_onboard_computer()
         if self.endpoint.due(self._t_s):
             self.endpoint.emit(self._telemetry())
