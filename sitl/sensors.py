@@ -52,6 +52,12 @@ class ImuReading:
     gyro_rad_s: np.ndarray
 
 
+def _sum4(a: list[float], b: list[float], c: list[float], d: list[float]) -> np.ndarray:
+    """``a + b + c + d`` of four 3-vectors, in the array expression's order, from plain floats (the
+    IMU samples at the physics rate, where numpy's per-call cost on 3-vectors would dominate)."""
+    return np.array((((a[0] + b[0]) + c[0]) + d[0], ((a[1] + b[1]) + c[1]) + d[1], ((a[2] + b[2]) + c[2]) + d[2]))
+
+
 class Imu:
     """White noise per sample, a constant random bias per run, and an injectable bias step."""
 
@@ -80,20 +86,14 @@ class Imu:
 
     def sample(self, truth: VehicleTruth, t_s: float) -> ImuReading:
         c, s = self.cfg, self._scale
-        # plain floats, summed in the order of the array expression (truth + bias + step + noise)
         accel_noise = self._rng.normal(0.0, c.accel_noise_m_s2 * s, 3).tolist()
         gyro_noise = self._rng.normal(0.0, c.gyro_noise_rad_s * s, 3).tolist()
-        accel = [
-            ((f + b) + st) + n
-            for f, b, st, n in zip(truth.specific_force_m_s2.tolist(), self.accel_bias_m_s2.tolist(),
-                                   self._accel_step.tolist(), accel_noise, strict=True)
-        ]
-        gyro = [
-            ((w + b) + st) + n
-            for w, b, st, n in zip(truth.rates_rad_s.tolist(), self.gyro_bias_rad_s.tolist(),
-                                   self._gyro_step.tolist(), gyro_noise, strict=True)
-        ]
-        return ImuReading(t_s, np.array(accel), np.array(gyro))
+        return ImuReading(
+            t_s,
+            _sum4(truth.specific_force_m_s2.tolist(), self.accel_bias_m_s2.tolist(), self._accel_step.tolist(),
+                  accel_noise),
+            _sum4(truth.rates_rad_s.tolist(), self.gyro_bias_rad_s.tolist(), self._gyro_step.tolist(), gyro_noise),
+        )
 
     def poll(self, truth: VehicleTruth, t_s: float) -> ImuReading | None:
         return self.sample(truth, t_s) if self._schedule.due(t_s) else None
