@@ -445,7 +445,7 @@ class Commander:
             self._failsafes = {k: v for k, v in self._failsafes.items()
                                if not (v.clear_on_mode_change and not v.condition)}
         # battery (caller ids differ per warning level, as in failsafe.cpp); a check that is neither
-        # active nor registered would change nothing, so it is skipped (this runs every physics step)
+        # active nor registered would change nothing, so it is skipped (this runs at 100 Hz)
         for level, key in ((1, "battery_low"), (2, "battery_critical"), (3, "battery_emergency")):
             active = self.armed and inputs.battery_warning == level
             if active or key in self._failsafes:
