@@ -8,11 +8,12 @@ seed gives the same run every time (all randomness comes from ``rng``, split onc
 
 One step at time t (state at t -> t + dt): sensors sample the truth (PX4's estimate every step; IMU,
 rangefinder, VIO on their schedules; delivered VIO poses go out as ODOMETRY from component 197);
-the commander handles the commands and setpoints received since the last step; the setpoint source
-is the offboard setpoint in OFFBOARD (body rates + thrust, or attitude + thrust) and the internal
-position control in Hold / Land / Takeoff / Return / the fallbacks, nothing when disarmed or
-terminated; rate control -> mixer -> ``Multirotor.step``; battery; land detector; telemetry due at
-t + dt; a ground-truth sample every ``RECORD_PERIOD_S``.
+the commander (every ``COMMANDER_PERIOD_S``, and at once when a command waits, as PX4's loop)
+handles the commands and setpoints received since its last cycle; the setpoint source is the
+offboard setpoint in OFFBOARD (body rates + thrust, or attitude + thrust) and the internal position
+control in Hold / Land / Takeoff / Return / the fallbacks, nothing when disarmed or terminated; rate
+control -> mixer -> ``Multirotor.step``; battery; land detector (every ``LAND_DETECTOR_PERIOD_S``);
+telemetry due at t + dt; a ground-truth sample every ``RECORD_PERIOD_S``.
 """
 
 from __future__ import annotations
@@ -52,6 +53,12 @@ from sitl.wind import Wind
 log = logging.getLogger(__name__)
 
 RECORD_PERIOD_S = 0.02  # ground truth at 50 Hz
+# PX4's loop periods: the commander sleeps COMMANDER_MONITORING_INTERVAL (10 ms) between cycles
+# unless a vehicle command is waiting (then it runs at once); the land detector runs on
+# LAND_DETECTOR_UPDATE_INTERVAL (20 ms)
+COMMANDER_PERIOD_S = 0.01
+LAND_DETECTOR_PERIOD_S = 0.02
+_NAN3 = np.full(3, np.nan)  # copied where a vector is unknown (np.full itself costs a few us)
 ONBOARD_CONTROLLER = 18  # MAV_TYPE_ONBOARD_CONTROLLER
 LINKS = ("api", "gcs")
 
@@ -86,12 +93,13 @@ class TruthSample:
 
 def battery_warning(remaining: float, params: ParamStore, previous: int) -> int:
     """PX4's battery warning level from the remaining fraction (latched: it never improves)."""
+    emergency, critical, low = params.floats(("BAT_EMERGEN_THR", "BAT_CRIT_THR", "BAT_LOW_THR"))
     level = 0
-    if remaining < float(params["BAT_EMERGEN_THR"]):
+    if remaining < emergency:
         level = 3
-    elif remaining < float(params["BAT_CRIT_THR"]):
+    elif remaining < critical:
         level = 2
-    elif remaining < float(params["BAT_LOW_THR"]):
+    elif remaining < low:
         level = 1
     return max(level, previous)
 
@@ -132,7 +140,8 @@ class Px4Emulator:
         self._pos_ctl = PositionControl(self.params)
         self._auto = AutoSetpoints(self.params)
         self._rate_ctl = RateControl(self._rate_gains())
-        self._gains_version = self.params.version
+        self._param_wind_m_s = self._wind_from_params()
+        self._params_version = self.params.version
         self._t_s = 0.0
         self._home_m = start.copy()
         self._commands: list[VehicleCommand] = []
@@ -147,6 +156,8 @@ class Px4Emulator:
         self._flying = False  # PX4's takeoff state "flight" (mc_pos_control Takeoff)
         self._last_position_control_s = -math.inf  # PX4's hover thrust estimate lives 1 s after
         self._next_record_s = 0.0
+        self._next_commander_s = 0.0
+        self._next_land_detector_s = 0.0
         self._obc_lost = False
         self.unsupported_commands: dict[int, int] = {}  # MAV_CMD id -> times answered UNSUPPORTED
         self.recorder: list[TruthSample] = []
@@ -154,6 +165,10 @@ class Px4Emulator:
         self.faults: Any = None
         self.output: CommanderOutput = self.commander.update(0.0, CommanderInputs())
         self._est = self._estimate.sample(self._dyn.truth, 0.0)
+
+    def _wind_from_params(self) -> np.ndarray:
+        """The steady wind of SIM_WIND_N / SIM_WIND_E (world NED, m/s)."""
+        return np.array([self.params["SIM_WIND_N"], self.params["SIM_WIND_E"], 0.0])
 
     def _rate_gains(self) -> RateGains:
         names = ("ROLLRATE", "PITCHRATE", "YAWRATE")
@@ -239,15 +254,20 @@ class Px4Emulator:
                 if vio is None:
                     continue
             self.endpoint.send_vio(VioMeasurement(
-                vio.t_s, vio.p_m, vio.q_wxyz, np.full(3, np.nan), np.full(3, np.nan),
+                vio.t_s, vio.p_m, vio.q_wxyz, _NAN3.copy(), _NAN3.copy(),
                 math.sqrt(float(vio.pos_var_m2[0])), math.sqrt(float(vio.att_var_rad2[0])),
             ))
 
-        out = self._commander_step(t)
+        if self._commands or t + 1e-9 >= self._next_commander_s:
+            out = self._commander_step(t)
+            self._next_commander_s = t + COMMANDER_PERIOD_S
+        else:
+            out = self.output
         rates_sp, thrust = self._setpoint_source(t, dt_s, out)
-        if self.params.version != self._gains_version:
+        if self.params.version != self._params_version:  # a PARAM_SET since the last step
             self._rate_ctl.set_gains(self._rate_gains())
-            self._gains_version = self.params.version
+            self._param_wind_m_s = self._wind_from_params()
+            self._params_version = self.params.version
         flags = self.land_detector.flags
         if out.armed and not out.terminated:
             torque = self._rate_ctl.update(rates_sp, est.rates_rad_s, self._dyn.angular_accel_rad_s2, dt_s,
@@ -262,23 +282,25 @@ class Px4Emulator:
             motors = np.zeros(4)
             thrust = 0.0
         self._thrust = thrust
-        wind = self._wind.at(t) + np.array([self.params["SIM_WIND_N"], self.params["SIM_WIND_E"], 0.0])
+        wind = self._wind.at(t) + self._param_wind_m_s
         if self.faults is not None:
             wind = wind + self.faults.wind(t)
         self._dyn.step(dt_s, motors, wind, self._surface, t)
         m0, m1, m2, m3 = np.asarray(motors, dtype=float).tolist()
         self._battery.step(dt_s, (((m0 + m1) + m2) + m3) / 4.0)  # np.mean's sum order, bit for bit
         self._t_s = t + dt_s
-        self.land_detector.update(self._t_s, LandDetectorInputs(
-            armed=out.armed and not out.terminated,
-            v_ned_m_s=est.v_m_s,
-            rates_rad_s=est.rates_rad_s,
-            specific_force_m_s2=self._dyn.truth.specific_force_m_s2,
-            thrust=thrust,
-            climb_rate_controlled=self._climb_controlled,
-            descent_commanded=self._descent,
-            hover_thrust_estimate_valid=self._t_s - self._last_position_control_s < 1.0,
-        ))
+        if self._t_s + 1e-9 >= self._next_land_detector_s:
+            self.land_detector.update(self._t_s, LandDetectorInputs(
+                armed=out.armed and not out.terminated,
+                v_ned_m_s=est.v_m_s,
+                rates_rad_s=est.rates_rad_s,
+                specific_force_m_s2=self._dyn.truth.specific_force_m_s2,
+                thrust=thrust,
+                climb_rate_controlled=self._climb_controlled,
+                descent_commanded=self._descent,
+                hover_thrust_estimate_valid=self._t_s - self._last_position_control_s < 1.0,
+            ))
+            self._next_land_detector_s = self._t_s + LAND_DETECTOR_PERIOD_S
         self._check_onboard_computer()
         if self.endpoint.due(self._t_s):
             self.endpoint.emit(self._telemetry())
@@ -326,7 +348,7 @@ class Px4Emulator:
         if out.nav_state == NavState.OFFBOARD and self._setpoint is not None:
             self._pos_ctl.reset()
             sp = self._setpoint
-            if np.all(np.isfinite(sp.q_wxyz)):
+            if all(math.isfinite(c) for c in sp.q_wxyz.tolist()):
                 rates = attitude_rates(e.q_wxyz, sp.q_wxyz, self.params, float(sp.rates_rad_s[2]))
                 return rates, sp.thrust
             return sp.rates_rad_s.copy(), sp.thrust
@@ -350,10 +372,10 @@ class Px4Emulator:
 
     def _check_onboard_computer(self) -> None:
         """COM_OBC_LOSS_T: an onboard computer's heartbeat loss is only reported, as in PX4."""
-        beats = [t for (_, _), (t, mav_type) in self.endpoint.peers("api").items() if mav_type == ONBOARD_CONTROLLER]
-        if not beats:
+        last = self.endpoint.last_heartbeat_s("api", ONBOARD_CONTROLLER)
+        if last is None:
             return
-        lost = self._t_s - max(beats) > float(self.params["COM_OBC_LOSS_T"])
+        lost = self._t_s - last > self.params.floats(("COM_OBC_LOSS_T",))[0]
         if lost and not self._obc_lost:
             self.endpoint.statustext(2, "Connection to mission computer lost")
         elif self._obc_lost and not lost:
@@ -373,13 +395,15 @@ class Px4Emulator:
 
     def _telemetry(self) -> Telemetry:
         e = self._est
-        truth = self._dyn.truth
         if self._imu_last is not None:
             accel, gyro = self._imu_last.accel_m_s2, self._imu_last.gyro_rad_s
         else:
+            truth = self._dyn.truth
             accel, gyro = truth.specific_force_m_s2, truth.rates_rad_s
         rng = self._range_last
         out = self.output
+        bat = self._battery
+        sensors = self.cfg.sensors
         return Telemetry(
             t_s=self._t_s,
             armed=out.armed,
@@ -394,12 +418,12 @@ class Px4Emulator:
             accel_m_s2=accel,
             gyro_rad_s=gyro,
             range_m=rng.distance_m if rng is not None else math.nan,
-            range_min_m=self.cfg.sensors.range_min_m,
-            range_max_m=self.cfg.sensors.range_max_m,
-            battery_v=self._battery.voltage_v,
-            battery_a=self._battery.current_a,
-            battery_remaining=self._battery.remaining_frac,
-            battery_used_mah=self._battery.used_mah,
+            range_min_m=sensors.range_min_m,
+            range_max_m=sensors.range_max_m,
+            battery_v=bat.voltage_v,
+            battery_a=bat.current_a,
+            battery_remaining=bat.remaining_frac,
+            battery_used_mah=bat.used_mah,
             battery_warning=self._battery_warning,
             home_m=self._home_m,
             cells=self.cfg.battery.cells,
