@@ -31,25 +31,18 @@ import numpy as np
 
 from companion.control.config import ControlConfig
 from companion.control.thrust_model import thrust_to_norm
-from companion.geometry import GRAVITY_NED, quat_conj, quat_mul, quat_to_rot, rot_to_quat, vec_norm
+from companion.geometry import GRAVITY_NED
 from companion.messages import ControlOutput, Reference, VehicleState
 
 _ALMOST_ZERO = 1e-6
 _ALMOST_ZERO_THRUST_M_S2 = 0.01
-_IDENTITY_Q = np.array([1.0, 0.0, 0.0, 0.0])
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    # np.cross handles general shapes and costs ~10x this for a pair of 3-vectors
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
-
-
-def _finite_or(v: np.ndarray, default: float) -> np.ndarray:
-    # element by element in floats: np.where / np.isfinite cost more than the arithmetic here
-    vals = np.asarray(v, dtype=float)
-    if vals.ndim != 1:
-        return np.where(np.isfinite(vals), vals, default)
-    return np.array([x if math.isfinite(x) else default for x in vals.tolist()])
+_GRAVITY = tuple(GRAVITY_NED.tolist())
+# The step runs at the control rate on 3-vectors, where each numpy operation costs more than its
+# arithmetic: it is computed in floats with the very expressions (and sum orders) numpy evaluates,
+# so the output is bit for bit that of the array version; the public helpers wrap the same code.
+Vec = tuple[float, float, float]
+Vec4 = tuple[float, float, float, float]
+Rot = tuple[float, float, float, float, float, float, float, float, float]  # row-major 3x3
 
 
 def clipped_error(ref: np.ndarray, est: np.ndarray, max_xy: float, max_z: float) -> np.ndarray:
@@ -58,12 +51,34 @@ def clipped_error(ref: np.ndarray, est: np.ndarray, max_xy: float, max_z: float)
     if err.shape != (3,):
         err = np.clip(err, [-max_xy, -max_xy, -max_z], [max_xy, max_xy, max_z])
         return np.where(np.isfinite(err), err, 0.0)
+    return np.array(_clipped(err.tolist(), max_xy, max_z))
+
+
+def _clipped(err: list[float], max_xy: float, max_z: float) -> list[float]:
     out = []
     # np.clip's min(max(e, lo), hi) in floats: NaN stays NaN (then 0), an infinite error is clipped
-    for e, lim in zip(err.tolist(), (max_xy, max_xy, max_z), strict=True):
+    for e, lim in zip(err, (max_xy, max_xy, max_z), strict=True):
         c = min(max(e, -lim), lim)
         out.append(c if math.isfinite(c) else 0.0)
-    return np.array(out)
+    return out
+
+
+def _difference(a: np.ndarray, b: np.ndarray) -> list[float]:
+    """``a - b`` of two 3-vectors, in floats."""
+    a0, a1, a2 = np.asarray(a, dtype=float).tolist()
+    b0, b1, b2 = np.asarray(b, dtype=float).tolist()
+    return [a0 - b0, a1 - b1, a2 - b2]
+
+
+def _saturate_thrust(t: Vec, f_min: float, f_max: float, max_tilt_rad: float) -> Vec:
+    up = min(max(-t[2], f_min), f_max)
+    h0, h1 = t[0], t[1]
+    h_norm = math.hypot(h0, h1)
+    h_max = min(up * math.tan(max_tilt_rad), math.sqrt(max(f_max * f_max - up * up, 0.0)))
+    if h_norm > h_max:
+        scale = h_max / h_norm
+        h0, h1 = h0 * scale, h1 * scale
+    return h0, h1, -up
 
 
 def saturate_thrust_vector(t_m_s2: np.ndarray, f_min: float, f_max: float, max_tilt_rad: float) -> np.ndarray:
@@ -72,13 +87,48 @@ def saturate_thrust_vector(t_m_s2: np.ndarray, f_min: float, f_max: float, max_t
     The vertical (up) component is served first, clipped to [f_min, f_max]; the horizontal
     component is then scaled down (direction kept) to respect the tilt limit and |t| <= f_max.
     """
-    up = min(max(-float(t_m_s2[2]), f_min), f_max)
-    h = np.array([t_m_s2[0], t_m_s2[1]], dtype=float)
-    h_norm = math.hypot(h[0], h[1])
-    h_max = min(up * math.tan(max_tilt_rad), math.sqrt(max(f_max * f_max - up * up, 0.0)))
-    if h_norm > h_max:
-        h *= h_max / h_norm
-    return np.array([h[0], h[1], -up])
+    t = np.asarray(t_m_s2, dtype=float)
+    return np.array(_saturate_thrust((float(t[0]), float(t[1]), float(t[2])), f_min, f_max, max_tilt_rad))
+
+
+def _cross3(a: Vec, b: Vec) -> Vec:
+    return a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]
+
+
+def _norm3(v: Vec) -> float:
+    # vec_norm's square root of the dot product, whose sum numpy takes in this order
+    return math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+
+
+def _rot_floats(q: Vec4) -> Rot:
+    """quat_to_rot(q) row by row, in floats (the same expressions)."""
+    w, x, y, z = q
+    return (
+        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+    )  # fmt: skip
+
+
+def _attitude(t: Vec, yaw_rad: float, r_est: Rot) -> tuple[Vec, Vec, Vec]:
+    """The columns (x_b, y_b, z_b) of ``attitude_from_thrust``, in floats."""
+    cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
+    y_c = (-sy, cy, 0.0)
+    n = _norm3(t)
+    z_b = (r_est[2], r_est[5], r_est[8]) if n < _ALMOST_ZERO_THRUST_M_S2 else (-t[0] / n, -t[1] / n, -t[2] / n)
+    x_b = _cross3(y_c, z_b)
+    x_norm = _norm3(x_b)
+    if x_norm < _ALMOST_ZERO:
+        x_est = (r_est[0], r_est[3], r_est[6])
+        d = x_est[0] * y_c[0] + x_est[1] * y_c[1] + x_est[2] * y_c[2]
+        x_b = (x_est[0] - d * y_c[0], x_est[1] - d * y_c[1], x_est[2] - d * y_c[2])
+        x_norm = _norm3(x_b)
+        if x_norm < _ALMOST_ZERO:
+            x_b, x_norm = (cy, sy, 0.0), 1.0
+    x_b = (x_b[0] / x_norm, x_b[1] / x_norm, x_b[2] / x_norm)
+    y_b = _cross3(z_b, x_b)
+    y_norm = _norm3(y_b)
+    return x_b, (y_b[0] / y_norm, y_b[1] / y_norm, y_b[2] / y_norm), z_b
 
 
 def attitude_from_thrust(t_m_s2: np.ndarray, yaw_rad: float, q_est: np.ndarray) -> np.ndarray:
@@ -88,24 +138,31 @@ def attitude_from_thrust(t_m_s2: np.ndarray, yaw_rad: float, q_est: np.ndarray) 
     A (near) zero thrust vector keeps the estimated body z (free fall); a body z along ``y_C``
     takes the estimated x axis projected into the allowed plane.
     """
-    r_est = quat_to_rot(q_est)
-    cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
-    x_c = np.array([cy, sy, 0.0])
-    y_c = np.array([-sy, cy, 0.0])
-    n = vec_norm(t_m_s2)
-    z_b = r_est[:, 2] if n < _ALMOST_ZERO_THRUST_M_S2 else -np.asarray(t_m_s2, dtype=float) / n
-    x_b = _cross(y_c, z_b)
-    x_norm = vec_norm(x_b)
-    if x_norm < _ALMOST_ZERO:
-        x_est = r_est[:, 0]
-        x_b = x_est - float(x_est @ y_c) * y_c
-        x_norm = vec_norm(x_b)
-        if x_norm < _ALMOST_ZERO:
-            x_b, x_norm = x_c, 1.0
-    x_b = x_b / x_norm
-    y_b = _cross(z_b, x_b)
-    y_b /= vec_norm(y_b)
+    t = np.asarray(t_m_s2, dtype=float)
+    q = np.asarray(q_est, dtype=float)
+    r_est = _rot_floats((float(q[0]), float(q[1]), float(q[2]), float(q[3])))
+    x_b, y_b, z_b = _attitude((float(t[0]), float(t[1]), float(t[2])), yaw_rad, r_est)
     return np.column_stack((x_b, y_b, z_b))
+
+
+def _tilt_rates(q_est: Vec4, q_des: Vec4, k_rp: float, k_yaw: float) -> Vec:
+    # q_e = quat_conj(q_est) * q_des (geometry.quat_mul's expressions)
+    aw, ax, ay, az = q_est[0], -q_est[1], -q_est[2], -q_est[3]
+    bw, bx, by, bz = q_des
+    w = aw * bw - ax * bx - ay * by - az * bz
+    x = aw * bx + ax * bw + ay * bz - az * by
+    y = aw * by - ax * bz + ay * bw + az * bx
+    z = aw * bz + ax * by - ay * bx + az * bw
+    if w < 0.0:
+        w, x, y, z = -w, -x, -y, -z
+    a = math.sqrt(w * w + z * z)
+    if a < _ALMOST_ZERO:
+        # 180 deg of tilt error: any axis in the xy plane is the shortest; no yaw part
+        return 2.0 * k_rp * x, 2.0 * k_rp * y, 0.0
+    rp_x = (w * x - y * z) / a
+    rp_y = (w * y + x * z) / a
+    yaw_z = z / a
+    return 2.0 * k_rp * rp_x, 2.0 * k_rp * rp_y, 2.0 * k_yaw * yaw_z
 
 
 def tilt_prioritised_rates(q_est: np.ndarray, q_des: np.ndarray, k_rp: float, k_yaw: float) -> np.ndarray:
@@ -116,18 +173,27 @@ def tilt_prioritised_rates(q_est: np.ndarray, q_des: np.ndarray, k_rp: float, k_
     roll/pitch rates come from ``q_rp`` alone, so they point the thrust axis the shortest way
     whatever the yaw error.
     """
-    q_e = quat_mul(quat_conj(q_est), q_des)
-    if q_e[0] < 0.0:
-        q_e = -q_e
-    w, x, y, z = q_e
-    a = math.sqrt(w * w + z * z)
-    if a < _ALMOST_ZERO:
-        # 180 deg of tilt error: any axis in the xy plane is the shortest; no yaw part
-        return np.array([2.0 * k_rp * x, 2.0 * k_rp * y, 0.0])
-    rp_x = (w * x - y * z) / a
-    rp_y = (w * y + x * z) / a
-    yaw_z = z / a
-    return np.array([2.0 * k_rp * rp_x, 2.0 * k_rp * rp_y, 2.0 * k_yaw * yaw_z])
+    a, b = np.asarray(q_est, dtype=float).tolist(), np.asarray(q_des, dtype=float).tolist()
+    return np.array(_tilt_rates((a[0], a[1], a[2], a[3]), (b[0], b[1], b[2], b[3]), k_rp, k_yaw))
+
+
+def _reference_rates(
+    x_b: Vec, y_b: Vec, z_b: Vec, thrust_m_s2: float, j: Vec, yaw_rad: float, yaw_rate_rad_s: float
+) -> Vec:
+    if abs(thrust_m_s2) < _ALMOST_ZERO_THRUST_M_S2:
+        w_x = w_y = 0.0
+    else:
+        w_x = (y_b[0] * j[0] + y_b[1] * j[1] + y_b[2] * j[2]) / thrust_m_s2
+        w_y = -(x_b[0] * j[0] + x_b[1] * j[1] + x_b[2] * j[2]) / thrust_m_s2
+    cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
+    x_c = (cy, sy, 0.0)
+    y_c = (-sy, cy, 0.0)
+    denom = _norm3(_cross3(y_c, z_b))
+    if denom < _ALMOST_ZERO:
+        return w_x, w_y, 0.0
+    xc_xb = x_c[0] * x_b[0] + x_c[1] * x_b[1] + x_c[2] * x_b[2]
+    yc_zb = y_c[0] * z_b[0] + y_c[1] * z_b[1] + y_c[2] * z_b[2]
+    return w_x, w_y, (yaw_rate_rad_s * xc_xb + w_y * yc_zb) / denom
 
 
 def reference_rates(
@@ -139,28 +205,47 @@ def reference_rates(
     ``w_x = y_B . j / f`` and ``w_y = -x_B . j / f``; the yaw rate keeps ``x_B . y_C = 0``:
     ``w_z = (psi' x_C . x_B + w_y y_C . z_B) / |y_C x z_B|``.
     """
-    x_b, y_b, z_b = r_ref[:, 0], r_ref[:, 1], r_ref[:, 2]
-    if abs(thrust_m_s2) < _ALMOST_ZERO_THRUST_M_S2:
-        w_x = w_y = 0.0
-    else:
-        w_x = float(y_b @ j_m_s3) / thrust_m_s2
-        w_y = -float(x_b @ j_m_s3) / thrust_m_s2
-    cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
-    x_c = np.array([cy, sy, 0.0])
-    y_c = np.array([-sy, cy, 0.0])
-    denom = vec_norm(_cross(y_c, z_b))
-    w_z = 0.0 if denom < _ALMOST_ZERO else (yaw_rate_rad_s * float(x_c @ x_b) + w_y * float(y_c @ z_b)) / denom
-    return np.array([w_x, w_y, w_z])
+    r = np.asarray(r_ref, dtype=float).T.tolist()
+    j = np.asarray(j_m_s3, dtype=float).tolist()
+    return np.array(_reference_rates(
+        tuple(r[0]), tuple(r[1]), tuple(r[2]), thrust_m_s2, (j[0], j[1], j[2]), yaw_rad, yaw_rate_rad_s
+    ))  # type: ignore[arg-type]
+
+
+def _saturate_rates(r: Vec, max_rp: float, max_yaw: float) -> Vec:
+    r0, r1 = r[0], r[1]
+    n = math.hypot(r0, r1)
+    if n > max_rp:
+        scale = max_rp / n
+        r0, r1 = r0 * scale, r1 * scale
+    return r0, r1, min(max(r[2], -max_yaw), max_yaw)
 
 
 def saturate_rates(rates: np.ndarray, max_rp: float, max_yaw: float) -> np.ndarray:
     """Scale the roll/pitch pair as a vector to ``max_rp`` (direction kept); clip yaw alone."""
-    out = np.array(rates, dtype=float)
-    n = math.hypot(out[0], out[1])
-    if n > max_rp:
-        out[:2] *= max_rp / n
-    out[2] = min(max(out[2], -max_yaw), max_yaw)
-    return out
+    r = np.asarray(rates, dtype=float).tolist()
+    return np.array(_saturate_rates((r[0], r[1], r[2]), max_rp, max_yaw))
+
+
+def _rot_to_quat(r: Rot) -> Vec4:
+    """geometry.rot_to_quat of a row-major matrix in floats (the same expressions)."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = r
+    tr = r00 + r11 + r22
+    if tr > 0.0:
+        s = math.sqrt(tr + 1.0) * 2.0
+        q = (0.25 * s, (r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s)
+    elif r00 > r11 and r00 > r22:
+        s = math.sqrt(1.0 + r00 - r11 - r22) * 2.0
+        q = ((r21 - r12) / s, 0.25 * s, (r01 + r10) / s, (r02 + r20) / s)
+    elif r11 > r22:
+        s = math.sqrt(1.0 + r11 - r00 - r22) * 2.0
+        q = ((r02 - r20) / s, (r01 + r10) / s, 0.25 * s, (r12 + r21) / s)
+    else:
+        s = math.sqrt(1.0 + r22 - r00 - r11) * 2.0
+        q = ((r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s)
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    w, x, y, z = q[0] / n, q[1] / n, q[2] / n, q[3] / n
+    return (w, x, y, z) if w >= 0.0 else (-w, -x, -y, -z)
 
 
 class PositionController:
@@ -174,6 +259,7 @@ class PositionController:
         self._max_tilt_rad = math.radians(cfg.max_tilt_deg)
         self._kp = np.array([cfg.kp_xy, cfg.kp_xy, cfg.kp_z])
         self._kd = np.array([cfg.kd_xy, cfg.kd_xy, cfg.kd_z])
+        self._kp_list, self._kd_list = self._kp.tolist(), self._kd.tolist()
 
     def update(
         self, state: VehicleState, ref: Reference, hover_thrust: float | None = None, max_tilt_rad: float | None = None
@@ -185,48 +271,63 @@ class PositionController:
         this step (the flare just before touchdown). The output time is the reference's time.
         """
         cfg = self.cfg
-        q_est = np.asarray(state.q_wxyz, dtype=float)
-        if not np.all(np.isfinite(q_est)) or float(q_est @ q_est) < 0.5:
-            q_est = _IDENTITY_Q
+        qw, qx, qy, qz = np.asarray(state.q_wxyz, dtype=float).tolist()
+        qq = qw * qw + qx * qx + qy * qy + qz * qz
+        finite = math.isfinite(qw) and math.isfinite(qx) and math.isfinite(qy) and math.isfinite(qz)
+        if not finite or qq < 0.5:
+            q_est: Vec4 = (1.0, 0.0, 0.0, 0.0)
         else:
-            q_est = q_est / math.sqrt(float(q_est @ q_est))
-        r_est = quat_to_rot(q_est)
+            qn = math.sqrt(qq)
+            q_est = (qw / qn, qx / qn, qy / qn, qz / qn)
+        r_est = _rot_floats(q_est)
 
-        e_p = clipped_error(ref.p_m, state.p_m, cfg.max_pos_error_m, cfg.max_pos_error_z_m)
-        e_v = clipped_error(ref.v_m_s, state.v_m_s, cfg.max_vel_error_m_s, cfg.max_vel_error_z_m_s)
-        kp, kd = self._kp, self._kd
-        a_ref = _finite_or(ref.a_m_s2, 0.0)
-        j_ref = _finite_or(ref.j_m_s3, 0.0)
+        e_p = _clipped(_difference(ref.p_m, state.p_m), cfg.max_pos_error_m, cfg.max_pos_error_z_m)
+        e_v = _clipped(_difference(ref.v_m_s, state.v_m_s), cfg.max_vel_error_m_s, cfg.max_vel_error_z_m_s)
+        kp, kd = self._kp_list, self._kd_list
+        a_ref = [x if math.isfinite(x) else 0.0 for x in np.asarray(ref.a_m_s2, dtype=float).tolist()]
+        j_ref = [x if math.isfinite(x) else 0.0 for x in np.asarray(ref.j_m_s3, dtype=float).tolist()]
         yaw = float(ref.yaw_rad)
         if not math.isfinite(yaw):
-            yaw = math.atan2(r_est[1, 0], r_est[0, 0])
+            yaw = math.atan2(r_est[3], r_est[0])
         yaw_rate = float(ref.yaw_rate_rad_s) if math.isfinite(ref.yaw_rate_rad_s) else 0.0
 
-        t_des = saturate_thrust_vector(
-            kp * e_p + kd * e_v + a_ref - GRAVITY_NED, cfg.min_thrust_m_s2, cfg.max_thrust_m_s2,
+        g = _GRAVITY
+        t_des = _saturate_thrust(
+            (
+                kp[0] * e_p[0] + kd[0] * e_v[0] + a_ref[0] - g[0],
+                kp[1] * e_p[1] + kd[1] * e_v[1] + a_ref[1] - g[1],
+                kp[2] * e_p[2] + kd[2] * e_v[2] + a_ref[2] - g[2],
+            ),
+            cfg.min_thrust_m_s2, cfg.max_thrust_m_s2,
             self._max_tilt_rad if max_tilt_rad is None else min(self._max_tilt_rad, max_tilt_rad),
         )
-        r_des = attitude_from_thrust(t_des, yaw, q_est)
+        xd, yd, zd = _attitude(t_des, yaw, r_est)
         # thrust on the axis the vehicle has now, so a tilt error does not push sideways at full thrust;
         # but never less than what holds the desired vertical thrust at the tilt it has now: rolling
         # through a large attitude change (a platform's turn reversing) would otherwise cut the thrust
         # to a third and drop the vehicle at the deck
-        thrust = float(t_des @ -r_est[:, 2])
-        cos_tilt = float(r_est[2, 2])
+        thrust = t_des[0] * -r_est[2] + t_des[1] * -r_est[5] + t_des[2] * -r_est[8]
+        cos_tilt = r_est[8]
         if cos_tilt > 0.5:
-            thrust = max(thrust, -float(t_des[2]) / cos_tilt)
+            thrust = max(thrust, -t_des[2] / cos_tilt)
         thrust = min(max(thrust, cfg.min_thrust_m_s2), cfg.max_thrust_m_s2)
 
-        t_ref = a_ref - GRAVITY_NED
-        r_ref = attitude_from_thrust(t_ref, yaw, q_est)
-        w_ff_ref = reference_rates(r_ref, vec_norm(t_ref), j_ref, yaw, yaw_rate)
-        w_ff = r_est.T @ (r_ref @ w_ff_ref)
+        t_ref = (a_ref[0] - g[0], a_ref[1] - g[1], a_ref[2] - g[2])
+        x_r, y_r, z_r = _attitude(t_ref, yaw, r_est)
+        w_ff_ref = _reference_rates(x_r, y_r, z_r, _norm3(t_ref), (j_ref[0], j_ref[1], j_ref[2]), yaw, yaw_rate)
+        # numpy's product with a row-major 3x3 sums in an order of its own (fused multiply-adds):
+        # that one stays an array product; the product with r_est's transpose is a plain sum
+        u0, u1, u2 = (np.column_stack((x_r, y_r, z_r)) @ np.array(w_ff_ref)).tolist()
+        r = r_est
+        w_ff = (r[0] * u0 + r[3] * u1 + r[6] * u2, r[1] * u0 + r[4] * u1 + r[7] * u2, r[2] * u0 + r[5] * u1 + r[8] * u2)
 
-        q_des = rot_to_quat(r_des)
-        w_fb = tilt_prioritised_rates(q_est, q_des, cfg.k_att_rp, cfg.k_att_yaw)
-        rates = saturate_rates(w_ff + w_fb, cfg.max_rate_rp_rad_s, cfg.max_rate_yaw_rad_s)
+        q_des = _rot_to_quat((xd[0], yd[0], zd[0], xd[1], yd[1], zd[1], xd[2], yd[2], zd[2]))
+        w_fb = _tilt_rates(q_est, q_des, cfg.k_att_rp, cfg.k_att_yaw)
+        rates = _saturate_rates(
+            (w_ff[0] + w_fb[0], w_ff[1] + w_fb[1], w_ff[2] + w_fb[2]), cfg.max_rate_rp_rad_s, cfg.max_rate_yaw_rad_s
+        )
         h = cfg.hover_thrust_init if hover_thrust is None else hover_thrust
         return ControlOutput(
-            t_s=ref.t_s, thrust_m_s2=thrust, rates_rad_s=rates, thrust_norm=thrust_to_norm(thrust, h),
-            attitude_wxyz=q_des,
+            t_s=ref.t_s, thrust_m_s2=thrust, rates_rad_s=np.array(rates), thrust_norm=thrust_to_norm(thrust, h),
+            attitude_wxyz=np.array(q_des),
         )
