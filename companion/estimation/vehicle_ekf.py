@@ -33,9 +33,7 @@ from companion.geometry import (
     quat_from_euler,
     quat_from_rotvec,
     quat_mul,
-    quat_to_rot,
     quat_to_rotvec,
-    vec_norm,
 )
 from companion.messages import ImuSample, RangeSample, VehicleState, VisualPose
 
@@ -124,7 +122,9 @@ class VehicleEkf:
         """Propagate with one IMU sample (specific force and rate, body FRD, at ``imu.t_s``)."""
         acc = np.asarray(imu.accel_m_s2, dtype=float)
         gyr = np.asarray(imu.gyro_rad_s, dtype=float)
-        if not math.isfinite(float(acc.sum() + gyr.sum())):
+        ax, ay, az = acc.tolist()
+        gx, gy, gz = gyr.tolist()
+        if not math.isfinite((ax + ay + az) + (gx + gy + gz)):  # numpy's sums, in floats
             self.counters.imu_out_of_order += 1
             return
         if not self._buf:
@@ -152,23 +152,18 @@ class VehicleEkf:
 
     def on_visual_pose(self, pose: VisualPose) -> None:
         """Fuse a visual-inertial pose (world NED, body->world) at its exposure time ``pose.t_s``."""
-        z = np.concatenate([np.asarray(pose.p_m, float), np.asarray(pose.q_wxyz, float)])
-        if not np.all(np.isfinite(z)):
+        # in floats (the values numpy's concatenate / where / maximum give): it runs per camera pose
+        vals = np.asarray(pose.p_m, float).tolist() + np.asarray(pose.q_wxyz, float).tolist()
+        if not all(math.isfinite(v) for v in vals):
             self.counters.vio_rejected += 1
             return
-        z[3:] /= vec_norm(z[3:])
-        pos_var = np.asarray(pose.pos_var_m2, float)
-        att_var = np.asarray(pose.att_var_rad2, float)
-        pos_var = np.where(np.isfinite(pos_var), pos_var, 0.0)
-        att_var = np.where(np.isfinite(att_var), att_var, 0.0)
-        r = np.diag(
-            np.concatenate(
-                [
-                    np.maximum(pos_var, self.cfg.vio_pos_std_min_m**2),
-                    np.maximum(att_var, self.cfg.vio_att_std_min_rad**2),
-                ]
-            )
-        )
+        qw, qx, qy, qz = vals[3:]
+        qn = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+        z = np.array(vals[:3] + [qw / qn, qx / qn, qy / qn, qz / qn])
+        pos_min, att_min = self.cfg.vio_pos_std_min_m**2, self.cfg.vio_att_std_min_rad**2
+        var = [max(v if math.isfinite(v) else 0.0, pos_min) for v in np.asarray(pose.pos_var_m2, float).tolist()]
+        var += [max(v if math.isfinite(v) else 0.0, att_min) for v in np.asarray(pose.att_var_rad2, float).tolist()]
+        r = np.diag(var)
         lost = pose.t_s - self._t_last_vio_s > self.cfg.vio_timeout_s
         kind = "reset" if (not self._vio_trusted or lost) else "vio"
         self._submit(pose.t_s, _Measurement(kind, z, r))
@@ -209,19 +204,42 @@ class VehicleEkf:
         x = last.x
         # past the IMU timeout the estimate is flagged invalid; do not extrapolate it into nonsense
         dt = min(max(t_s - last.t_s, -self.cfg.buffer_s), self.cfg.input_timeout_s)
-        rot = quat_to_rot(x[6:10])
+        # floats with the expressions of quat_to_rot, quat_from_rotvec and quat_mul (this runs at the
+        # control and plan rates); the product with the rotation stays numpy, which fuses its sums
+        px, py, pz, vx, vy, vz, qw, qx, qy, qz, bax, bay, baz, bgx, bgy, bgz = x.tolist()
+        rot = np.array((
+            (1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)),
+            (2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)),
+            (2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)),
+        ))  # fmt: skip
         acc_world = rot @ (last.accel_m_s2 - x[10:13]) + GRAVITY_NED
-        rates = last.gyro_rad_s - x[13:16]
-        p = x[0:3] + x[3:6] * dt + 0.5 * acc_world * dt * dt
-        v = x[3:6] + acc_world * dt
-        q = quat_mul(x[6:10], quat_from_rotvec(rates * dt))
+        awx, awy, awz = acc_world.tolist()
+        gx, gy, gz = last.gyro_rad_s.tolist()
+        wx, wy, wz = gx - bgx, gy - bgy, gz - bgz
+        p = np.array((px + vx * dt + 0.5 * awx * dt * dt, py + vy * dt + 0.5 * awy * dt * dt,
+                      pz + vz * dt + 0.5 * awz * dt * dt))
+        v = np.array((vx + awx * dt, vy + awy * dt, vz + awz * dt))
+        tx, ty, tz = wx * dt, wy * dt, wz * dt
+        angle = math.sqrt(tx * tx + ty * ty + tz * tz)
+        if angle < 1e-12:
+            dw, dx, dy, dz = 1.0, 0.5 * tx, 0.5 * ty, 0.5 * tz
+            n = math.sqrt(dw * dw + dx * dx + dy * dy + dz * dz)
+            dw, dx, dy, dz = dw / n, dx / n, dy / n, dz / n
+        else:
+            sh = math.sin(0.5 * angle)
+            dw, dx, dy, dz = math.cos(0.5 * angle), tx / angle * sh, ty / angle * sh, tz / angle * sh
+        nw = qw * dw - qx * dx - qy * dy - qz * dz
+        nx = qw * dx + qx * dw + qy * dz - qz * dy
+        ny = qw * dy - qx * dz + qy * dw + qz * dx
+        nz = qw * dz + qx * dy - qy * dx + qz * dw
+        n = math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
         pos_std = self._covariance_summary()[2]
         return VehicleState(
             t_s=t_s,
             p_m=p,
             v_m_s=v,
-            q_wxyz=q / vec_norm(q),
-            rates_rad_s=rates,
+            q_wxyz=np.array((nw / n, nx / n, ny / n, nz / n)),
+            rates_rad_s=np.array((wx, wy, wz)),
             accel_m_s2=acc_world,
             pos_std_m=pos_std,
             estimate_invalid=health.estimate_invalid,
@@ -247,12 +265,15 @@ class VehicleEkf:
         the newest entry, computed once per change of the filter."""
         if self._summary_version != self._version:
             last = self._buf[-1]
-            diag = np.diag(last.p)
-            finite = bool(np.all(np.isfinite(last.x)) and np.all(np.isfinite(last.p)))
-            # on the rangefinder alone only the height is claimed; the horizontal is dead reckoning
-            axes = slice(2, 3) if not self._vio_trusted else slice(0, 3)
-            pos_var_max = float(np.max(diag[axes])) if finite else math.inf
-            pos_std = math.sqrt(max(float(np.max(diag[0:3])), 0.0))
+            finite = bool(np.isfinite(last.x).all() and np.isfinite(last.p).all())
+            if finite:  # no NaN: the maximum of floats is numpy's
+                d0, d1, d2 = last.p[0, 0].item(), last.p[1, 1].item(), last.p[2, 2].item()
+                var_max = max(d0, d1, d2)
+                # on the rangefinder alone only the height is claimed; the horizontal is dead reckoning
+                pos_var_max = var_max if self._vio_trusted else d2
+            else:
+                var_max, pos_var_max = float(np.max(np.diag(last.p)[0:3])), math.inf
+            pos_std = math.sqrt(max(var_max, 0.0))
             self._summary = (finite, pos_var_max, pos_std)
             self._summary_version = self._version
         return self._summary
