@@ -60,13 +60,18 @@ class Trajectory:
         return self.t0_s + self.duration_s
 
     def _state(self, tau: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        a, b, g = self.alpha, self.beta, self.gamma
-        p = ((((a / 120.0 * tau + b / 24.0) * tau + g / 6.0) * tau + self.a0_m_s2 / 2.0) * tau + self.v0_m_s)
-        p = p * tau + self.p0_m
-        v = (((a / 24.0 * tau + b / 6.0) * tau + g / 2.0) * tau + self.a0_m_s2) * tau + self.v0_m_s
-        acc = ((a / 6.0 * tau + b / 2.0) * tau + g) * tau + self.a0_m_s2
-        j = (a / 2.0 * tau + b) * tau + g
-        return p, v, acc, j
+        # per axis in floats, the expressions of the array version (a reference is sampled at the
+        # control rate and every plan reads end positions; numpy costs more than the arithmetic)
+        ps, vs, accs, js = [], [], [], []
+        for a, b, g, a0, v0, p0 in zip(
+            self.alpha.tolist(), self.beta.tolist(), self.gamma.tolist(), self.a0_m_s2.tolist(),
+            self.v0_m_s.tolist(), self.p0_m.tolist(), strict=True,
+        ):
+            ps.append(((((a / 120.0 * tau + b / 24.0) * tau + g / 6.0) * tau + a0 / 2.0) * tau + v0) * tau + p0)
+            vs.append((((a / 24.0 * tau + b / 6.0) * tau + g / 2.0) * tau + a0) * tau + v0)
+            accs.append(((a / 6.0 * tau + b / 2.0) * tau + g) * tau + a0)
+            js.append((a / 2.0 * tau + b) * tau + g)
+        return np.array(ps), np.array(vs), np.array(accs), np.array(js)
 
     @property
     def end_position_m(self) -> np.ndarray:
