@@ -304,7 +304,7 @@ class MavlinkCodec:
                 msg_id = buf[j + 7] | (buf[j + 8] << 8) | (buf[j + 9] << 16)
                 cls = mavlink.mavlink_map.get(msg_id)
                 if cls is not None and msg_id != mavlink.MAVLINK_MSG_ID_STATUSTEXT:
-                    if not wire.crc_ok(buf[j : j + length], _HEADER_V2, plen, cls.crc_extra):
+                    if not wire.crc_ok(buf, _HEADER_V2, plen, cls.crc_extra, j):
                         stats["bad_crc"] += 1
                         log.debug("dropped frame (bad_crc): message %d", msg_id)
                         i = j + 1
@@ -312,7 +312,7 @@ class MavlinkCodec:
                     stats["packets_ok"] += 1
                     rec = None
                     if msg_id in handlers:
-                        rec = _record_unpacker(msg_id)(bytes(buf[j + _HEADER_V2 : j + _HEADER_V2 + plen]))
+                        rec = _record_unpacker(msg_id)(buf[j + _HEADER_V2 : j + _HEADER_V2 + plen])
                     out.append((msg_id, buf[j + 5], buf[j + 6], rec))
                     i = j + length
                     continue

@@ -71,6 +71,9 @@ class StreamRequester:
         self.retry_s = float(retry_s)
         self.streams = {mid: StreamState(mid, hz) for mid, hz in rates_hz.items()}
         self.rounds = 0  # how many times every rate was (re)requested
+        # ``due`` runs for every received packet: with no request waiting for its answer nothing
+        # changes before the earliest retry time, so until then it answers at once
+        self._quiet_until_s = -math.inf
 
     def request_all(self, t_s: float) -> None:
         """Every rate is due now (first heartbeat, reboot, heartbeat back)."""
@@ -79,11 +82,17 @@ class StreamRequester:
             s.status = StreamStatus.UNREQUESTED
             s.ticket = None
             s.t_due_s = t_s
+        self._quiet_until_s = -math.inf
 
     def due(self, t_s: float) -> list[CommandSpec]:
         """Requests to submit now; call ``track`` with the ticket of each, in the same order."""
+        if t_s < self._quiet_until_s:
+            return []
         self._update(t_s)
-        return [interval_spec(s.message_id, s.rate_hz) for s in self.streams.values() if t_s >= s.t_due_s]
+        out = [interval_spec(s.message_id, s.rate_hz) for s in self.streams.values() if t_s >= s.t_due_s]
+        if not out and all(s.status is not StreamStatus.REQUESTED for s in self.streams.values()):
+            self._quiet_until_s = min((s.t_due_s for s in self.streams.values()), default=math.inf)
+        return out
 
     def track(self, spec: CommandSpec, ticket: CommandTicket) -> None:
         s = self.streams[int(spec.params[0])]
@@ -91,6 +100,7 @@ class StreamRequester:
         s.status = StreamStatus.REQUESTED
         s.t_due_s = math.inf
         s.requests += 1
+        self._quiet_until_s = -math.inf
 
     def _update(self, t_s: float) -> None:
         for s in self.streams.values():

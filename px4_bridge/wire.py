@@ -50,11 +50,18 @@ def frame_v2(payload: bytes, msg_id: int, crc_extra: int, seq: int, system_id: i
     return head + body + _CRC.pack(crc)
 
 
-def crc_ok(frame: bytes | bytearray, header_len: int, payload_len: int, crc_extra: int) -> bool:
-    """Whether the CRC after the payload matches header (without the start byte), payload, CRC_EXTRA."""
-    end = header_len + payload_len
-    data = bytes(frame[1:end]) + bytes((crc_extra,))
-    return crc16(data) == (frame[end] | (frame[end + 1] << 8))
+_BYTE = [bytes((i,)) for i in range(256)]
+
+
+def crc_ok(frame: bytes | bytearray, header_len: int, payload_len: int, crc_extra: int, start: int = 0) -> bool:
+    """Whether the CRC after the payload matches header (without the start byte), payload, CRC_EXTRA;
+    the frame begins at ``start`` in ``frame``."""
+    end = start + header_len + payload_len
+    if _mcrf4xx is not None:  # the CRC carried on from the frame to CRC_EXTRA, without copies
+        crc = int(_mcrf4xx(_BYTE[crc_extra], _mcrf4xx(memoryview(frame)[start + 1 : end], 0xFFFF)))
+    else:
+        crc = crc16(bytes(frame[start + 1 : end]) + bytes((crc_extra,)))
+    return crc == (frame[end] | (frame[end + 1] << 8))
 
 
 def _wire_layout(cls: Any) -> list[tuple[str, int, bool]]:
