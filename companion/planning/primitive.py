@@ -82,13 +82,11 @@ def _as_batch_vectors(name: str, value: np.ndarray | None, n: int) -> np.ndarray
     if value is None:
         return None
     arr = np.asarray(value, dtype=float)
-    if arr.shape == (3,):
-        arr = np.broadcast_to(arr, (n, 3))
-    if arr.shape != (n, 3):
+    if arr.shape != (3,) and arr.shape != (n, 3):
         raise PlanningInputError(f"{name}: expected shape (3,) or ({n}, 3), got {arr.shape}")
-    if not np.isfinite(arr).all():
+    if not np.isfinite(arr).all():  # before broadcasting: the same answer on fewer values
         raise PlanningInputError(f"{name}: must be finite (got NaN or infinity)")
-    return arr
+    return np.broadcast_to(arr, (n, 3)) if arr.shape == (3,) else arr
 
 
 def _as_durations(duration_s: np.ndarray | float) -> np.ndarray:

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.geometry import GRAVITY_NED
+from companion.geometry import GRAVITY_NED, vec_norm
 from companion.planning.config import PlanningConfig
 from companion.planning.feasibility import (
     InputFeasibility,
@@ -237,14 +237,14 @@ class CandidateSearch:
     def _select(self, batch: CandidateBatch, yaw_rad: float, time_weight: float) -> SearchResult:
         reasons = batch.reasons()
         best_i = batch.cheapest_feasible(time_weight)
-        n_feasible = int(np.count_nonzero(batch.feasible))
+        n_feasible = 0 if best_i is None else int(np.count_nonzero(batch.feasible))
         if best_i is None:
             return SearchResult(self._running, False, 0, reasons, float("nan"), None, len(batch.primitives), batch)
         best = Trajectory.from_batch(batch.primitives, best_i, batch.t0_s, yaw_rad)
         # a new heading to fly with is a new goal too (a turn on the spot keeps the end point)
         switched = (
             self._running is None
-            or float(np.linalg.norm(best.end_position_m - self._running.end_position_m)) > self.cfg.switch_distance_m
+            or vec_norm(best.end_position_m - self._running.end_position_m) > self.cfg.switch_distance_m
             or best.yaw_rad != self._running.yaw_rad
         )
         if switched:
