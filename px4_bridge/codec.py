@@ -136,6 +136,7 @@ def _vec(a: float, b: float, c: float) -> np.ndarray:
     return np.array((a, b, c), dtype=np.float64)
 
 
+_pack_attitude_target = wire.payload_packer(mavlink.MAVLink_set_attitude_target_message)
 _RECORDS: dict[int, Any] = {}  # message id -> payload unpacker (px4_bridge/wire.py), made on first use
 
 
@@ -580,6 +581,16 @@ class MavlinkCodec:
     # encoding (each call takes the next sequence number)
     # ----------------------------------------------------------------------------------------
 
+    def _frame(self, msg_id: int, payload: bytes) -> bytes:
+        """An unsigned frame of a packed payload (wire.py), numbered and counted as ``_pack`` does."""
+        mav = self._mav
+        buf = wire.frame_v2(payload, msg_id, mavlink.mavlink_map[msg_id].crc_extra, mav.seq, mav.srcSystem,
+                            mav.srcComponent)
+        mav.seq = (mav.seq + 1) % 256
+        mav.total_packets_sent += 1
+        mav.total_bytes_sent += len(buf)
+        return buf
+
     def _pack(self, msg: mavlink.MAVLink_message) -> bytes:
         buf = msg.pack(self._mav)
         self._mav.seq = (self._mav.seq + 1) % 256
@@ -615,19 +626,21 @@ class MavlinkCodec:
             self.stats["setpoint_not_finite"] += 1
             return None
         thrust = min(max(float(sp.thrust_norm), 0.0), 1.0)
-        return self._pack(
-            self._mav.set_attitude_target_encode(
-                int(sp.t_s * 1000.0) & 0xFFFFFFFF,
-                target_system,
-                target_component,
-                TYPE_MASK_BODY_RATES if sp.q_wxyz is None else TYPE_MASK_ATTITUDE,
-                q,
-                float(rates[0]),
-                float(rates[1]),
-                float(rates[2]),
-                thrust,
-            )
+        args = (
+            int(sp.t_s * 1000.0) & 0xFFFFFFFF,
+            target_system,
+            target_component,
+            TYPE_MASK_BODY_RATES if sp.q_wxyz is None else TYPE_MASK_ATTITUDE,
+            q,
+            float(rates[0]),
+            float(rates[1]),
+            float(rates[2]),
+            thrust,
         )
+        if self._mav.signing.sign_outgoing:
+            return self._pack(self._mav.set_attitude_target_encode(*args))
+        # at the control rate: the same bytes without pymavlink's message object (wire.py)
+        return self._frame(mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET, _pack_attitude_target(*args))
 
     def encode_command_long(
         self,

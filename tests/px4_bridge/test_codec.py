@@ -301,6 +301,32 @@ def test_encode_rate_setpoint():
     assert c.stats["setpoint_not_finite"] == 1
 
 
+def test_rate_setpoint_bytes_are_pymavlinks():
+    """The setpoint is framed without pymavlink's message object: the same bytes, numbering and
+    counters as ``set_attitude_target_encode(...).pack``, in both modes; signed, through pymavlink."""
+    c, ref = codec(), ap(191)
+    q = np.array([0.9, 0.1, -0.2, 0.3]) / np.linalg.norm([0.9, 0.1, -0.2, 0.3])
+    for k, sp in enumerate([
+        RateSetpoint(12.3456, np.array([0.1, -0.2, 0.3]), 0.55),
+        RateSetpoint(0.0, np.zeros(3), 0.0),  # trailing zeros stripped, one byte kept
+        RateSetpoint(7.01, np.array([1e-9, 2.5, -6.0]), 0.5, q),
+    ] * 130):  # past a wrap of the sequence number
+        got = c.encode_rate_setpoint(sp, 1, 1)
+        qq = (1.0, 0.0, 0.0, 0.0) if sp.q_wxyz is None else tuple(float(v) for v in sp.q_wxyz)
+        msg = ref.set_attitude_target_encode(int(sp.t_s * 1000.0) & 0xFFFFFFFF, 1, 1,
+                                             128 if sp.q_wxyz is None else 3, qq, *map(float, sp.rates_rad_s),
+                                             min(max(sp.thrust_norm, 0.0), 1.0))
+        want = msg.pack(ref)
+        ref.seq = (ref.seq + 1) % 256
+        assert got == want, k
+    assert c.mav.seq == ref.seq == 390 % 256
+    assert c.mav.total_packets_sent == 390
+    signed = codec()
+    signed.mav.signing.secret_key, signed.mav.signing.sign_outgoing, signed.mav.signing.timestamp = bytes(32), True, 1
+    buf = signed.encode_rate_setpoint(RateSetpoint(1.0, np.zeros(3), 0.5), 1, 1)
+    assert buf is not None and buf[2] & mavlink.MAVLINK_IFLAG_SIGNED and len(buf) == 12 + buf[1] + 13
+
+
 def test_encode_attitude_setpoint_for_a_degraded_link():
     c = codec()
     q = np.array([math.cos(0.2), math.sin(0.2), 0.0, 0.0])  # 23 deg of roll
