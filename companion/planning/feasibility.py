@@ -144,6 +144,7 @@ _LOOKAHEAD = 2
 _UNSURE = -1
 _BUDGET = 8  # queued sections per candidate and pass
 _FEASIBLE, _INDETERMINABLE, _THRUST_HIGH, _THRUST_LOW, _RATES = (int(c) for c in InputFeasibility)
+_I8 = {c: np.int8(c) for c in (_UNSURE, *(int(c) for c in InputFeasibility))}  # the labels stay int8
 
 
 def _grid_sections(levels: int) -> tuple[np.ndarray, np.ndarray]:
@@ -200,8 +201,10 @@ def _section_labels(
     in1 = (r1 > t1) & (r1 < t2)  # (3, P, S)
     in2 = (r2 > t1) & (r2 < t2)
     a_left, a_right = am[:, :, left], am[:, :, right]
-    amin = np.minimum(np.minimum(a_left, a_right), np.minimum(np.where(in1, ar1, np.inf), np.where(in2, ar2, np.inf)))
-    amax = np.maximum(np.maximum(a_left, a_right), np.maximum(np.where(in1, ar1, -np.inf), np.where(in2, ar2, -np.inf)))
+    # a root outside the section stands in as its left end, which the extremes include anyway
+    at1, at2 = np.where(in1, ar1, a_left), np.where(in2, ar2, a_left)
+    amin = np.minimum(np.minimum(a_left, a_right), np.minimum(at1, at2))
+    amax = np.maximum(np.maximum(a_left, a_right), np.maximum(at1, at2))
     box = np.maximum(amin * amin, amax * amax)
     axis_high = np.maximum(np.maximum(box[0], box[1]), box[2]) > fmax2
     fmax_sq = box[0] + box[1] + box[2]
@@ -218,12 +221,12 @@ def _section_labels(
     too_short = (t2 - t1) < 2.0 * limits.min_section_s
 
     # priority as in the reference recursion: ends first, then the box, then "halve"
-    label = np.where(unsure, np.where(too_short, _INDETERMINABLE, _UNSURE), _FEASIBLE)
-    label = np.where(fmax_sq < fmin2, _THRUST_LOW, label)
-    label = np.where(axis_high, _THRUST_HIGH, label)
-    label = np.where(end_rates, _RATES, label)
-    label = np.where(end_low, _THRUST_LOW, label)
-    return np.where(end_high, _THRUST_HIGH, label).astype(np.int8)
+    label = np.where(unsure, np.where(too_short, _I8[_INDETERMINABLE], _I8[_UNSURE]), _I8[_FEASIBLE])
+    label = np.where(fmax_sq < fmin2, _I8[_THRUST_LOW], label)
+    label = np.where(axis_high, _I8[_THRUST_HIGH], label)
+    label = np.where(end_rates, _I8[_RATES], label)
+    label = np.where(end_low, _I8[_THRUST_LOW], label)
+    return np.where(end_high, _I8[_THRUST_HIGH], label)
 
 
 def _candidate_table(batch: PrimitiveBatch, g: np.ndarray) -> np.ndarray:
@@ -233,9 +236,10 @@ def _candidate_table(batch: PrimitiveBatch, g: np.ndarray) -> np.ndarray:
     al, be, ga = batch.alpha.T, batch.beta.T, batch.gamma.T
     ag = (batch.a0_m_s2 - g).T
     r1, r2 = _quadratic_roots(0.5 * al, be, ga)
+    a6, b2 = al / 6.0, be / 2.0
 
     def acc(t: np.ndarray) -> np.ndarray:
-        return ((al / 6.0 * t + be / 2.0) * t + ga) * t + ag
+        return ((a6 * t + b2) * t + ga) * t + ag
 
     ar1 = acc(np.where(np.isnan(r1), 0.0, r1))
     ar2 = acc(np.where(np.isnan(r2), 0.0, r2))
@@ -243,7 +247,7 @@ def _candidate_table(batch: PrimitiveBatch, g: np.ndarray) -> np.ndarray:
         tv = np.where(al != 0.0, -be / al, np.nan)
     tv0 = np.where(np.isnan(tv), 0.0, tv)
     jv = (al / 2.0 * tv0 + be) * tv0 + ga
-    return np.stack([al / 6.0, be / 2.0, ga, ag, al / 2.0, be, r1, r2, ar1, ar2, tv, jv * jv])
+    return np.stack([a6, b2, ga, ag, al / 2.0, be, r1, r2, ar1, ar2, tv, jv * jv])
 
 
 def input_feasibility(batch: PrimitiveBatch, limits: InputLimits, gravity_m_s2: np.ndarray) -> np.ndarray:
@@ -282,8 +286,8 @@ def input_feasibility(batch: PrimitiveBatch, limits: InputLimits, gravity_m_s2: 
         # of them per candidate, while the earliest ones alone reach the answer.
         rest = None
         if cand.size > _BUDGET:
-            first = np.flatnonzero(np.r_[True, cand[1:] != cand[:-1]])
-            rank = np.arange(cand.size) - np.repeat(first, np.diff(np.r_[first, cand.size]))
+            first = np.flatnonzero(np.concatenate(([True], cand[1:] != cand[:-1])))
+            rank = np.arange(cand.size) - np.repeat(first, np.diff(np.append(first, cand.size)))
             now = rank < _BUDGET
             if not now.all():
                 rest = (cand[~now], t1[~now], t2[~now])
