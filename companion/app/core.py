@@ -188,6 +188,8 @@ class CompanionCore:
         self._locked = False
         self._lock_z0: tuple[float, float] | None = None
         self._state_for_plan: VehicleState | None = None
+        self._leg: tuple[Any, ...] | None = None  # the waypoint leg last planned, and when
+        self._t_leg_s = -math.inf
         self.counters: dict[str, int] = {"detections": 0, "detections_fused": 0, "plans": 0, "no_feasible": 0}
         self.counters["detections_frozen"] = 0
         self._last_detection_key: bytes | None = None
@@ -413,11 +415,13 @@ class CompanionCore:
             self._reference_source = None
             self.planner.reset()
             self._target_key = None
+            self._leg = None
             return
         sample = getattr(target, "sample", None)
         if callable(sample):  # a ready-made reference (the check flight's phases)
             self._reference_source = sample
             self._target_key = ("follow", id(target))
+            self._leg = None
             return
         key: Any = type(target).__name__
         if not isinstance(target, (TrackPlatform, Descend)):
@@ -425,6 +429,7 @@ class CompanionCore:
             self._locked = False
         if key != self._target_key:
             self.planner.reset()
+            self._leg = None
             if self._target_key == "Descend" and ref_now is not None:
                 # a landing left (aborted or the platform lost): the descent's reference goes on
                 # down; until a plan or the lock replaces it, hold where it is (a platform lost this
@@ -444,11 +449,18 @@ class CompanionCore:
         self._descent = None
         floor = self._floor(target, float(p0[2]))
         if isinstance(target, (HoldPoint, Waypoint)):
+            speed = target.speed_m_s if isinstance(target, Waypoint) else 2.0
+            leg = (key, *np.asarray(target.p_m, float).tolist(), speed, target.yaw_rad)
+            if (
+                leg == self._leg
+                and self._reference_source is not None
+                and t_s - self._t_leg_s < self.cfg.planning.leg_replan_s - 1e-9
+            ):
+                return  # the same leg, planned moments ago: fly on along that plan
             # rest-to-rest minimum jerk peaks at 1.875 x the mean speed: the nominal duration flies at
             # the set speed; longer ones are fallbacks when the nominal one is not feasible
             leg_end_m, leg_end_v, t_nominal = _leg_goal(
-                p0, np.asarray(target.p_m, float),
-                target.speed_m_s if isinstance(target, Waypoint) else 2.0, self.cfg.planning.horizon_max_s, v0,
+                p0, np.asarray(target.p_m, float), speed, self.cfg.planning.horizon_max_s, v0,
             )
             for stretch in (1.0, 1.5, 2.5):
                 result = self.planner.plan_to_waypoint(
@@ -456,6 +468,7 @@ class CompanionCore:
                     durations_s=np.array([stretch * t_nominal]),
                 )
                 if result.best is not None:
+                    self._leg, self._t_leg_s = leg, t_s
                     break
         elif isinstance(target, TrackPlatform):
             if not self.platform.initialised:

@@ -32,6 +32,10 @@ class PlanningConfig:
     # straight-line one before (a turn rate fitted to a few detections predicts worse than none)
     unsure_turn_std_rad_s: float = bounded(0.2, 0.0, 10.0, "rad/s")
     floor_clearance_m: float = bounded(0.5, 0.0, 20.0, "m")  # above the deck until landing
+    # a waypoint leg (takeoff, exploration, hold) is re-planned this often, not every planning cycle:
+    # its plan starts from the running reference and reaches four seconds ahead, so one made a few
+    # cycles ago still leads the way (0.06 s: every third cycle at 50 Hz); 0 re-plans every cycle
+    leg_replan_s: float = bounded(0.06, 0.0, 1.0, "s")
     # how the n durations cover [horizon_min_s, horizon_max_s]: one uniform draw in each of n equal
     # bins (stratified), the bins' centres (grid), or n independent uniform draws (random)
     duration_sampling: str = choice("stratified", ("stratified", "grid", "random"))

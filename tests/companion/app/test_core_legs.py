@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from companion.app.core import _leg_goal
+from companion.app.core import CompanionCore, _leg_goal
 from companion.config.companion import load_companion_config
+from companion.messages import VehicleState
+from companion.mission.commands import MissionCommand, MissionState, Waypoint
 from companion.planning.search import CandidateSearch
 
 
@@ -63,3 +67,33 @@ def test_a_long_lane_started_with_sideways_motion_stays_on_its_line() -> None:
     assert np.linalg.norm(p - wp) < 0.05 and np.linalg.norm(v) < 0.05
     assert worst_off_line_m < 3.0
     assert 68.6 / 5.0 < t < 68.6 / 5.0 + 8.0  # at the set speed along the lane, then the stop
+
+
+def _waypoint_plans(core: CompanionCore, ticks: int, waypoint_at: Callable[[int], np.ndarray]) -> int:
+    """Plan cycles at 50 Hz towards ``waypoint_at(tick)``, following the reference; the plans made."""
+    dt = 1.0 / core.cfg.planning.rate_hz
+    p, v = np.array([0.0, 0.0, -5.0]), np.zeros(3)
+    for k in range(ticks):
+        t = k * dt
+        state = VehicleState(t, p, v, np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3))
+        cmd = MissionCommand(t, MissionState.EXPLORATION, Waypoint(waypoint_at(k), 0.0, 5.0), (), None, True, True)
+        core._follow(cmd, t, state)
+        assert core._reference_source is not None
+        core.reference = core._reference_source(t)
+        p, v = core.reference.p_m, core.reference.v_m_s
+    return core.counters["plans"]
+
+
+def test_a_leg_is_replanned_every_leg_replan_s_and_at_once_for_a_new_waypoint() -> None:
+    cfg = load_companion_config()
+    assert cfg.planning.leg_replan_s == pytest.approx(0.06)  # every third 50 Hz cycle
+
+    def core_with(leg_replan_s: float) -> CompanionCore:
+        c = replace(cfg, planning=replace(cfg.planning, leg_replan_s=leg_replan_s))
+        return CompanionCore(c, (-40.0, 40.0, -40.0, 40.0), np.random.default_rng(0))
+
+    far = np.array([30.0, 0.0, -5.0])
+    assert _waypoint_plans(core_with(0.0), 30, lambda k: far) == 30  # every cycle
+    assert _waypoint_plans(core_with(0.06), 30, lambda k: far) == 10  # cycles 0, 3, 6, ...
+    # a new waypoint at cycle 4 is planned at once, and the count starts again from there
+    assert _waypoint_plans(core_with(0.06), 10, lambda k: far if k < 4 else far + 1.0) == 4  # 0, 3, 4, 7
