@@ -338,10 +338,22 @@ class MavlinkCodec:
                 i = j + 1
                 continue
             if isinstance(msg, mavlink.MAVLink_unknown):
-                stats["unknown_id"] += 1
-                # Its CRC cannot be checked; skip it whole only when the framing is consistent
-                # (another start byte or the end right after it), else it may be garbage.
+                # Its CRC cannot be checked, so its length may be garbage's: a frame of the dialect
+                # whose CRC holds starting inside it wins (a stray start byte and length ahead of a
+                # heartbeat swallowed the heartbeat); else it is skipped whole when the framing is
+                # consistent (another start byte right after it, or the datagram's end), else by a
+                # byte. On a stream the bytes that decide may not be here yet: wait for them, so
+                # that the frames decoded do not depend on where the reads cut the stream.
                 end = j + length
+                inner = _inner_frame(buf, j + 1, end, n)
+                if not self.datagrams and (inner < 0 or end >= n):
+                    i = j
+                    break
+                stats["unknown_id"] += 1
+                if inner > 0:
+                    stats["garbage_bytes"] += inner - j
+                    i = inner
+                    continue
                 consistent = end == n or buf[end] in (_STX_V1, _STX_V2)
                 i = end if consistent else j + 1
                 continue
@@ -715,3 +727,28 @@ def interval_us(rate_hz: float) -> float:
     if rate_hz > 0.0:
         return float(round(1e6 / rate_hz))
     return 0.0 if rate_hz == 0.0 else -1.0
+
+
+def _inner_frame(buf: bytearray, start: int, end: int, n: int) -> int:
+    """The first position in ``buf[start:end]`` where a frame of the dialect begins whose CRC holds
+    (0: none; -1: a candidate runs past ``n``, the bytes that decide are not here yet)."""
+    k = start
+    while True:
+        m = _STX.search(buf, k, end)
+        if m is None:
+            return 0
+        k = m.start()
+        v2 = buf[k] == _STX_V2
+        header = _HEADER_V2 if v2 else _HEADER_V1
+        if k + header > n:
+            return -1
+        plen = buf[k + 1]
+        length = header + plen + _CRC + (_SIGNATURE if v2 and buf[k + 2] & mavlink.MAVLINK_IFLAG_SIGNED else 0)
+        msg_id = (buf[k + 7] | (buf[k + 8] << 8) | (buf[k + 9] << 16)) if v2 else buf[k + 5]
+        cls = mavlink.mavlink_map.get(msg_id)
+        if cls is not None:
+            if k + length > n:
+                return -1
+            if wire.crc_ok(buf, header, plen, cls.crc_extra, k):
+                return k
+        k += 1

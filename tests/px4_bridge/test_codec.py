@@ -3,7 +3,7 @@ import struct
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -484,6 +484,10 @@ def test_signed_packets_frame_and_verify():
     garbage=st.lists(st.binary(max_size=40), min_size=3, max_size=3),
     cuts=st.lists(st.integers(1, 400), max_size=12),
 )
+# a stray v1 start byte and length ahead of the heartbeat: its 25 "bytes" end on the next frame's
+# start byte, so the unknown frame looked consistent and swallowed the heartbeat (found by hypothesis)
+@example(garbage=[b"\xfe\x11\x00\x00", b"", b""], cuts=[])
+@example(garbage=[b"\xfe\x11\x00\x00", b"", b""], cuts=[10, 29])
 def test_stream_mode_is_independent_of_read_boundaries(garbage, cuts):
     """Serial/TCP deliver arbitrary pieces: the decoded sequence must not depend on the cuts."""
     data = b"".join(g + p for g, p in zip(garbage, good_packets(), strict=True)) + bytes(300)
