@@ -14,13 +14,14 @@ estimation:
     source: ekf                      # ekf (IMU + visual-inertial pose) | px4 (PX4's own estimate)
   platform:
     model: ctrv                      # nonholonomic (the paper's) | ctrv (turn rate in the state)
-    init_detections: 2
+    init_detections: 2               # a platform driving past the edge of the view gives two or three
 planning:
   rate_hz: 50
   n_candidates: 200
 control:
   rate_hz: 100
 mission:
-  exploration_height_m: 13.0
+  exploration_height_m: 13.0        # a 23.3 m x 14.9 m footprint; the tag 48 px across
+  landing_descent_m_s: 1.0          # from the tracking height (3 m) in 3.3 s: between a fast figure-8's lobe changes
 log:
   directory: logs
