@@ -579,13 +579,10 @@ class MissionStateMachine:
         assert self._in is not None
         self._pattern = lawnmower(self._in.area_m, z, self.lane_spacing_m, p_m[:2])
         if spiral_first:
-            x_min, x_max, y_min, y_max = self._in.area_m
-            half = 0.5 * self.lane_spacing_m
-            points = []
-            for o in search_spiral(self.lane_spacing_m, n_legs=self.cfg.exploration_spiral_legs):
-                x = min(max(p_m[0] + o[0], x_min + half), x_max - half)
-                y = min(max(p_m[1] + o[1], y_min + half), y_max - half)
-                points.append(np.array([x, y, z]))
+            points = [
+                self._inside_area(np.array([p_m[0] + o[0], p_m[1] + o[1], z]))
+                for o in search_spiral(self.lane_spacing_m, n_legs=self.cfg.exploration_spiral_legs)
+            ]
             yaws = yaw_along_legs(points, self._yaw_rad)
             if self.cfg.look_around and len(points) > 1:
                 # two turns on the spot at the top of the climb; the first leg then flies facing

@@ -631,3 +631,19 @@ def test_landing_blind_aborts_on_an_unsure_prediction_and_lands_blind_on_a_sure_
     g.platform_visible = False
     g.run_until(S.LANDED, 10.0)
     assert g.states()[-2:] == [S.LANDING, S.LANDED]
+
+
+def test_the_exploration_spiral_stays_inside_an_area_narrower_than_a_lane() -> None:
+    # a 10 m wide strip, narrower than a lane (10.1 m at the test's 11 m): the spiral's points are
+    # clipped with the search's rule, onto the strip's centre line (the clip the spiral had of its
+    # own crossed its bounds over and left them 0.05 m off it)
+    area = (-30.0, 30.0, -5.0, 5.0)
+    f = FlightScript(area_m=area)
+    f.run_until(S.EXPLORATION, 20.0)
+    n = f.cfg.exploration_spiral_legs
+    spiral = [p for p, _ in f.machine._pattern[: n + 1]]
+    assert len(spiral) == n + 1
+    half = min(0.5 * f.machine.lane_spacing_m, 5.0)
+    for p in spiral:
+        assert area[0] + half - 1e-9 <= p[0] <= area[1] - half + 1e-9
+        assert area[2] + half - 1e-9 <= p[1] <= area[3] - half + 1e-9
