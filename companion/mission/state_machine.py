@@ -341,7 +341,10 @@ class MissionStateMachine:
             if _battery_low(inp, cfg) and e_xy < 0.5 * cfg.abort_error_m:
                 # no time for the match dwell; half the abort radius keeps the landing from aborting at once
                 self._transition(S.LANDING, inp.t_s, f"battery low: landing now ({e_xy:.2f} m off)")
-            elif e_xy < cfg.match_position_m and e_v < cfg.match_velocity_m_s:
+            elif e_xy < cfg.match_position_m and e_v < cfg.match_velocity_m_s and self._tag_in_view(inp):
+                # (matched to an estimate a detection confirms: a track that missed a lobe change,
+                # blind, ran 12 m off in 2.5 s with its std still at millimetres, and the vehicle
+                # "matched" it twice and began landings 1 m over the road)
                 if math.isnan(self._matched_since_t_s):
                     self._matched_since_t_s = inp.t_s
                 dwelt = inp.t_s - self._matched_since_t_s >= cfg.match_dwell_s - _TIME_EPS_S
@@ -365,13 +368,11 @@ class MissionStateMachine:
             self._transition(S.LANDED, inp.t_s, f"{height:.2f} m above the deck: motors off")
         elif platform is not None and not committed:
             e_xy, _ = self._match_errors(inp, platform)
-            blind_s = inp.t_s - inp.last_detection_t_s  # NaN without a detection: not blind
-            std_m = _horizontal_std_m(platform)
+            blind = self._blind_unsure(inp, platform)
             if e_xy > cfg.abort_error_m:
                 self._transition(S.TRACKING, inp.t_s, f"landing aborted: {e_xy:.2f} m off the deck")
-            elif blind_s >= cfg.blind_abort_s - _TIME_EPS_S and std_m > cfg.blind_max_std_m:
-                why = f"landing aborted: the tag out of view {blind_s:.1f} s, predicted to {std_m:.2f} m"
-                self._transition(S.TRACKING, inp.t_s, why)
+            elif blind:
+                self._transition(S.TRACKING, inp.t_s, f"landing aborted: {blind}")
         # the last decimetres slower, so that the drop after the motors stop stays gentle; above the
         # tracking height (matched during the lock's descent from the chase height) at the lock's
         # rate, so that a landing begun high does not spend seconds more under a turning platform
@@ -380,6 +381,21 @@ class MissionStateMachine:
         if height > cfg.tracking_height_m + cfg.takeoff_tolerance_m:
             return Descend(max(cfg.landing_descent_m_s, cfg.lock_descent_m_s)), True
         return Descend(cfg.landing_descent_m_s), True
+
+    def _tag_in_view(self, inp: MissionInputs) -> bool:
+        """A detection within the last ``blind_abort_s``."""
+        return inp.t_s - inp.last_detection_t_s < self.cfg.blind_abort_s - _TIME_EPS_S
+
+    def _blind_unsure(self, inp: MissionInputs, platform: PlatformEstimate) -> str:
+        """Why the platform estimate is not to land on (empty when it is): no detection for
+        ``blind_abort_s`` and a horizontal std above ``blind_max_std_m``. A straight or steady
+        platform is predicted to millimetres without detections; one past a lobe change is not."""
+        cfg = self.cfg
+        blind_s = inp.t_s - inp.last_detection_t_s  # NaN without a detection: not blind
+        std_m = _horizontal_std_m(platform)
+        if blind_s >= cfg.blind_abort_s - _TIME_EPS_S and std_m > cfg.blind_max_std_m:
+            return f"the tag out of view {blind_s:.1f} s, predicted to {std_m:.2f} m"
+        return ""
 
     def _landing_time_s(self, height_m: float) -> float:
         """How long a landing begun ``height_m`` above the deck takes to the motor stop, at the

@@ -647,3 +647,17 @@ def test_the_exploration_spiral_stays_inside_an_area_narrower_than_a_lane() -> N
     for p in spiral:
         assert area[0] + half - 1e-9 <= p[0] <= area[1] - half + 1e-9
         assert area[2] + half - 1e-9 <= p[1] <= area[3] - half + 1e-9
+
+
+def test_no_landing_starts_on_an_estimate_no_detection_confirms() -> None:
+    # matched to the estimate, but the tag unseen: a track that missed a turn can be metres off
+    # with its std at millimetres, so the landing waits for the camera
+    f = FlightScript(lost_after_s=30.0, platform_std_growth_m_s=0.0)
+    _tracking(f)
+    f.platform_visible = False
+    t_hidden = f.t_s
+    while f.t_s < t_hidden + 5.0:
+        assert f.tick().state is S.TRACKING
+    f.platform_visible = True
+    t_land = f.run_until(S.LANDING, 2.0)
+    assert t_land - t_hidden - 5.0 <= f.cfg.match_dwell_s + 0.11
