@@ -14,6 +14,12 @@ Global rules:
   nothing, report; never fight the pilot or PX4's own failsafe;
 - the failsafe states (PX4_LAND, PX4_HOLD, PILOT) and LANDED are final for this mission;
 - no flight is started on a low battery, and at most ``preflight_attempts`` are made.
+
+Landing rules (each found on a campaign seed; docs/ARCHITECTURE.md, "How a landing is flown"):
+- a landing starts only matched to an estimate a detection confirmed in the last
+  ``blind_abort_s``, and only in a window between a turning platform's reversals that it fits in;
+- above the commit height it aborts when off the deck, when the tag has been out of view with an
+  unsure prediction, or when the rangefinder sees no deck where the estimate puts it.
 """
 
 from __future__ import annotations
@@ -413,7 +419,7 @@ class MissionStateMachine:
 
     def _landing_window_open(self, inp: MissionInputs) -> bool:
         """True when a landing begun now ends before the platform's next turn reversal (see
-        ``MissionConfig.landing_window``): always for a platform not seen reversing twice."""
+        ``MissionConfig.landing_window``): always for a platform not seen reversing."""
         cfg = self.cfg
         last, interval = inp.last_reversal_t_s, inp.reversal_interval_s
         if not cfg.landing_window or not (math.isfinite(last) and math.isfinite(interval)):
