@@ -21,6 +21,13 @@ class MissionConfig:
     final_descent_m_s: float = bounded(0.4, 0.05, 3.0, "m/s")
     motor_off_height_m: float = bounded(0.25, 0.05, 2.0, "m")  # rangefinder, above the deck
     motor_off_confirm_s: float = bounded(0.03, 0.0, 1.0, "s")  # below it this long (not one spike)
+    # touched down: within touchdown_margin_m of the motor-off height and no longer descending
+    # (below touchdown_speed_m_s) for touchdown_confirm_s, the deck has stopped the vehicle: motors
+    # off. A gentle touchdown rests the rangefinder about the motor-off height above the deck
+    # (0.25 m: the gear), and its noise kept the reading from staying below it
+    touchdown_margin_m: float = bounded(0.1, 0.0, 1.0, "m")
+    touchdown_speed_m_s: float = bounded(0.15, 0.0, 2.0, "m/s")
+    touchdown_confirm_s: float = bounded(0.2, 0.0, 5.0, "s")
     # the flare: this far above the motor-off height the tilt is limited to flare_tilt_deg, so that a
     # vehicle leaning into the platform's turn touches down nearly level
     flare_height_m: float = bounded(0.15, 0.0, 1.0, "m")

@@ -115,6 +115,7 @@ class MissionStateMachine:
         self._glimpse_t_s = -math.inf  # EXPLORATION: the sighting the last glimpse spiral went round
         self._waiting_reversal_t_s = math.nan  # TRACKING: the reversal after which a landing waited
         self._below_motor_off_since_t_s = math.nan  # LANDING: since when below the motor-off height
+        self._resting_since_t_s = math.nan  # LANDING: since when resting on the deck, motors on
         self._handover_confirmed = False
         self._slow_link_since_t_s = math.nan  # since when the link has been slower than allowed
         self._deck_missing_since_t_s = math.nan  # since when the rangefinder has seen no deck below
@@ -190,6 +191,7 @@ class MissionStateMachine:
         elif state is S.LANDING:
             self._deck_missing_since_t_s = math.nan
             self._below_motor_off_since_t_s = math.nan
+            self._resting_since_t_s = math.nan
         elif state is S.LOST:
             self._lost_t_s = inp.t_s
         elif state is S.SEARCH:
@@ -372,6 +374,8 @@ class MissionStateMachine:
             self._transition(S.TRACKING, inp.t_s, "landing aborted: the rangefinder sees no deck below")
         elif self._below_motor_off_s(inp, height) >= cfg.motor_off_confirm_s - _TIME_EPS_S:
             self._transition(S.LANDED, inp.t_s, f"{height:.2f} m above the deck: motors off")
+        elif self._resting_s(inp, height) >= cfg.touchdown_confirm_s - _TIME_EPS_S:
+            self._transition(S.LANDED, inp.t_s, f"touched down {height:.2f} m above the deck: motors off")
         elif platform is not None and not committed:
             e_xy, _ = self._match_errors(inp, platform)
             blind = self._blind_unsure(inp, platform)
@@ -449,6 +453,24 @@ class MissionStateMachine:
         if math.isnan(self._below_motor_off_since_t_s):
             self._below_motor_off_since_t_s = inp.t_s
         return inp.t_s - self._below_motor_off_since_t_s
+
+    def _resting_s(self, inp: MissionInputs, height_m: float) -> float:
+        """For how long the vehicle has rested on the deck (-inf when it does not): within
+        ``touchdown_margin_m`` of the motor-off height, committed, and no longer descending though
+        the landing commands it (NED: vertical speed below ``touchdown_speed_m_s``)."""
+        cfg = self.cfg
+        resting = (
+            height_m < cfg.motor_off_height_m + cfg.touchdown_margin_m
+            and height_m <= cfg.commit_height_m
+            and float(inp.vehicle.v_m_s[2]) < cfg.touchdown_speed_m_s
+            and not (self._estimated_height_above_deck_m(inp) > cfg.motor_off_height_m + cfg.deck_mismatch_m)
+        )
+        if not resting:
+            self._resting_since_t_s = math.nan
+            return -math.inf
+        if math.isnan(self._resting_since_t_s):
+            self._resting_since_t_s = inp.t_s
+        return inp.t_s - self._resting_since_t_s
 
     def _lost(self, inp: MissionInputs) -> tuple[Target, bool]:
         if self._platform_seen(inp, since_t_s=self._lost_t_s):

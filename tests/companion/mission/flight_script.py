@@ -74,6 +74,8 @@ class FlightScript:
     last_reversal_t_s: float = math.nan
     reversal_interval_s: float = math.nan
     lost_after_s: float = 0.5  # the estimate's lost flag this long after the last detection
+    # the gear: over the pad the vehicle comes to rest this high above the deck (None: no contact)
+    rest_height_m: float | None = None
 
     def __post_init__(self) -> None:
         self.machine = MissionStateMachine(self.cfg, t_s=self.t_s)
@@ -200,6 +202,10 @@ class FlightScript:
         else:
             self.v_m_s = np.zeros(3)
         self.p_m = self.p_m + self.v_m_s * dt
+        d = self.p_m - self.platform_p_m(self.t_s)
+        on_pad = max(abs(d[0]), abs(d[1])) < PAD_HALF_M
+        if self.rest_height_m is not None and on_pad and self.p_m[2] > DECK_Z_M - self.rest_height_m:
+            self.p_m[2], self.v_m_s[2] = DECK_Z_M - self.rest_height_m, 0.0
         if self.p_m[2] > 0.0:
             self.p_m[2], self.v_m_s[2] = 0.0, 0.0
 

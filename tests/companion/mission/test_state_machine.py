@@ -661,3 +661,22 @@ def test_no_landing_starts_on_an_estimate_no_detection_confirms() -> None:
     f.platform_visible = True
     t_land = f.run_until(S.LANDING, 2.0)
     assert t_land - t_hidden - 5.0 <= f.cfg.match_dwell_s + 0.11
+
+
+def test_a_vehicle_resting_on_the_deck_above_the_motor_off_height_stops_its_motors() -> None:
+    # the gear holds the rangefinder 0.27 m above the deck, above the 0.25 m motor-off height: the
+    # deck stops the descent, and that is the touchdown
+    f = FlightScript(rest_height_m=0.27)
+    _landing(f)
+    while f.p_m[2] < DECK_Z_M - 0.27 - 1e-9:  # down to the deck
+        f.tick()
+    t_rest = f.t_s
+    t_land = f.run_until(S.LANDED, 5.0)
+    assert f.machine.history[-1].reason.startswith("touched down 0.27 m above the deck")
+    assert t_land - t_rest == pytest.approx(f.cfg.touchdown_confirm_s, abs=2 * f.dt_s)
+    # and a vehicle still descending that low is not taken for resting: the motor-off height stops it
+    g = FlightScript()
+    _landing(g)
+    g.run_until(S.LANDED, 20.0)
+    assert g.machine.history[-1].reason.endswith("m above the deck: motors off")
+    assert not g.machine.history[-1].reason.startswith("touched down")
