@@ -115,7 +115,24 @@ def _explain(index: int, overrides: dict[str, Any], expected: dict[str, Any]) ->
         lines.append(f"- The vehicle did not explore at {h:.0f} m before {until}.")
     never_in_view = best[0] > 1.0
     limit = float(overrides["time_limit_s"])
-    if never_in_view and not math.isfinite(t_found):
+    handed = [tr for tr in history if tr.to_state.value in ("px4_hold", "px4_land", "pilot")]
+    if handed:
+        # the two seconds before a failsafe hand-over: how far the vehicle leaned, how fast it sank
+        t_h = handed[0].t_s
+        window = [s for s in run.emulator.recorder if t_h - 2.0 <= s.t_s <= t_h]
+        tilt = max(
+            math.degrees(math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (s.q_wxyz[1] ** 2 + s.q_wxyz[2] ** 2)))))
+            for s in window
+        )
+        sink = max(float(s.v_m_s[2]) for s in window)
+        lines.append(
+            f"- Handed to PX4 at {t_h:.2f} s ({handed[0].reason}); in the 2 s before it the vehicle leaned up to "
+            f"{tilt:.0f} deg and sank at up to {sink:.1f} m/s, {-window[-1].p_m[2]:.1f} m up."
+        )
+    if handed:
+        verdict = (f"the failsafe handed the vehicle to PX4 ({handed[0].reason}): a safe end, no landing; see "
+                   "the timeline for what led to it.")
+    elif never_in_view and not math.isfinite(t_found):
         verdict = "never in the camera's view while the vehicle explored: there was nothing to detect."
     elif never_in_view and t_found > 0.8 * limit:
         verdict = (f"not in the camera's view until {t_found:.1f} s, too late to land within the {limit:.0f} s "
