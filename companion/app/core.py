@@ -38,7 +38,6 @@ from companion.messages import (
     BatteryState,
     CommandKind,
     CommandRequest,
-    CommandStatus,
     ExtendedState,
     Heartbeat,
     ImuSample,
@@ -192,8 +191,6 @@ class CompanionCore:
         self._descent: tuple[float, float, float] | None = None  # (t_start, z_start, rate)
         self._last_sp: RateSetpoint | None = None
         self._tickets: list[CommandTicket] = []
-        self._t_armed_ack_s = -math.inf  # when PX4 last accepted ARM / OFFBOARD (companion clock)
-        self._t_offboard_ack_s = -math.inf
         self._track_yaw_rad: float | None = None
         self._locked = False
         self._lock_z0: tuple[float, float] | None = None
@@ -308,27 +305,15 @@ class CompanionCore:
 
     def mission_inputs(self, t_s: float, state: VehicleState) -> MissionInputs:
         hb = self.status.heartbeat
-        armed = bool(hb.armed) if hb else False
-        main_mode = hb.main_mode if hb else MainMode.UNKNOWN
-        sub_mode = hb.sub_mode if hb else AutoSubMode.NONE
-        # PX4 acknowledges ARM and DO_SET_MODE once the change is made (commander answers ACCEPTED
-        # only for a transition that happened), and tells it in HEARTBEAT up to a second later: an
-        # accepted change stands until a newer heartbeat says otherwise (MAVSDK's arm() and
-        # offboard.start() return on the acknowledgement alike)
-        t_hb = hb.t_s if hb else -math.inf
-        if self._t_armed_ack_s > t_hb:
-            armed = True
-        if self._t_offboard_ack_s > t_hb:
-            main_mode, sub_mode = MainMode.OFFBOARD, AutoSubMode.NONE
         rng = self.status.range
         range_m = rng.distance_m if rng is not None and t_s - rng.t_s < 0.3 else math.nan
         platform = self.platform.estimate(t_s) if self.platform.initialised else None
         return MissionInputs(
             t_s=t_s,
             vehicle=state,
-            armed=armed,
-            main_mode=main_mode,
-            sub_mode=sub_mode,
+            armed=bool(hb.armed) if hb else False,
+            main_mode=hb.main_mode if hb else MainMode.UNKNOWN,
+            sub_mode=hb.sub_mode if hb else AutoSubMode.NONE,
             landed_state=self.status.landed_state,
             range_m=range_m,
             platform=platform,
@@ -409,11 +394,6 @@ class CompanionCore:
             self._tickets.append(ticket)
         for ticket in [tk for tk in self._tickets if tk.done]:
             self._tickets.remove(ticket)
-            if ticket.status is CommandStatus.ACCEPTED and ticket.request is not None:
-                if ticket.request.kind is CommandKind.ARM:
-                    self._t_armed_ack_s = ticket.t_done_s
-                elif ticket.request.kind is CommandKind.SET_MODE_OFFBOARD:
-                    self._t_offboard_ack_s = ticket.t_done_s
             if self.log is not None:
                 self.log.event(t_s, "cmd_result", describe=ticket.describe(), status=ticket.status.value)
         if cmd.statustext:
