@@ -220,25 +220,14 @@ class VehicleEkf:
                       pz + vz * dt + 0.5 * awz * dt * dt))
         v = np.array((vx + awx * dt, vy + awy * dt, vz + awz * dt))
         tx, ty, tz = wx * dt, wy * dt, wz * dt
-        angle = math.sqrt(tx * tx + ty * ty + tz * tz)
-        if angle < 1e-12:
-            dw, dx, dy, dz = 1.0, 0.5 * tx, 0.5 * ty, 0.5 * tz
-            n = math.sqrt(dw * dw + dx * dx + dy * dy + dz * dz)
-            dw, dx, dy, dz = dw / n, dx / n, dy / n, dz / n
-        else:
-            sh = math.sin(0.5 * angle)
-            dw, dx, dy, dz = math.cos(0.5 * angle), tx / angle * sh, ty / angle * sh, tz / angle * sh
-        nw = qw * dw - qx * dx - qy * dy - qz * dz
-        nx = qw * dx + qx * dw + qy * dz - qz * dy
-        ny = qw * dy - qx * dz + qy * dw + qz * dx
-        nz = qw * dz + qx * dy - qy * dx + qz * dw
-        n = math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+        dw, dx, dy, dz = _rotvec_quat(tx, ty, tz)
+        nw, nx, ny, nz = _mul_normalised(qw, qx, qy, qz, dw, dx, dy, dz)
         pos_std = self._covariance_summary()[2]
         return VehicleState(
             t_s=t_s,
             p_m=p,
             v_m_s=v,
-            q_wxyz=np.array((nw / n, nx / n, ny / n, nz / n)),
+            q_wxyz=np.array((nw, nx, ny, nz)),
             rates_rad_s=np.array((wx, wy, wz)),
             accel_m_s2=acc_world,
             pos_std_m=pos_std,
@@ -339,24 +328,13 @@ class VehicleEkf:
         dt2 = dt * dt
         # dq = quat_from_rotvec(w * dt)
         tx, ty, tz = (gmx - bgx) * dt, (gmy - bgy) * dt, (gmz - bgz) * dt
-        angle = math.sqrt(tx * tx + ty * ty + tz * tz)
-        if angle < 1e-12:
-            dw, dx, dy, dz = 1.0, 0.5 * tx, 0.5 * ty, 0.5 * tz
-            n = math.sqrt(dw * dw + dx * dx + dy * dy + dz * dz)
-            dw, dx, dy, dz = dw / n, dx / n, dy / n, dz / n
-        else:
-            sh = math.sin(0.5 * angle)
-            dw, dx, dy, dz = math.cos(0.5 * angle), tx / angle * sh, ty / angle * sh, tz / angle * sh
+        dw, dx, dy, dz = _rotvec_quat(tx, ty, tz)
         # qn = q * dq, normalised
-        nw = qw * dw - qx * dx - qy * dy - qz * dz
-        nx = qw * dx + qx * dw + qy * dz - qz * dy
-        ny = qw * dy - qx * dz + qy * dw + qz * dx
-        nz = qw * dz + qx * dy - qy * dx + qz * dw
-        n = math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+        nw, nx, ny, nz = _mul_normalised(qw, qx, qy, qz, dw, dx, dy, dz)
         xn = np.array((
             px + (vx * dt + 0.5 * awx * dt2), py + (vy * dt + 0.5 * awy * dt2), pz + (vz * dt + 0.5 * awz * dt2),
             vx + awx * dt, vy + awy * dt, vz + awz * dt,
-            nw / n, nx / n, ny / n, nz / n, bax, bay, baz, bgx, bgy, bgz,
+            nw, nx, ny, nz, bax, bay, baz, bgx, bgy, bgz,
         ))  # fmt: skip
 
         # ra = rot @ skew(acc) (above); the dtheta block is quat_to_rot(dq).T
@@ -498,3 +476,28 @@ class VehicleEkf:
         x[6:10] = qn / math.sqrt(qn @ qn)
         x[10:16] += dx[9:15]
         return True
+
+
+# The quaternion step of the propagation and the prediction, in floats with companion.geometry's
+# quat_from_rotvec and quat_mul expressions (they run at the IMU, control and plan rates)
+def _rotvec_quat(tx: float, ty: float, tz: float) -> tuple[float, float, float, float]:
+    """quat_from_rotvec((tx, ty, tz)) (w, x, y, z)."""
+    angle = math.sqrt(tx * tx + ty * ty + tz * tz)
+    if angle < 1e-12:
+        dw, dx, dy, dz = 1.0, 0.5 * tx, 0.5 * ty, 0.5 * tz
+        n = math.sqrt(dw * dw + dx * dx + dy * dy + dz * dz)
+        return dw / n, dx / n, dy / n, dz / n
+    sh = math.sin(0.5 * angle)
+    return math.cos(0.5 * angle), tx / angle * sh, ty / angle * sh, tz / angle * sh
+
+
+def _mul_normalised(
+    qw: float, qx: float, qy: float, qz: float, dw: float, dx: float, dy: float, dz: float
+) -> tuple[float, float, float, float]:
+    """quat_mul(q, d), normalised (w, x, y, z)."""
+    nw = qw * dw - qx * dx - qy * dy - qz * dz
+    nx = qw * dx + qx * dw + qy * dz - qz * dy
+    ny = qw * dy - qx * dz + qy * dw + qz * dx
+    nz = qw * dz + qx * dy - qy * dx + qz * dw
+    n = math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+    return nw / n, nx / n, ny / n, nz / n
