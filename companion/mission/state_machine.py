@@ -219,14 +219,11 @@ class MissionStateMachine:
     def _failsafe(self, inp: MissionInputs) -> tuple[MissionState, str] | None:
         """The most severe reaction that applies now, or None. Ordered by severity."""
         s, cfg = self.state, self.cfg
-        if inp.link_delay_s <= cfg.max_link_delay_s:
-            self._slow_link_since_t_s = math.nan
-        elif math.isnan(self._slow_link_since_t_s):
-            self._slow_link_since_t_s = inp.t_s
-        if inp.sink_error_m_s <= cfg.max_sink_error_m_s:
-            self._sinking_since_t_s = math.nan
-        elif math.isnan(self._sinking_since_t_s):
-            self._sinking_since_t_s = inp.t_s
+        # (a NaN delay or sink error counts as over the limit, as it always has)
+        slow = not inp.link_delay_s <= cfg.max_link_delay_s
+        sinking = not inp.sink_error_m_s <= cfg.max_sink_error_m_s
+        self._slow_link_since_t_s = _since(self._slow_link_since_t_s, slow, inp.t_s)
+        self._sinking_since_t_s = _since(self._sinking_since_t_s, sinking, inp.t_s)
         if s is S.PREFLIGHT:
             if not inp.link_ok:
                 return S.IDLE, "link to PX4 lost"
@@ -353,8 +350,7 @@ class MissionStateMachine:
                 # (matched to an estimate a detection confirms: a track that missed a lobe change,
                 # blind, ran 12 m off in 2.5 s with its std still at millimetres, and the vehicle
                 # "matched" it twice and began landings 1 m over the road)
-                if math.isnan(self._matched_since_t_s):
-                    self._matched_since_t_s = inp.t_s
+                self._matched_since_t_s = _since(self._matched_since_t_s, True, inp.t_s)
                 dwelt = inp.t_s - self._matched_since_t_s >= cfg.match_dwell_s - _TIME_EPS_S
                 if dwelt and self._landing_window_open(inp):
                     self._transition(S.LANDING, inp.t_s, f"above the deck ({e_xy:.2f} m, {e_v:.2f} m/s)")
@@ -444,15 +440,15 @@ class MissionStateMachine:
         is not). A single short rangefinder reading is a spike, not the deck: the motors stop only
         when it stays for ``motor_off_confirm_s``; nor where the estimate puts the deck well below."""
         cfg = self.cfg
-        below = height_m < cfg.motor_off_height_m and not (
-            self._estimated_height_above_deck_m(inp) > cfg.motor_off_height_m + cfg.deck_mismatch_m
-        )
-        if not below:
-            self._below_motor_off_since_t_s = math.nan
-            return -math.inf
-        if math.isnan(self._below_motor_off_since_t_s):
-            self._below_motor_off_since_t_s = inp.t_s
-        return inp.t_s - self._below_motor_off_since_t_s
+        below = height_m < cfg.motor_off_height_m and not self._estimate_puts_deck_below(inp)
+        self._below_motor_off_since_t_s = _since(self._below_motor_off_since_t_s, below, inp.t_s)
+        return inp.t_s - self._below_motor_off_since_t_s if below else -math.inf
+
+    def _estimate_puts_deck_below(self, inp: MissionInputs) -> bool:
+        """The estimates put the deck ``deck_mismatch_m`` past the motor-off height: a short reading
+        there is a spike (dust, a bird), not the deck."""
+        cfg = self.cfg
+        return self._estimated_height_above_deck_m(inp) > cfg.motor_off_height_m + cfg.deck_mismatch_m
 
     def _resting_s(self, inp: MissionInputs, height_m: float) -> float:
         """For how long the vehicle has rested on the deck (-inf when it does not): within
@@ -463,14 +459,10 @@ class MissionStateMachine:
             height_m < cfg.motor_off_height_m + cfg.touchdown_margin_m
             and height_m <= cfg.commit_height_m
             and float(inp.vehicle.v_m_s[2]) < cfg.touchdown_speed_m_s
-            and not (self._estimated_height_above_deck_m(inp) > cfg.motor_off_height_m + cfg.deck_mismatch_m)
+            and not self._estimate_puts_deck_below(inp)
         )
-        if not resting:
-            self._resting_since_t_s = math.nan
-            return -math.inf
-        if math.isnan(self._resting_since_t_s):
-            self._resting_since_t_s = inp.t_s
-        return inp.t_s - self._resting_since_t_s
+        self._resting_since_t_s = _since(self._resting_since_t_s, resting, inp.t_s)
+        return inp.t_s - self._resting_since_t_s if resting else -math.inf
 
     def _lost(self, inp: MissionInputs) -> tuple[Target, bool]:
         if self._platform_seen(inp, since_t_s=self._lost_t_s):
@@ -676,12 +668,9 @@ class MissionStateMachine:
             and _range_vertical_m(inp) - est_h > cfg.deck_mismatch_m
             and self._ray_on_deck_m(inp) <= cfg.deck_check_radius_m
         )
-        if not missing:  # NaN (no reading, no estimate) is not evidence
-            self._deck_missing_since_t_s = math.nan
-            return 0.0
-        if math.isnan(self._deck_missing_since_t_s):
-            self._deck_missing_since_t_s = inp.t_s
-        return inp.t_s - self._deck_missing_since_t_s
+        # NaN (no reading, no estimate) is not evidence
+        self._deck_missing_since_t_s = _since(self._deck_missing_since_t_s, missing, inp.t_s)
+        return inp.t_s - self._deck_missing_since_t_s if missing else 0.0
 
     def _ray_on_deck_m(self, inp: MissionInputs) -> float:
         """How far from the estimated deck centre (horizontally, m) the rangefinder's ray meets the
@@ -750,3 +739,10 @@ def _horizontal_std_m(platform: PlatformEstimate) -> float:
     if cov.ndim != 2 or cov.shape[0] < 2:
         return math.inf
     return math.sqrt(max(0.0, float(cov[0, 0]), float(cov[1, 1])))
+
+
+def _since(since_t_s: float, holds: bool, t_s: float) -> float:
+    """Since when a condition has held, updated at ``t_s``: NaN while it does not hold."""
+    if not holds:
+        return math.nan
+    return t_s if math.isnan(since_t_s) else since_t_s
