@@ -22,14 +22,22 @@ class BridgeConfig:
     heartbeat_rate_hz: float = bounded(1.0, 0.2, 10.0, "Hz")
     command_timeout_s: float = bounded(0.5, 0.05, 10.0, "s")
     command_retries: int = bounded(3, 0, 20)
-    # requested stream rates (MAV_CMD_SET_MESSAGE_INTERVAL), Hz; 0 leaves the autopilot's default
-    rate_highres_imu_hz: float = bounded(200.0, 0.0, 1000.0, "Hz")
-    rate_attitude_quaternion_hz: float = bounded(50.0, 0.0, 500.0, "Hz")
-    rate_local_position_ned_hz: float = bounded(50.0, 0.0, 500.0, "Hz")
-    rate_odometry_hz: float = bounded(50.0, 0.0, 500.0, "Hz")
-    rate_distance_sensor_hz: float = bounded(50.0, 0.0, 500.0, "Hz")
-    rate_extended_sys_state_hz: float = bounded(5.0, 0.0, 100.0, "Hz")
-    rate_battery_status_hz: float = bounded(1.0, 0.0, 100.0, "Hz")
+    # requested stream rates (MAV_CMD_SET_MESSAGE_INTERVAL), Hz; 0 leaves the autopilot's default,
+    # -1 stops the stream (PX4's "onboard" mode sends ATTITUDE at 100 Hz and GLOBAL_POSITION_INT at
+    # 50 Hz, which nothing here reads: half the downlink's packets on a serial link)
+    rate_highres_imu_hz: float = bounded(200.0, -1.0, 1000.0, "Hz")
+    rate_attitude_quaternion_hz: float = bounded(50.0, -1.0, 500.0, "Hz")
+    rate_local_position_ned_hz: float = bounded(50.0, -1.0, 500.0, "Hz")
+    rate_odometry_hz: float = bounded(50.0, -1.0, 500.0, "Hz")
+    rate_distance_sensor_hz: float = bounded(50.0, -1.0, 500.0, "Hz")
+    rate_extended_sys_state_hz: float = bounded(5.0, -1.0, 100.0, "Hz")
+    rate_battery_status_hz: float = bounded(1.0, -1.0, 100.0, "Hz")
+    rate_attitude_hz: float = bounded(-1.0, -1.0, 500.0, "Hz")
+    rate_global_position_int_hz: float = bounded(-1.0, -1.0, 500.0, "Hz")
+    # PX4's own estimate (ATTITUDE_QUATERNION, LOCAL_POSITION_NED, ODOMETRY) while the companion
+    # flies on its own EKF (estimation.vehicle.source: ekf), replacing the three rates above: -1
+    # stops them (nothing reads them then), a low rate keeps PX4's estimate in the flight log
+    rate_px4_estimate_own_ekf_hz: float = bounded(-1.0, -1.0, 500.0, "Hz")
     # --- added by the bridge (all optional, defaults shown) ---
     vio_component_id: int = bounded(197, 1, 255)  # MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY
     heartbeat_timeout_s: float = bounded(3.0, 0.5, 30.0, "s")  # autopilot lost after this silence

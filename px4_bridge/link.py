@@ -52,9 +52,11 @@ class AutopilotLink:
     """Bytes and time in, typed messages and packets out. See the module docstring."""
 
     def __init__(self, cfg: BridgeConfig, *, datagrams: bool | None = None,
-                 wall_unix_s: float | None = None) -> None:
+                 wall_unix_s: float | None = None, px4_estimate: bool = True) -> None:
         """``wall_unix_s``: the wall clock at start, from an asyncio edge, for the signing
-        timestamps (lockstep passes none and starts from the key file's timestamp)."""
+        timestamps (lockstep passes none and starts from the key file's timestamp).
+        ``px4_estimate`` False: the companion flies on its own estimate, PX4's estimate streams
+        are requested at ``rate_px4_estimate_own_ekf_hz`` (streams.configured_rates)."""
         self.cfg = cfg
         self.codec = MavlinkCodec(
             cfg.system_id,
@@ -69,7 +71,7 @@ class AutopilotLink:
         self.commands = CommandSender(
             cfg.command_timeout_s, cfg.command_retries, cfg.command_in_progress_timeout_s
         )
-        self.streams = StreamRequester(configured_rates(cfg), cfg.stream_retry_s)
+        self.streams = StreamRequester(configured_rates(cfg, px4_estimate), cfg.stream_retry_s)
         self._out: deque[bytes] = deque()
         self._stats: Counter[str] = Counter()
         self._last_heartbeat: Heartbeat | None = None

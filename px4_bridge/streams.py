@@ -31,18 +31,23 @@ class StreamStatus(enum.Enum):
     TIMED_OUT = "timed_out"
 
 
-def configured_rates(cfg: BridgeConfig) -> dict[int, float]:
-    """Message id -> requested rate (Hz) from the config; rates of 0 keep PX4's default."""
+def configured_rates(cfg: BridgeConfig, px4_estimate: bool = True) -> dict[int, float]:
+    """Message id -> requested rate (Hz) from the config; rates of 0 keep PX4's default, negative
+    ones stop the stream. ``px4_estimate`` False (the companion flies on its own estimate): PX4's
+    estimate streams at ``rate_px4_estimate_own_ekf_hz`` instead of their own rates."""
+    own = cfg.rate_px4_estimate_own_ekf_hz
     rates = {
         mavlink.MAVLINK_MSG_ID_HIGHRES_IMU: cfg.rate_highres_imu_hz,
-        mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: cfg.rate_attitude_quaternion_hz,
-        mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: cfg.rate_local_position_ned_hz,
-        mavlink.MAVLINK_MSG_ID_ODOMETRY: cfg.rate_odometry_hz,
+        mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: cfg.rate_attitude_quaternion_hz if px4_estimate else own,
+        mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: cfg.rate_local_position_ned_hz if px4_estimate else own,
+        mavlink.MAVLINK_MSG_ID_ODOMETRY: cfg.rate_odometry_hz if px4_estimate else own,
         mavlink.MAVLINK_MSG_ID_DISTANCE_SENSOR: cfg.rate_distance_sensor_hz,
         mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: cfg.rate_extended_sys_state_hz,
         mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: cfg.rate_battery_status_hz,
+        mavlink.MAVLINK_MSG_ID_ATTITUDE: cfg.rate_attitude_hz,
+        mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: cfg.rate_global_position_int_hz,
     }
-    return {msg_id: hz for msg_id, hz in rates.items() if hz > 0.0}
+    return {msg_id: hz for msg_id, hz in rates.items() if hz != 0.0}
 
 
 def interval_spec(message_id: int, rate_hz: float) -> CommandSpec:
@@ -50,7 +55,7 @@ def interval_spec(message_id: int, rate_hz: float) -> CommandSpec:
     return CommandSpec(
         mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
         (float(message_id), interval_us(rate_hz), 0, 0, 0, 0, 0),
-        f"set_message_interval {name} {rate_hz:g} Hz",
+        f"set_message_interval {name} {rate_hz:g} Hz" if rate_hz >= 0.0 else f"set_message_interval {name} off",
     )
 
 

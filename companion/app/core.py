@@ -154,7 +154,9 @@ class CompanionCore:
         self.start_requested = start_requested
         # ``wall_unix_s``: the real app's wall clock at start, for the signing timestamp (MAVLink 2
         # signing counts from 2015 in real time); lockstep leaves it None and stays deterministic
-        self.link = AutopilotLink(cfg.bridge, wall_unix_s=wall_unix_s)
+        self.link = AutopilotLink(
+            cfg.bridge, wall_unix_s=wall_unix_s, px4_estimate=cfg.estimation.vehicle.source == "px4"
+        )
         self.estimator: VehicleEkf | Px4EstimateSource = (
             VehicleEkf(cfg.estimation.vehicle)
             if cfg.estimation.vehicle.source == "ekf"

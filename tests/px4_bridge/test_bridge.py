@@ -70,7 +70,7 @@ def test_udp_arm_and_offboard_against_fake_autopilot():
             assert fake.senders == {("127.0.0.1", local)}
             kinds = {m.get_type() for m in fake.ap.received}
             assert {"HEARTBEAT", "SET_ATTITUDE_TARGET", "COMMAND_LONG"} <= kinds
-            assert len(fake.ap.intervals_us) == 7  # stream rates requested after the first heartbeat
+            assert len(fake.ap.intervals_us) == 9  # stream rates requested after the first heartbeat (two stopped)
             assert bridge.connected
             st = bridge.stats
             assert st["transport_bytes_in"] > 0 and st["transport_bytes_out"] > 0

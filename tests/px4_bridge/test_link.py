@@ -1,10 +1,12 @@
+from dataclasses import replace
+
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from companion.messages import CommandKind, CommandRequest, CommandStatus, MainMode, RateSetpoint
 from px4_bridge.config import BridgeConfig
 from px4_bridge.link import AutopilotLink
-from px4_bridge.streams import StreamStatus
+from px4_bridge.streams import StreamStatus, configured_rates, interval_spec
 from tests.px4_bridge.fake_autopilot import OFFBOARD, FakeAutopilot
 
 DT = 0.01
@@ -76,8 +78,10 @@ def test_streams_requested_after_first_heartbeat_and_confirmed():
     ls.run(0.5)
     reqs = ls.sent_of("COMMAND_LONG")
     assert all(m.command == 511 for _, m in reqs)
+    # PX4's estimate at 50 Hz (this link flies on it), the two streams nothing reads stopped (-1)
     assert {int(m.param1): m.param2 for _, m in reqs} == {
-        105: 5000.0, 31: 20000.0, 32: 20000.0, 331: 20000.0, 132: 20000.0, 245: 200000.0, 147: 1e6
+        105: 5000.0, 31: 20000.0, 32: 20000.0, 331: 20000.0, 132: 20000.0, 245: 200000.0, 147: 1e6,
+        30: -1.0, 33: -1.0,
     }
     assert ls.link.streams.all_confirmed
     assert ls.ap.intervals_us[105] == 5000.0
@@ -87,14 +91,14 @@ def test_streams_requested_after_first_heartbeat_and_confirmed():
 def test_streams_rerequested_after_reboot_and_after_heartbeat_loss():
     ls = Lockstep()
     ls.run(5.0)
-    assert len(ls.sent_of("COMMAND_LONG")) == 7
+    assert len(ls.sent_of("COMMAND_LONG")) == 9
     # reboot: the autopilot's boot time restarts from zero at t = 5 s
     ls.boot_t0 = 5.0
     ls.ap.intervals_us.clear()
     ls.run(1.0)
     assert ls.link.stats["autopilot_reboots"] == 1
     assert ls.link.streams.rounds == 2
-    assert len(ls.sent_of("COMMAND_LONG", 5.0)) == 7 and len(ls.ap.intervals_us) == 7
+    assert len(ls.sent_of("COMMAND_LONG", 5.0)) == 9 and len(ls.ap.intervals_us) == 9
     # heartbeat lost for 4 s (> heartbeat_timeout_s = 3 s), then back
     ls.ap_alive = False
     ls.run(4.0)
@@ -105,7 +109,7 @@ def test_streams_rerequested_after_reboot_and_after_heartbeat_loss():
     assert ls.link.autopilot_connected(ls.t)
     assert ls.link.stats["autopilot_reconnects"] == 1
     assert ls.link.streams.rounds == 3
-    assert len(ls.sent_of("COMMAND_LONG", 10.0)) == 7
+    assert len(ls.sent_of("COMMAND_LONG", 10.0)) == 9
 
 
 def test_stream_request_retried_after_timeout():
@@ -206,3 +210,15 @@ def test_timesync_requests_and_answers():
     # an answer to a request we never made is ignored
     ls.link.receive(mav.timesync_encode(5, 42).pack(mav), 3.3)
     assert ls.link.stats["timesync_unmatched"] == 1
+
+
+def test_own_estimate_stops_px4_estimate_streams_unless_a_log_rate_is_set():
+    cfg = BridgeConfig()
+    own = configured_rates(cfg, px4_estimate=False)
+    assert own[31] == own[32] == own[331] == -1.0 and own[105] == 200.0  # IMU still at 200 Hz
+    assert own[30] == own[33] == -1.0
+    logged = configured_rates(replace(cfg, rate_px4_estimate_own_ekf_hz=5.0), px4_estimate=False)
+    assert logged[31] == logged[32] == logged[331] == 5.0
+    # 0 keeps the autopilot's default: no request at all
+    assert 30 not in configured_rates(replace(cfg, rate_attitude_hz=0.0))
+    assert interval_spec(30, -1.0).params[1] == -1.0 and interval_spec(30, -1.0).label.endswith("off")
