@@ -20,6 +20,7 @@ stops the child. An exception in the child comes back as a RuntimeError at the n
 from __future__ import annotations
 
 import multiprocessing
+import time
 import traceback
 from collections.abc import Callable, Sequence
 from multiprocessing.connection import Connection
@@ -71,7 +72,8 @@ def _serve(conn: Connection, companion: Any, status: Status, on_end: OnEnd) -> N
                     conn.send(("ok", packets, status(companion)))
                 plan_step(companion, t_s, plan)
             else:
-                conn.send(("summary", on_end(companion, msg[1]), None))
+                summary = on_end(companion, msg[1])
+                conn.send(("summary", summary, time.process_time()))
                 return
         except Exception as exc:
             conn.send(("error", f"companion process failed: {exc!r}\n{traceback.format_exc()}", None))
@@ -96,6 +98,7 @@ class CompanionProcess:
         child.close()
         self._outstanding = 0  # steps submitted and not yet replied to
         self._ended = False  # the child has answered "end" (or failed) and is exiting by itself
+        self.cpu_s = float("nan")  # the child's CPU time, known after ``finish``
         self._closed = False
 
     @property
@@ -133,7 +136,7 @@ class CompanionProcess:
         while self._outstanding:
             self.reply()
         self._conn.send(("end", payload))
-        _, summary, _ = self._recv()
+        _, summary, self.cpu_s = self._recv()
         self._ended = True
         self.close()
         return summary

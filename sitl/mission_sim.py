@@ -198,7 +198,10 @@ def simulate(
         detector = build_detector(cfg)
         render = renderer.render
         detect = detector.detect
-    rates = LockstepRates(control_hz=cfg.control.rate_hz, plan_hz=cfg.planning.rate_hz, camera_hz=cfg.camera.rate_hz)
+    rates = LockstepRates(
+        control_hz=cfg.control.rate_hz, plan_hz=cfg.planning.rate_hz, camera_hz=cfg.camera.rate_hz,
+        detector_latency_s=sitl_cfg.render.latency_s + sitl_cfg.render.detection_s,
+    )
     def on_end(companion: CompanionCore, payload: tuple[float, str, str]) -> CompanionSummary:
         return _end_of_run(companion, log, payload)
 
@@ -293,6 +296,8 @@ def simulate(
             "companion_process": child is not None,
         },
     )
+    if child is not None:
+        run.result.extra["companion_cpu_s"] = round(child.cpu_s, 3)
     run.result.extra["landing_aborts"] = end.landing_aborts
     run.result.extra["safe_outcome"] = safe_outcome(outcome, end.final_state)
     if faults is not None:
