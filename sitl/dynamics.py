@@ -422,6 +422,11 @@ class Multirotor:
         g = self._get
         return np.array([g[15](), g[16](), g[17]()])
 
+    def angular_accel_floats(self) -> list[float]:
+        """``angular_accel_rad_s2`` as three floats."""
+        g = self._get
+        return [g[15](), g[16](), g[17]()]
+
     @property
     def truth(self) -> VehicleTruth:
         """The state after the last step, built once per step and shared: do not modify its arrays."""

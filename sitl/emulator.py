@@ -29,7 +29,7 @@ from companion.geometry import euler_from_quat
 from sitl.battery import Battery
 from sitl.config import SitlConfig
 from sitl.dynamics import Multirotor, Touchdown
-from sitl.mixer import mix
+from sitl.mixer import mix_floats
 from sitl.platform import PlatformPath, PlatformTruth
 from sitl.px4.commander import (
     UNSUPPORTED,
@@ -141,6 +141,7 @@ class Px4Emulator:
         self._auto = AutoSetpoints(self.params)
         self._rate_ctl = RateControl(self._rate_gains())
         self._param_wind_m_s = self._wind_from_params()
+        self._param_wind_floats = self._param_wind_m_s.tolist()
         self._params_version = self.params.version
         self._t_s = 0.0
         self._home_m = start.copy()
@@ -267,26 +268,32 @@ class Px4Emulator:
         if self.params.version != self._params_version:  # a PARAM_SET since the last step
             self._rate_ctl.set_gains(self._rate_gains())
             self._param_wind_m_s = self._wind_from_params()
+            self._param_wind_floats = self._param_wind_m_s.tolist()
             self._params_version = self.params.version
         flags = self.land_detector.flags
+        # rate control, mixer, wind and motors in plain floats (the same values as their numpy
+        # forms: this runs every physics step, where numpy's cost per 3-vector would dominate)
+        motors: Any
         if out.armed and not out.terminated:
-            torque = self._rate_ctl.update(rates_sp, est.rates_rad_s, self._dyn.angular_accel_rad_s2, dt_s,
-                                           flags.landed or flags.maybe_landed)
-            mixed = mix(thrust, torque)
-            self._rate_ctl.set_saturation(mixed.saturation_positive, mixed.saturation_negative)
-            motors = mixed.motors
+            rs = rates_sp.tolist() if type(rates_sp) is np.ndarray else [float(x) for x in rates_sp]
+            torque = self._rate_ctl.update_floats(rs, est.rates_rad_s.tolist(), self._dyn.angular_accel_floats(),
+                                                  dt_s, flags.landed or flags.maybe_landed)
+            motors, _, sat_pos, sat_neg = mix_floats(float(thrust), torque[0], torque[1], torque[2])
+            self._rate_ctl.set_saturation(sat_pos, sat_neg)
             if self.faults is not None:
-                motors = self.faults.motors(motors, t)
+                motors = self.faults.motors(np.array(motors), t)
         else:
             self._rate_ctl.reset()
-            motors = np.zeros(4)
+            motors = (0.0, 0.0, 0.0, 0.0)
             thrust = 0.0
         self._thrust = thrust
-        wind = self._wind.at(t) + self._param_wind_m_s
+        w0, w1, w2 = self._wind.at_floats(t)
+        p0, p1, p2 = self._param_wind_floats
+        wind: Any = [w0 + p0, w1 + p1, w2 + p2]
         if self.faults is not None:
-            wind = wind + self.faults.wind(t)
+            wind = np.array(wind) + self.faults.wind(t)
         self._dyn.step(dt_s, motors, wind, self._surface, t)
-        m0, m1, m2, m3 = np.asarray(motors, dtype=float).tolist()
+        m0, m1, m2, m3 = motors.tolist() if type(motors) is np.ndarray else [float(m) for m in motors]
         self._battery.step(dt_s, (((m0 + m1) + m2) + m3) / 4.0)  # np.mean's sum order, bit for bit
         self._t_s = t + dt_s
         if self._t_s + 1e-9 >= self._next_land_detector_s:

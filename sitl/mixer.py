@@ -115,7 +115,15 @@ def mix(thrust: float, torque: np.ndarray) -> MixerOutput:
         roll, pitch, yaw = torque.tolist()
     else:
         roll, pitch, yaw = float(torque[0]), float(torque[1]), float(torque[2])
-    thrust_z = -float(thrust)
+    motors, unallocated, pos, neg = mix_floats(float(thrust), roll, pitch, yaw)
+    return MixerOutput(np.array(motors), np.array(unallocated), pos, neg)
+
+
+def mix_floats(
+    thrust: float, roll: float, pitch: float, yaw: float
+) -> tuple[tuple[float, float, float, float], list[float], tuple[bool, bool, bool], tuple[bool, bool, bool]]:
+    """``mix`` on plain floats: (motors, unallocated torque, saturation_positive, saturation_negative)."""
+    thrust_z = -thrust
     sp = [_ROLL[i] * roll + _PITCH[i] * pitch + _THRUST[i] * thrust_z for i in range(4)]
     _desaturate(sp, _THRUST, increase_only=True)  # only lowers thrust (the column is negative)
     _desaturate(sp, _ROLL)
@@ -131,10 +139,9 @@ def mix(thrust: float, torque: np.ndarray) -> MixerOutput:
         pitch - (ep[0] * m0 + ep[1] * m1 + ep[2] * m2 + ep[3] * m3),
         yaw - (ey[0] * m0 + ey[1] * m1 + ey[2] * m2 + ey[3] * m3),
     ]
-    motors = (m0, m1, m2, m3)
     pos = (unallocated[0] > 1e-6, unallocated[1] > 1e-6, unallocated[2] > 1e-6)
     neg = (unallocated[0] < -1e-6, unallocated[1] < -1e-6, unallocated[2] < -1e-6)
-    return MixerOutput(np.array(motors), np.array(unallocated), pos, neg)
+    return (m0, m1, m2, m3), unallocated, pos, neg
 
 
 def quad_x_effectiveness_normalised() -> np.ndarray:

@@ -115,13 +115,21 @@ class RateControl:
         ``angular_accel`` (rad/s^2) is the derivative of the measured rate: D acts on it, not on the
         error, so setpoint steps do not kick. The output is not clipped; the mixer saturates it.
         """
+        return np.array(self.update_floats(_floats(rate_sp), _floats(rate), _floats(angular_accel), dt_s, landed))
+
+    def update_floats(
+        self, rate_sp: Sequence[float], rate: Sequence[float], angular_accel: Sequence[float], dt_s: float,
+        landed: bool,
+    ) -> list[float]:
+        """``update`` on plain floats (three each), the torque as a list: the emulator's physics step."""
         g = self.gains
         kp, ki, kd, kff, lim = g.p, g.i, g.d, g.ff, g.int_lim
         sat_pos, sat_neg = self._sat_pos, self._sat_neg
         integ = self._int
         torque = [0.0, 0.0, 0.0]
         # plain floats: this runs every physics step and numpy's per-element cost would dominate
-        for i, (sp, w, dw) in enumerate(zip(_floats(rate_sp), _floats(rate), _floats(angular_accel), strict=True)):
+        for i in range(3):
+            sp, w, dw = rate_sp[i], rate[i], angular_accel[i]
             e = sp - w
             torque[i] = kp[i] * e + integ[i] - kd[i] * dw + kff[i] * sp
             if landed:
@@ -135,4 +143,4 @@ class RateControl:
             value = integ[i] + i_factor * ki[i] * e * dt_s
             if math.isfinite(value):
                 integ[i] = min(lim[i], max(-lim[i], value))
-        return np.array(torque)
+        return torque

@@ -86,8 +86,12 @@ class Imu:
 
     def sample(self, truth: VehicleTruth, t_s: float) -> ImuReading:
         c, s = self.cfg, self._scale
-        accel_noise = self._rng.normal(0.0, c.accel_noise_m_s2 * s, 3).tolist()
-        gyro_noise = self._rng.normal(0.0, c.gyro_noise_rad_s * s, 3).tolist()
+        # one draw of 6 standard normals for the two noise vectors: ``normal(0, sigma, 3)`` is
+        # ``0.0 + sigma * z`` of the same standard normals, so these are its values bit for bit
+        z = self._rng.standard_normal(6).tolist()
+        sa, sg = c.accel_noise_m_s2 * s, c.gyro_noise_rad_s * s
+        accel_noise = [0.0 + sa * z[0], 0.0 + sa * z[1], 0.0 + sa * z[2]]
+        gyro_noise = [0.0 + sg * z[3], 0.0 + sg * z[4], 0.0 + sg * z[5]]
         return ImuReading(
             t_s,
             _sum4(truth.specific_force_m_s2.tolist(), self.accel_bias_m_s2.tolist(), self._accel_step.tolist(),

@@ -29,6 +29,7 @@ class Wind:
         d = math.radians(direction_deg)
         self.mean_m_s = np.array([-mean_m_s * math.cos(d), -mean_m_s * math.sin(d), 0.0])
         self.gust_m_s = float(gust_m_s)
+        self._mean_floats = self.mean_m_s.tolist()
         tau_h = TURBULENCE_SCALE_M / max(mean_m_s, 3.0)
         self.correlation_s = np.array([tau_h, tau_h, 0.25 * tau_h])
         self._sigma = np.array([gust_m_s, gust_m_s, 0.5 * gust_m_s])
@@ -62,6 +63,20 @@ class Wind:
         self._extend_to(i + 1)
         f = x - i
         return (1.0 - f) * self._grid[i] + f * self._grid[i + 1]
+
+    def at_floats(self, t_s: float) -> list[float]:
+        """``at(t_s)`` as three floats (the same values: the physics step reads it every step)."""
+        m0, m1, m2 = self._mean_floats
+        if self.gust_m_s == 0.0:
+            return [m0 + 0.0, m1 + 0.0, m2 + 0.0]  # mean + zeros, as the array sum (-0.0 -> 0.0)
+        x = max(0.0, t_s) / GRID_S
+        i = int(x)
+        self._extend_to(i + 1)
+        f = x - i
+        a0, a1, a2 = self._grid[i].tolist()
+        b0, b1, b2 = self._grid[i + 1].tolist()
+        g = 1.0 - f
+        return [m0 + (g * a0 + f * b0), m1 + (g * a1 + f * b1), m2 + (g * a2 + f * b2)]
 
     def at(self, t_s: float) -> np.ndarray:
         """The air's velocity at ``t_s``, world NED (m/s)."""
