@@ -46,7 +46,7 @@ from sitl.models.quad import (
     aircraft_xml,
 )
 from sitl.surface import DECK, GROUND, Surface
-from sitl.truth import VehicleTruth
+from sitl.truth import VehicleTruth, make_vehicle_truth
 
 AIRBORNE_MIN_S = 0.3  # time without contact before the next contact counts as a new landing
 START_GAP_M = 0.02  # placed this close above a surface, the vehicle starts resting on it (no landing)
@@ -452,22 +452,18 @@ class Multirotor:
         fx, fy, fz = g[12]() * k, g[13]() * k, g[14]() * k
         r11, r12, r13, r21, r22, r23, r31, r32, r33 = _rotation_of(phi, theta, psi)
         grav = g[18]() / M_TO_FT
-        return VehicleTruth(
-            t_s=self._t_s,
-            p_m=np.array((px, py, pz)),
-            v_m_s=np.array((g[3]() / M_TO_FT, g[4]() / M_TO_FT, g[5]() / M_TO_FT)),
-            q_wxyz=np.array(q),
-            rates_rad_s=np.array((g[9](), g[10](), g[11]())),
-            accel_m_s2=np.array(
-                (
-                    r11 * fx + r12 * fy + r13 * fz,
-                    r21 * fx + r22 * fy + r23 * fz,
-                    r31 * fx + r32 * fy + r33 * fz + grav,
-                )
-            ),
-            specific_force_m_s2=np.array((fx, fy, fz)),
-            motors=np.array(self._motors),
-            on_ground=self._in_contact,
+        array = np.array
+        return make_vehicle_truth(
+            self._t_s,
+            array((px, py, pz)),
+            array((g[3]() / M_TO_FT, g[4]() / M_TO_FT, g[5]() / M_TO_FT)),
+            array(q),
+            array((g[9](), g[10](), g[11]())),
+            array((r11 * fx + r12 * fy + r13 * fz, r21 * fx + r22 * fy + r23 * fz,
+                   r31 * fx + r32 * fy + r33 * fz + grav)),
+            array((fx, fy, fz)),
+            array(self._motors),
+            self._in_contact,
         )
 
 

@@ -47,10 +47,11 @@ from sitl.rate_control import RateControl, RateGains
 from sitl.scenario import Scenario
 from sitl.sensors import Imu, ImuReading, Px4Estimate, Rangefinder, RangeReading, VisualInertialOdometry
 from sitl.surface import Surface
-from sitl.truth import VehicleTruth
+from sitl.truth import VehicleTruth, positional_constructor
 from sitl.wind import Wind
 
 log = logging.getLogger(__name__)
+_make_telemetry = positional_constructor(Telemetry)  # Telemetry(*fields) without its frozen __init__
 
 RECORD_PERIOD_S = 0.02  # ground truth at 50 Hz
 # PX4's loop periods: the commander sleeps COMMANDER_MONITORING_INTERVAL (10 ms) between cycles
@@ -411,31 +412,31 @@ class Px4Emulator:
         out = self.output
         bat = self._battery
         sensors = self.cfg.sensors
-        return Telemetry(
-            t_s=self._t_s,
-            armed=out.armed,
-            nav_state=out.nav_state,
-            custom_mode=out.custom_mode,
-            system_status=out.system_status,
-            landed_state=self._landed_state(),
-            p_m=e.p_m,
-            v_m_s=e.v_m_s,
-            q_wxyz=e.q_wxyz,
-            rates_rad_s=e.rates_rad_s,
-            accel_m_s2=accel,
-            gyro_rad_s=gyro,
-            range_m=rng.distance_m if rng is not None else math.nan,
-            range_min_m=sensors.range_min_m,
-            range_max_m=sensors.range_max_m,
-            battery_v=bat.voltage_v,
-            battery_a=bat.current_a,
-            battery_remaining=bat.remaining_frac,
-            battery_used_mah=bat.used_mah,
-            battery_warning=self._battery_warning,
-            home_m=self._home_m,
-            cells=self.cfg.battery.cells,
-            pos_std_m=math.sqrt(float(e.pos_var_m2[0])),
-            vel_std_m_s=math.sqrt(float(e.vel_var_m2_s2[0])),
+        return _make_telemetry(
+            self._t_s,
+            out.armed,
+            out.nav_state,
+            out.custom_mode,
+            out.system_status,
+            self._landed_state(),
+            e.p_m,
+            e.v_m_s,
+            e.q_wxyz,
+            e.rates_rad_s,
+            accel,
+            gyro,
+            rng.distance_m if rng is not None else math.nan,
+            sensors.range_min_m,
+            sensors.range_max_m,
+            bat.voltage_v,
+            bat.current_a,
+            bat.remaining_frac,
+            bat.used_mah,
+            self._battery_warning,
+            self._home_m,
+            self.cfg.battery.cells,
+            math.sqrt(float(e.pos_var_m2[0])),
+            math.sqrt(float(e.vel_var_m2_s2[0])),
         )
 
     def _record(self) -> None:

@@ -18,7 +18,7 @@ import numpy as np
 
 from sitl.config import SensorConfig
 from sitl.surface import Surface
-from sitl.truth import VehicleTruth
+from sitl.truth import VehicleTruth, positional_constructor
 
 ESTIMATE_CORRELATION_S = 2.0  # EKF2's output error wanders slowly rather than jumping per sample
 
@@ -58,6 +58,9 @@ def _sum4(a: list[float], b: list[float], c: list[float], d: list[float]) -> np.
     return np.array((((a[0] + b[0]) + c[0]) + d[0], ((a[1] + b[1]) + c[1]) + d[1], ((a[2] + b[2]) + c[2]) + d[2]))
 
 
+_make_imu_reading = positional_constructor(ImuReading)
+
+
 class Imu:
     """White noise per sample, a constant random bias per run, and an injectable bias step."""
 
@@ -92,7 +95,7 @@ class Imu:
         sa, sg = c.accel_noise_m_s2 * s, c.gyro_noise_rad_s * s
         accel_noise = [0.0 + sa * z[0], 0.0 + sa * z[1], 0.0 + sa * z[2]]
         gyro_noise = [0.0 + sg * z[3], 0.0 + sg * z[4], 0.0 + sg * z[5]]
-        return ImuReading(
+        return _make_imu_reading(
             t_s,
             _sum4(truth.specific_force_m_s2.tolist(), self.accel_bias_m_s2.tolist(), self._accel_step.tolist(),
                   accel_noise),
@@ -118,6 +121,9 @@ class EstimateReading:
     pos_var_m2: np.ndarray  # diagonal of the position covariance
     vel_var_m2_s2: np.ndarray
     att_var_rad2: np.ndarray
+
+
+_make_estimate_reading = positional_constructor(EstimateReading)
 
 
 class Px4Estimate:
@@ -167,7 +173,7 @@ class Px4Estimate:
         wx, wy, wz = truth.rates_rad_s.tolist()
         sig = self._gyro_sigma
         nx, ny, nz = draw[-3:]
-        return EstimateReading(
+        return _make_estimate_reading(
             t_s,
             np.array((px + e[0], py + e[1], pz + e[2])),
             np.array((vx + e[3], vy + e[4], vz + e[5])),

@@ -619,12 +619,15 @@ class Px4Endpoint:
     def _send_streams(self, lk: _Link, telemetry: Telemetry) -> float:
         """Send ``lk``'s streams due at ``telemetry.t_s``; returns the earliest next due time."""
         t = telemetry.t_s
+        t_due = t + 1e-9
         next_due = lk.next_due
         soonest = math.inf
+        send = lk.fast.send
+        makers = self._field_makers
         for msg_id, interval in lk.streams:
             due = next_due.get(msg_id, t)
-            if t + 1e-9 >= due:
-                lk.fast.send(msg_id, *self._fields(msg_id, telemetry))
+            if t_due >= due:
+                send(msg_id, *makers[msg_id](telemetry))
                 due = next_due[msg_id] = due + interval if t - due < interval else t + interval
             if due < soonest:
                 soonest = due
@@ -673,11 +676,11 @@ class Px4Endpoint:
         return self._field_makers[msg_id](tm)
 
     def _highres_imu(self, tm: Telemetry) -> tuple[Any, ...]:
-        r = _rotation(tm.q_wxyz)
-        # the Zurich field (gauss) in body axes: R^T b
-        mag_x = r[0] * 0.21 + r[3] * 0.01 + r[6] * 0.43
-        mag_y = r[1] * 0.21 + r[4] * 0.01 + r[7] * 0.43
-        mag_z = r[2] * 0.21 + r[5] * 0.01 + r[8] * 0.43
+        # the Zurich field (gauss) in body axes: R^T b, with R's entries as ``_rotation`` writes them
+        w, x, y, z = tm.q_wxyz.tolist()
+        mag_x = (1 - 2 * (y * y + z * z)) * 0.21 + (2 * (x * y + w * z)) * 0.01 + (2 * (x * z - w * y)) * 0.43
+        mag_y = (2 * (x * y - w * z)) * 0.21 + (1 - 2 * (x * x + z * z)) * 0.01 + (2 * (y * z + w * x)) * 0.43
+        mag_z = (2 * (x * z + w * y)) * 0.21 + (2 * (y * z - w * x)) * 0.01 + (1 - 2 * (x * x + y * y)) * 0.43
         alt = self.origin.alt_m - float(tm.p_m[2])
         pressure_hpa = 1013.25 * (1.0 - 2.25577e-5 * alt) ** 5.25588
         ax, ay, az = tm.accel_m_s2.tolist()
