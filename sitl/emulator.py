@@ -92,6 +92,9 @@ class TruthSample:
     armed: bool
 
 
+_make_truth_sample = positional_constructor(TruthSample)  # every record (50 Hz): see sitl/truth.py
+
+
 def battery_warning(remaining: float, params: ParamStore, previous: int) -> int:
     """PX4's battery warning level from the remaining fraction (latched: it never improves)."""
     emergency, critical, low = params.floats(("BAT_EMERGEN_THR", "BAT_CRIT_THR", "BAT_LOW_THR"))
@@ -442,7 +445,7 @@ class Px4Emulator:
     def _record(self) -> None:
         truth = self._dyn.truth
         plat = self._platform.state(self._t_s)
-        self.recorder.append(TruthSample(
+        self.recorder.append(_make_truth_sample(
             self._t_s, truth.p_m.copy(), truth.v_m_s.copy(), truth.q_wxyz.copy(), plat.p_m.copy(),
             plat.v_m_s.copy(), int(self.output.nav_state), self.output.armed,
         ))

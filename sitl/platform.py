@@ -21,6 +21,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from sitl.truth import positional_constructor
+
 
 @dataclass(frozen=True, slots=True, eq=False)
 class PlatformTruth:
@@ -33,6 +35,9 @@ class PlatformTruth:
     heading_rad: float
     speed_m_s: float
     turn_rate_rad_s: float
+
+
+_make_platform_truth = positional_constructor(PlatformTruth)  # every physics step: see sitl/truth.py
 
 
 @dataclass(frozen=True, slots=True)
@@ -136,12 +141,12 @@ class PlatformPath:
         heading = math.atan2(math.sin(heading), math.cos(heading))
         c, sn = math.cos(heading), math.sin(heading)
         a_n = kappa * v * v
-        return PlatformTruth(
-            t_s=t_s,
-            p_m=np.array([x, y, -self.deck_height_m]),
-            v_m_s=np.array([v * c, v * sn, 0.0]),
-            a_m_s2=np.array([a_t * c - a_n * sn, a_t * sn + a_n * c, 0.0]),
-            heading_rad=heading,
-            speed_m_s=v,
-            turn_rate_rad_s=kappa * v,
+        return _make_platform_truth(
+            t_s,
+            np.array([x, y, -self.deck_height_m]),
+            np.array([v * c, v * sn, 0.0]),
+            np.array([a_t * c - a_n * sn, a_t * sn + a_n * c, 0.0]),
+            heading,
+            v,
+            kappa * v,
         )

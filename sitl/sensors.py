@@ -152,11 +152,14 @@ class Px4Estimate:
         assert self._t_s is not None
         a = math.exp(-(t_s - self._t_s) / ESTIMATE_CORRELATION_S)
         b = math.sqrt(max(0.0, 1.0 - a * a))
-        err = self._err
-        for i, sig in enumerate(self._sigma):
-            k = b * sig
-            for j in range(3 * i, 3 * i + 3):
-                err[j] = a * err[j] + k * draw[j]
+        e0, e1, e2, e3, e4, e5, e6, e7, e8 = self._err
+        d0, d1, d2, d3, d4, d5, d6, d7, d8 = draw[:9]
+        sp, sv, sa = self._sigma
+        kp, kv, ka = b * sp, b * sv, b * sa
+        # written out (every physics step): err[j] = a * err[j] + (b * sigma_group) * draw[j]
+        self._err = [a * e0 + kp * d0, a * e1 + kp * d1, a * e2 + kp * d2,
+                     a * e3 + kv * d3, a * e4 + kv * d4, a * e5 + kv * d5,
+                     a * e6 + ka * d6, a * e7 + ka * d7, a * e8 + ka * d8]
 
     def sample(self, truth: VehicleTruth, t_s: float) -> EstimateReading:
         moved = self._t_s is not None and t_s > self._t_s
