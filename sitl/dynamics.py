@@ -250,24 +250,27 @@ class Multirotor:
         if dt_s != self._dt_s:
             self._dt_s = dt_s
             self._fdm.set_dt(dt_s)
-        decay, mean_gain = self._motor_lag(dt_s)
+        decay, mean_gain = self._lag if self._lag_dt_s == dt_s else self._motor_lag(dt_s)
         yaw_nm = 0.0
         k_yaw = self.cfg.yaw_moment_coeff_m
         # plain floats (one tolist instead of an element access per motor): this runs every step
         commands = motors.tolist() if type(motors) is np.ndarray else [float(m) for m in motors]
-        for i in range(4):
+        lagged = self._motors
+        for i, setter in enumerate(self._set_rotor):
             c = float(commands[i])
             c = c if c > 0.0 else 0.0  # also maps NaN to 0
             c = c if c < 1.0 else 1.0
-            m0 = self._motors[i]
+            m0 = lagged[i]
             thrust_n = (c + (m0 - c) * mean_gain) * self.max_thrust_n[i]
-            self._motors[i] = c + (m0 - c) * decay
-            self._set_rotor[i](thrust_n * N_TO_LBF)
+            lagged[i] = c + (m0 - c) * decay
+            setter(thrust_n * N_TO_LBF)
             yaw_nm += ROTOR_CCW[i] * k_yaw * thrust_n
         self._set_yaw(yaw_nm * NM_TO_LBFFT)
-        wind = wind_m_s.tolist() if type(wind_m_s) is np.ndarray else wind_m_s
-        for i in range(3):
-            self._set_wind[i](float(wind[i]) * M_TO_FT)
+        w0, w1, w2 = wind_m_s.tolist() if type(wind_m_s) is np.ndarray else wind_m_s
+        set_wind = self._set_wind
+        set_wind[0](float(w0) * M_TO_FT)
+        set_wind[1](float(w1) * M_TO_FT)
+        set_wind[2](float(w2) * M_TO_FT)
 
         z_m = -self._get[2]()
         if surface.top_z_m - z_m < self._reach_m:

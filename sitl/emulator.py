@@ -92,6 +92,8 @@ class TruthSample:
     armed: bool
 
 
+_make_commander_inputs = positional_constructor(CommanderInputs)  # see sitl/truth.py
+_make_land_inputs = positional_constructor(LandDetectorInputs)
 _make_truth_sample = positional_constructor(TruthSample)  # every record (50 Hz): see sitl/truth.py
 
 
@@ -152,6 +154,8 @@ class Px4Emulator:
         self._commands: list[VehicleCommand] = []
         self._setpoint_times: list[float] = []
         self._setpoint: AttitudeTarget | None = None
+        self._setpoint_checked: AttitudeTarget | None = None  # the setpoint _setpoint_has_attitude is of
+        self._setpoint_has_attitude = False
         self._imu_last: ImuReading | None = None
         self._range_last: RangeReading | None = None
         self._battery_warning = 0
@@ -301,15 +305,15 @@ class Px4Emulator:
         self._battery.step(dt_s, (((m0 + m1) + m2) + m3) / 4.0)  # np.mean's sum order, bit for bit
         self._t_s = t + dt_s
         if self._t_s + 1e-9 >= self._next_land_detector_s:
-            self.land_detector.update(self._t_s, LandDetectorInputs(
-                armed=out.armed and not out.terminated,
-                v_ned_m_s=est.v_m_s,
-                rates_rad_s=est.rates_rad_s,
-                specific_force_m_s2=self._dyn.truth.specific_force_m_s2,
-                thrust=thrust,
-                climb_rate_controlled=self._climb_controlled,
-                descent_commanded=self._descent,
-                hover_thrust_estimate_valid=self._t_s - self._last_position_control_s < 1.0,
+            self.land_detector.update(self._t_s, _make_land_inputs(
+                out.armed and not out.terminated,
+                est.v_m_s,
+                est.rates_rad_s,
+                self._dyn.truth.specific_force_m_s2,
+                thrust,
+                self._climb_controlled,
+                self._descent,
+                self._t_s - self._last_position_control_s < 1.0,
             ))
             self._next_land_detector_s = self._t_s + LAND_DETECTOR_PERIOD_S
         self._check_onboard_computer()
@@ -322,13 +326,13 @@ class Px4Emulator:
         remaining = self._battery.remaining_frac
         self._battery_warning = battery_warning(remaining, self.params, self._battery_warning)
         was_armed = self.output.armed
-        out = self.commander.update(t, CommanderInputs(
-            land=self.land_detector.flags,
-            commands=tuple(self._commands),
-            setpoint_times_s=tuple(self._setpoint_times),
-            battery_warning=self._battery_warning,
-            height_above_home_m=float(self._home_m[2] - self._est.p_m[2]),
-            home_alt_amsl_m=self.cfg.origin.alt_m - float(self._home_m[2]),
+        out = self.commander.update(t, _make_commander_inputs(
+            self.land_detector.flags,
+            tuple(self._commands),
+            tuple(self._setpoint_times),
+            self._battery_warning,
+            float(self._home_m[2] - self._est.p_m[2]),
+            self.cfg.origin.alt_m - float(self._home_m[2]),
         ))
         self._commands = []
         self._setpoint_times = []
@@ -359,10 +363,13 @@ class Px4Emulator:
         if out.nav_state == NavState.OFFBOARD and self._setpoint is not None:
             self._pos_ctl.reset()
             sp = self._setpoint
-            if all(math.isfinite(c) for c in sp.q_wxyz.tolist()):
+            if sp is not self._setpoint_checked:  # a setpoint is used for several steps: test it once
+                self._setpoint_checked = sp
+                self._setpoint_has_attitude = all(math.isfinite(c) for c in sp.q_wxyz.tolist())
+            if self._setpoint_has_attitude:
                 rates = attitude_rates(e.q_wxyz, sp.q_wxyz, self.params, float(sp.rates_rad_s[2]))
                 return rates, sp.thrust
-            return sp.rates_rad_s.copy(), sp.thrust
+            return sp.rates_rad_s, sp.thrust  # only read (the step takes its floats)
         mode = _AUTO_MODE.get(out.nav_state)
         if mode is None:  # no controller for this state: motors idle
             return np.zeros(3), 0.0

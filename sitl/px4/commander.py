@@ -37,6 +37,7 @@ import math
 from dataclasses import dataclass, field
 
 from sitl.px4.params import ParamStore
+from sitl.truth import positional_constructor
 
 # MAV_CMD ids the commander answers
 CMD_NAV_RETURN_TO_LAUNCH = 20
@@ -240,6 +241,9 @@ class CommanderOutput:
     @property
     def custom_mode(self) -> int:
         return custom_mode_of(self.nav_state)
+
+
+_make_output = positional_constructor(CommanderOutput)  # every commander cycle: see sitl/truth.py
 
 
 @dataclass
@@ -528,21 +532,10 @@ class Commander:
             status = MAV_STATE_CRITICAL
         else:
             status = MAV_STATE_ACTIVE
-        return CommanderOutput(
-            t_s=t_s,
-            armed=self.armed,
-            nav_state=self.nav_state,
-            user_intended_mode=self.user_mode,
-            failsafe=failsafe,
-            action=self._selected,
-            delayed_action=self._delayed,
-            terminated=self.terminated,
-            system_status=status,
-            takeoff_height_m=self.takeoff_height_m,
-            mode_entered_t_s=self._mode_entered_t,
-            replies=tuple(replies),
-            texts=tuple(self._texts),
-            armed_events=tuple(self._events),
+        return _make_output(
+            t_s, self.armed, self.nav_state, self.user_mode, failsafe, self._selected, self._delayed,
+            self.terminated, status, self.takeoff_height_m, self._mode_entered_t, tuple(replies),
+            tuple(self._texts), tuple(self._events),
         )
 
     def _auto_disarm(self, t_s: float, inputs: CommanderInputs) -> None:

@@ -107,14 +107,21 @@ class PositionControl:
 
     def __init__(self, params: ParamStore) -> None:
         self.params = params
+        self._is_reset = False
         self.reset()
 
     def reset(self) -> None:
+        # the emulator resets every physics step outside position control: once is enough until
+        # the next update
+        if self._is_reset:
+            return
         self._vel_int = np.zeros(3)
         self._last_v: np.ndarray | None = None
+        self._is_reset = True
 
     def update(self, dt_s: float, p_m: np.ndarray, v_m_s: np.ndarray, q: np.ndarray,
                sp: PositionSetpoint) -> RateCommand:
+        self._is_reset = False
         prm = self.params
         if sp.idle:
             self.reset()
