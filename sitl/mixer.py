@@ -124,15 +124,39 @@ def mix_floats(
 ) -> tuple[tuple[float, float, float, float], list[float], tuple[bool, bool, bool], tuple[bool, bool, bool]]:
     """``mix`` on plain floats: (motors, unallocated torque, saturation_positive, saturation_negative)."""
     thrust_z = -thrust
-    sp = [_ROLL[i] * roll + _PITCH[i] * pitch + _THRUST[i] * thrust_z for i in range(4)]
-    _desaturate(sp, _THRUST, increase_only=True)  # only lowers thrust (the column is negative)
-    _desaturate(sp, _ROLL)
-    _desaturate(sp, _PITCH)
-    for i in range(4):
-        sp[i] += _YAW[i] * yaw
-    _desaturate(sp, _YAW, hi=1.0 + YAW_HEADROOM)
-    _desaturate(sp, _THRUST, increase_only=True)
-    m0, m1, m2, m3 = (0.0 if x < 0.0 else (1.0 if x > 1.0 else x) for x in sp)
+    # written out (every physics step); ``_desaturate`` is called only when a motor is outside its
+    # range, the test it starts with (so NaN counts as inside, as there)
+    r0, r1, r2, r3 = _ROLL
+    p0, p1, p2, p3 = _PITCH
+    t0, t1, t2, t3 = _THRUST
+    a = r0 * roll + p0 * pitch + t0 * thrust_z
+    b = r1 * roll + p1 * pitch + t1 * thrust_z
+    c = r2 * roll + p2 * pitch + t2 * thrust_z
+    d = r3 * roll + p3 * pitch + t3 * thrust_z
+    if a < 0.0 or b < 0.0 or c < 0.0 or d < 0.0 or a > 1.0 or b > 1.0 or c > 1.0 or d > 1.0:
+        sp = [a, b, c, d]
+        _desaturate(sp, _THRUST, increase_only=True)  # only lowers thrust (the column is negative)
+        _desaturate(sp, _ROLL)
+        _desaturate(sp, _PITCH)
+        a, b, c, d = sp
+    y0, y1, y2, y3 = _YAW
+    a += y0 * yaw
+    b += y1 * yaw
+    c += y2 * yaw
+    d += y3 * yaw
+    hi = 1.0 + YAW_HEADROOM
+    if a < 0.0 or b < 0.0 or c < 0.0 or d < 0.0 or a > hi or b > hi or c > hi or d > hi:
+        sp = [a, b, c, d]
+        _desaturate(sp, _YAW, hi=hi)
+        a, b, c, d = sp
+    if a < 0.0 or b < 0.0 or c < 0.0 or d < 0.0 or a > 1.0 or b > 1.0 or c > 1.0 or d > 1.0:
+        sp = [a, b, c, d]
+        _desaturate(sp, _THRUST, increase_only=True)
+        a, b, c, d = sp
+    m0 = 0.0 if a < 0.0 else (1.0 if a > 1.0 else a)
+    m1 = 0.0 if b < 0.0 else (1.0 if b > 1.0 else b)
+    m2 = 0.0 if c < 0.0 else (1.0 if c > 1.0 else c)
+    m3 = 0.0 if d < 0.0 else (1.0 if d > 1.0 else d)
     er, ep, ey = _E_ROWS
     unallocated = [
         roll - (er[0] * m0 + er[1] * m1 + er[2] * m2 + er[3] * m3),
