@@ -301,7 +301,10 @@ class Px4Emulator:
         if self.faults is not None:
             wind = np.array(wind) + self.faults.wind(t)
         self._dyn.step(dt_s, motors, wind, self._surface, t)
-        m0, m1, m2, m3 = motors.tolist() if type(motors) is np.ndarray else [float(m) for m in motors]
+        if type(motors) is tuple:  # mix_floats' floats (or the idle zeros)
+            m0, m1, m2, m3 = motors
+        else:
+            m0, m1, m2, m3 = motors.tolist() if type(motors) is np.ndarray else [float(m) for m in motors]
         self._battery.step(dt_s, (((m0 + m1) + m2) + m3) / 4.0)  # np.mean's sum order, bit for bit
         self._t_s = t + dt_s
         if self._t_s + 1e-9 >= self._next_land_detector_s:

@@ -134,13 +134,18 @@ class RateControl:
             torque[i] = kp[i] * e + integ[i] - kd[i] * dw + kff[i] * sp
             if landed:
                 continue
+            # min / max written as the comparisons they make (NaN and -0.0 included): min(a, b) is
+            # b if b < a else a, max(a, b) is b if b > a else a
             if sat_pos[i]:
-                e = min(e, 0.0)
+                e = 0.0 if 0.0 < e else e
             if sat_neg[i]:
-                e = max(e, 0.0)
+                e = 0.0 if 0.0 > e else e
             i_factor = e / I_FACTOR_RATE_RAD_S
-            i_factor = max(0.0, 1.0 - i_factor * i_factor)
+            i_factor = 1.0 - i_factor * i_factor
+            i_factor = i_factor if i_factor > 0.0 else 0.0
             value = integ[i] + i_factor * ki[i] * e * dt_s
             if math.isfinite(value):
-                integ[i] = min(lim[i], max(-lim[i], value))
+                low, high = -lim[i], lim[i]
+                value = value if value > low else low
+                integ[i] = value if value < high else high
         return torque
