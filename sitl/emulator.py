@@ -159,6 +159,8 @@ class Px4Emulator:
         self._imu_last: ImuReading | None = None
         self._range_last: RangeReading | None = None
         self._battery_warning = 0
+        self._std_src: tuple[Any, Any] = (None, None)  # the variance arrays ``_std`` is of
+        self._std = (math.nan, math.nan)
         self._thrust = 0.0
         self._descent = False
         self._climb_controlled = False
@@ -448,9 +450,16 @@ class Px4Emulator:
             self._battery_warning,
             self._home_m,
             self.cfg.battery.cells,
-            math.sqrt(float(e.pos_var_m2[0])),
-            math.sqrt(float(e.vel_var_m2_s2[0])),
+            *self._std_of(e),
         )
+
+    def _std_of(self, e: Any) -> tuple[float, float]:
+        """(position, velocity) 1-sigma of the estimate's variances, kept while they are the same
+        arrays (the estimate's are constant: every step would take the same square roots)."""
+        if e.pos_var_m2 is not self._std_src[0] or e.vel_var_m2_s2 is not self._std_src[1]:
+            self._std_src = (e.pos_var_m2, e.vel_var_m2_s2)
+            self._std = (math.sqrt(float(e.pos_var_m2[0])), math.sqrt(float(e.vel_var_m2_s2[0])))
+        return self._std
 
     def _record(self) -> None:
         truth = self._dyn.truth

@@ -289,6 +289,9 @@ class RangeReading:
     kind: str  # what the ray hit: "ground" | "deck" | ""
 
 
+_make_range_reading = positional_constructor(RangeReading)
+
+
 class Rangefinder:
     """TeraRanger One under the centre of mass, looking along body z (down).
 
@@ -307,13 +310,14 @@ class Rangefinder:
         c = self.cfg
         # body z in world axes: quat_to_rot(q)[:, 2], without building the whole matrix
         w, x, y, z = truth.q_wxyz.tolist()
-        axis = np.array((2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)))
-        true_d, kind = surface.ray_distance(truth.p_m, axis, t_s)
+        # plain floats into the ray (it converts each element to float anyway)
+        axis = (2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y))
+        true_d, kind = surface.ray_distance(truth.p_m.tolist(), axis, t_s)
         noise = self._rng.normal(0.0, self._sigma)
         dropped = self._rng.random() < c.range_dropout
         valid = c.range_min_m <= true_d <= c.range_max_m and not dropped
         distance = true_d + noise if valid else math.nan
-        return RangeReading(t_s, distance, c.range_min_m, c.range_max_m, 100 if valid else 1, true_d, kind)
+        return _make_range_reading(t_s, distance, c.range_min_m, c.range_max_m, 100 if valid else 1, true_d, kind)
 
     def poll(self, truth: VehicleTruth, t_s: float, surface: Surface) -> RangeReading | None:
         return self.sample(truth, t_s, surface) if self._schedule.due(t_s) else None

@@ -13,6 +13,7 @@ because the dynamics asks several points (the four feet) at the same instant.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -154,7 +155,9 @@ class Surface:
         """Vertical distance from NED point (x, y, z) down to the surface below it (m, positive above)."""
         return self.below_fast(x_m, y_m, t_s)[0] - z_m
 
-    def ray_distance(self, origin_m: np.ndarray, direction: np.ndarray, t_s: float) -> tuple[float, str]:
+    def ray_distance(
+        self, origin_m: np.ndarray | Sequence[float], direction: np.ndarray | Sequence[float], t_s: float
+    ) -> tuple[float, str]:
         """Distance along a ray (world NED, ``direction`` need not be unit) to the first surface hit.
 
         Returns (distance in metres, kind) or (inf, "") when the ray points level or up and misses the
