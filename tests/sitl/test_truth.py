@@ -1,4 +1,5 @@
 import dataclasses
+from typing import Any
 
 import numpy as np
 import pytest
@@ -6,7 +7,7 @@ import pytest
 from sitl.truth import VehicleTruth, make_vehicle_truth, positional_constructor
 
 
-def _values() -> tuple[object, ...]:
+def _values() -> tuple[Any, ...]:
     return (1.25, np.array([1.0, 2.0, -3.0]), np.array([0.5, 0.0, 0.1]), np.array([1.0, 0.0, 0.0, 0.0]),
             np.zeros(3), np.array([0.0, 0.0, 9.81]), np.array([0.0, 0.0, -9.81]), np.full(4, 0.5), True)
 
