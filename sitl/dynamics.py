@@ -46,7 +46,7 @@ from sitl.models.quad import (
     aircraft_xml,
 )
 from sitl.surface import DECK, GROUND, Surface
-from sitl.truth import VehicleTruth
+from sitl.truth import VehicleTruth, make_vehicle_truth
 
 AIRBORNE_MIN_S = 0.3  # time without contact before the next contact counts as a new landing
 START_GAP_M = 0.02  # placed this close above a surface, the vehicle starts resting on it (no landing)
@@ -250,24 +250,27 @@ class Multirotor:
         if dt_s != self._dt_s:
             self._dt_s = dt_s
             self._fdm.set_dt(dt_s)
-        decay, mean_gain = self._motor_lag(dt_s)
+        decay, mean_gain = self._lag if self._lag_dt_s == dt_s else self._motor_lag(dt_s)
         yaw_nm = 0.0
         k_yaw = self.cfg.yaw_moment_coeff_m
         # plain floats (one tolist instead of an element access per motor): this runs every step
         commands = motors.tolist() if type(motors) is np.ndarray else [float(m) for m in motors]
-        for i in range(4):
+        lagged = self._motors
+        for i, setter in enumerate(self._set_rotor):
             c = float(commands[i])
             c = c if c > 0.0 else 0.0  # also maps NaN to 0
             c = c if c < 1.0 else 1.0
-            m0 = self._motors[i]
+            m0 = lagged[i]
             thrust_n = (c + (m0 - c) * mean_gain) * self.max_thrust_n[i]
-            self._motors[i] = c + (m0 - c) * decay
-            self._set_rotor[i](thrust_n * N_TO_LBF)
+            lagged[i] = c + (m0 - c) * decay
+            setter(thrust_n * N_TO_LBF)
             yaw_nm += ROTOR_CCW[i] * k_yaw * thrust_n
         self._set_yaw(yaw_nm * NM_TO_LBFFT)
-        wind = wind_m_s.tolist() if type(wind_m_s) is np.ndarray else wind_m_s
-        for i in range(3):
-            self._set_wind[i](float(wind[i]) * M_TO_FT)
+        w0, w1, w2 = wind_m_s.tolist() if type(wind_m_s) is np.ndarray else wind_m_s
+        set_wind = self._set_wind
+        set_wind[0](float(w0) * M_TO_FT)
+        set_wind[1](float(w1) * M_TO_FT)
+        set_wind[2](float(w2) * M_TO_FT)
 
         z_m = -self._get[2]()
         if surface.top_z_m - z_m < self._reach_m:
@@ -422,6 +425,11 @@ class Multirotor:
         g = self._get
         return np.array([g[15](), g[16](), g[17]()])
 
+    def angular_accel_floats(self) -> list[float]:
+        """``angular_accel_rad_s2`` as three floats."""
+        g = self._get
+        return [g[15](), g[16](), g[17]()]
+
     @property
     def truth(self) -> VehicleTruth:
         """The state after the last step, built once per step and shared: do not modify its arrays."""
@@ -447,22 +455,18 @@ class Multirotor:
         fx, fy, fz = g[12]() * k, g[13]() * k, g[14]() * k
         r11, r12, r13, r21, r22, r23, r31, r32, r33 = _rotation_of(phi, theta, psi)
         grav = g[18]() / M_TO_FT
-        return VehicleTruth(
-            t_s=self._t_s,
-            p_m=np.array((px, py, pz)),
-            v_m_s=np.array((g[3]() / M_TO_FT, g[4]() / M_TO_FT, g[5]() / M_TO_FT)),
-            q_wxyz=np.array(q),
-            rates_rad_s=np.array((g[9](), g[10](), g[11]())),
-            accel_m_s2=np.array(
-                (
-                    r11 * fx + r12 * fy + r13 * fz,
-                    r21 * fx + r22 * fy + r23 * fz,
-                    r31 * fx + r32 * fy + r33 * fz + grav,
-                )
-            ),
-            specific_force_m_s2=np.array((fx, fy, fz)),
-            motors=np.array(self._motors),
-            on_ground=self._in_contact,
+        array = np.array
+        return make_vehicle_truth(
+            self._t_s,
+            array((px, py, pz)),
+            array((g[3]() / M_TO_FT, g[4]() / M_TO_FT, g[5]() / M_TO_FT)),
+            array(q),
+            array((g[9](), g[10](), g[11]())),
+            array((r11 * fx + r12 * fy + r13 * fz, r21 * fx + r22 * fy + r23 * fz,
+                   r31 * fx + r32 * fy + r33 * fz + grav)),
+            array((fx, fy, fz)),
+            array(self._motors),
+            self._in_contact,
         )
 
 

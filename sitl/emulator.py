@@ -29,7 +29,7 @@ from companion.geometry import euler_from_quat
 from sitl.battery import Battery
 from sitl.config import SitlConfig
 from sitl.dynamics import Multirotor, Touchdown
-from sitl.mixer import mix
+from sitl.mixer import mix_floats
 from sitl.platform import PlatformPath, PlatformTruth
 from sitl.px4.commander import (
     UNSUPPORTED,
@@ -47,10 +47,11 @@ from sitl.rate_control import RateControl, RateGains
 from sitl.scenario import Scenario
 from sitl.sensors import Imu, ImuReading, Px4Estimate, Rangefinder, RangeReading, VisualInertialOdometry
 from sitl.surface import Surface
-from sitl.truth import VehicleTruth
+from sitl.truth import VehicleTruth, positional_constructor
 from sitl.wind import Wind
 
 log = logging.getLogger(__name__)
+_make_telemetry = positional_constructor(Telemetry)  # Telemetry(*fields) without its frozen __init__
 
 RECORD_PERIOD_S = 0.02  # ground truth at 50 Hz
 # PX4's loop periods: the commander sleeps COMMANDER_MONITORING_INTERVAL (10 ms) between cycles
@@ -89,6 +90,11 @@ class TruthSample:
     platform_v_m_s: np.ndarray
     nav_state: int
     armed: bool
+
+
+_make_commander_inputs = positional_constructor(CommanderInputs)  # see sitl/truth.py
+_make_land_inputs = positional_constructor(LandDetectorInputs)
+_make_truth_sample = positional_constructor(TruthSample)  # every record (50 Hz): see sitl/truth.py
 
 
 def battery_warning(remaining: float, params: ParamStore, previous: int) -> int:
@@ -141,15 +147,20 @@ class Px4Emulator:
         self._auto = AutoSetpoints(self.params)
         self._rate_ctl = RateControl(self._rate_gains())
         self._param_wind_m_s = self._wind_from_params()
+        self._param_wind_floats = self._param_wind_m_s.tolist()
         self._params_version = self.params.version
         self._t_s = 0.0
         self._home_m = start.copy()
         self._commands: list[VehicleCommand] = []
         self._setpoint_times: list[float] = []
         self._setpoint: AttitudeTarget | None = None
+        self._setpoint_checked: AttitudeTarget | None = None  # the setpoint _setpoint_has_attitude is of
+        self._setpoint_has_attitude = False
         self._imu_last: ImuReading | None = None
         self._range_last: RangeReading | None = None
         self._battery_warning = 0
+        self._std_src: tuple[Any, Any] = (None, None)  # the variance arrays ``_std`` is of
+        self._std = (math.nan, math.nan)
         self._thrust = 0.0
         self._descent = False
         self._climb_controlled = False
@@ -267,38 +278,47 @@ class Px4Emulator:
         if self.params.version != self._params_version:  # a PARAM_SET since the last step
             self._rate_ctl.set_gains(self._rate_gains())
             self._param_wind_m_s = self._wind_from_params()
+            self._param_wind_floats = self._param_wind_m_s.tolist()
             self._params_version = self.params.version
         flags = self.land_detector.flags
+        # rate control, mixer, wind and motors in plain floats (the same values as their numpy
+        # forms: this runs every physics step, where numpy's cost per 3-vector would dominate)
+        motors: Any
         if out.armed and not out.terminated:
-            torque = self._rate_ctl.update(rates_sp, est.rates_rad_s, self._dyn.angular_accel_rad_s2, dt_s,
-                                           flags.landed or flags.maybe_landed)
-            mixed = mix(thrust, torque)
-            self._rate_ctl.set_saturation(mixed.saturation_positive, mixed.saturation_negative)
-            motors = mixed.motors
+            rs = rates_sp.tolist() if type(rates_sp) is np.ndarray else [float(x) for x in rates_sp]
+            torque = self._rate_ctl.update_floats(rs, est.rates_rad_s.tolist(), self._dyn.angular_accel_floats(),
+                                                  dt_s, flags.landed or flags.maybe_landed)
+            motors, _, sat_pos, sat_neg = mix_floats(float(thrust), torque[0], torque[1], torque[2])
+            self._rate_ctl.set_saturation(sat_pos, sat_neg)
             if self.faults is not None:
-                motors = self.faults.motors(motors, t)
+                motors = self.faults.motors(np.array(motors), t)
         else:
             self._rate_ctl.reset()
-            motors = np.zeros(4)
+            motors = (0.0, 0.0, 0.0, 0.0)
             thrust = 0.0
         self._thrust = thrust
-        wind = self._wind.at(t) + self._param_wind_m_s
+        w0, w1, w2 = self._wind.at_floats(t)
+        p0, p1, p2 = self._param_wind_floats
+        wind: Any = [w0 + p0, w1 + p1, w2 + p2]
         if self.faults is not None:
-            wind = wind + self.faults.wind(t)
+            wind = np.array(wind) + self.faults.wind(t)
         self._dyn.step(dt_s, motors, wind, self._surface, t)
-        m0, m1, m2, m3 = np.asarray(motors, dtype=float).tolist()
+        if type(motors) is tuple:  # mix_floats' floats (or the idle zeros)
+            m0, m1, m2, m3 = motors
+        else:
+            m0, m1, m2, m3 = motors.tolist() if type(motors) is np.ndarray else [float(m) for m in motors]
         self._battery.step(dt_s, (((m0 + m1) + m2) + m3) / 4.0)  # np.mean's sum order, bit for bit
         self._t_s = t + dt_s
         if self._t_s + 1e-9 >= self._next_land_detector_s:
-            self.land_detector.update(self._t_s, LandDetectorInputs(
-                armed=out.armed and not out.terminated,
-                v_ned_m_s=est.v_m_s,
-                rates_rad_s=est.rates_rad_s,
-                specific_force_m_s2=self._dyn.truth.specific_force_m_s2,
-                thrust=thrust,
-                climb_rate_controlled=self._climb_controlled,
-                descent_commanded=self._descent,
-                hover_thrust_estimate_valid=self._t_s - self._last_position_control_s < 1.0,
+            self.land_detector.update(self._t_s, _make_land_inputs(
+                out.armed and not out.terminated,
+                est.v_m_s,
+                est.rates_rad_s,
+                self._dyn.truth.specific_force_m_s2,
+                thrust,
+                self._climb_controlled,
+                self._descent,
+                self._t_s - self._last_position_control_s < 1.0,
             ))
             self._next_land_detector_s = self._t_s + LAND_DETECTOR_PERIOD_S
         self._check_onboard_computer()
@@ -311,13 +331,13 @@ class Px4Emulator:
         remaining = self._battery.remaining_frac
         self._battery_warning = battery_warning(remaining, self.params, self._battery_warning)
         was_armed = self.output.armed
-        out = self.commander.update(t, CommanderInputs(
-            land=self.land_detector.flags,
-            commands=tuple(self._commands),
-            setpoint_times_s=tuple(self._setpoint_times),
-            battery_warning=self._battery_warning,
-            height_above_home_m=float(self._home_m[2] - self._est.p_m[2]),
-            home_alt_amsl_m=self.cfg.origin.alt_m - float(self._home_m[2]),
+        out = self.commander.update(t, _make_commander_inputs(
+            self.land_detector.flags,
+            tuple(self._commands),
+            tuple(self._setpoint_times),
+            self._battery_warning,
+            float(self._home_m[2] - self._est.p_m[2]),
+            self.cfg.origin.alt_m - float(self._home_m[2]),
         ))
         self._commands = []
         self._setpoint_times = []
@@ -348,10 +368,13 @@ class Px4Emulator:
         if out.nav_state == NavState.OFFBOARD and self._setpoint is not None:
             self._pos_ctl.reset()
             sp = self._setpoint
-            if all(math.isfinite(c) for c in sp.q_wxyz.tolist()):
+            if sp is not self._setpoint_checked:  # a setpoint is used for several steps: test it once
+                self._setpoint_checked = sp
+                self._setpoint_has_attitude = all(math.isfinite(c) for c in sp.q_wxyz.tolist())
+            if self._setpoint_has_attitude:
                 rates = attitude_rates(e.q_wxyz, sp.q_wxyz, self.params, float(sp.rates_rad_s[2]))
                 return rates, sp.thrust
-            return sp.rates_rad_s.copy(), sp.thrust
+            return sp.rates_rad_s, sp.thrust  # only read (the step takes its floats)
         mode = _AUTO_MODE.get(out.nav_state)
         if mode is None:  # no controller for this state: motors idle
             return np.zeros(3), 0.0
@@ -404,37 +427,44 @@ class Px4Emulator:
         out = self.output
         bat = self._battery
         sensors = self.cfg.sensors
-        return Telemetry(
-            t_s=self._t_s,
-            armed=out.armed,
-            nav_state=out.nav_state,
-            custom_mode=out.custom_mode,
-            system_status=out.system_status,
-            landed_state=self._landed_state(),
-            p_m=e.p_m,
-            v_m_s=e.v_m_s,
-            q_wxyz=e.q_wxyz,
-            rates_rad_s=e.rates_rad_s,
-            accel_m_s2=accel,
-            gyro_rad_s=gyro,
-            range_m=rng.distance_m if rng is not None else math.nan,
-            range_min_m=sensors.range_min_m,
-            range_max_m=sensors.range_max_m,
-            battery_v=bat.voltage_v,
-            battery_a=bat.current_a,
-            battery_remaining=bat.remaining_frac,
-            battery_used_mah=bat.used_mah,
-            battery_warning=self._battery_warning,
-            home_m=self._home_m,
-            cells=self.cfg.battery.cells,
-            pos_std_m=math.sqrt(float(e.pos_var_m2[0])),
-            vel_std_m_s=math.sqrt(float(e.vel_var_m2_s2[0])),
+        return _make_telemetry(
+            self._t_s,
+            out.armed,
+            out.nav_state,
+            out.custom_mode,
+            out.system_status,
+            self._landed_state(),
+            e.p_m,
+            e.v_m_s,
+            e.q_wxyz,
+            e.rates_rad_s,
+            accel,
+            gyro,
+            rng.distance_m if rng is not None else math.nan,
+            sensors.range_min_m,
+            sensors.range_max_m,
+            bat.voltage_v,
+            bat.current_a,
+            bat.remaining_frac,
+            bat.used_mah,
+            self._battery_warning,
+            self._home_m,
+            self.cfg.battery.cells,
+            *self._std_of(e),
         )
+
+    def _std_of(self, e: Any) -> tuple[float, float]:
+        """(position, velocity) 1-sigma of the estimate's variances, kept while they are the same
+        arrays (the estimate's are constant: every step would take the same square roots)."""
+        if e.pos_var_m2 is not self._std_src[0] or e.vel_var_m2_s2 is not self._std_src[1]:
+            self._std_src = (e.pos_var_m2, e.vel_var_m2_s2)
+            self._std = (math.sqrt(float(e.pos_var_m2[0])), math.sqrt(float(e.vel_var_m2_s2[0])))
+        return self._std
 
     def _record(self) -> None:
         truth = self._dyn.truth
         plat = self._platform.state(self._t_s)
-        self.recorder.append(TruthSample(
+        self.recorder.append(_make_truth_sample(
             self._t_s, truth.p_m.copy(), truth.v_m_s.copy(), truth.q_wxyz.copy(), plat.p_m.copy(),
             plat.v_m_s.copy(), int(self.output.nav_state), self.output.armed,
         ))

@@ -115,24 +115,37 @@ class RateControl:
         ``angular_accel`` (rad/s^2) is the derivative of the measured rate: D acts on it, not on the
         error, so setpoint steps do not kick. The output is not clipped; the mixer saturates it.
         """
+        return np.array(self.update_floats(_floats(rate_sp), _floats(rate), _floats(angular_accel), dt_s, landed))
+
+    def update_floats(
+        self, rate_sp: Sequence[float], rate: Sequence[float], angular_accel: Sequence[float], dt_s: float,
+        landed: bool,
+    ) -> list[float]:
+        """``update`` on plain floats (three each), the torque as a list: the emulator's physics step."""
         g = self.gains
         kp, ki, kd, kff, lim = g.p, g.i, g.d, g.ff, g.int_lim
         sat_pos, sat_neg = self._sat_pos, self._sat_neg
         integ = self._int
         torque = [0.0, 0.0, 0.0]
         # plain floats: this runs every physics step and numpy's per-element cost would dominate
-        for i, (sp, w, dw) in enumerate(zip(_floats(rate_sp), _floats(rate), _floats(angular_accel), strict=True)):
+        for i in range(3):
+            sp, w, dw = rate_sp[i], rate[i], angular_accel[i]
             e = sp - w
             torque[i] = kp[i] * e + integ[i] - kd[i] * dw + kff[i] * sp
             if landed:
                 continue
+            # min / max written as the comparisons they make (NaN and -0.0 included): min(a, b) is
+            # b if b < a else a, max(a, b) is b if b > a else a
             if sat_pos[i]:
-                e = min(e, 0.0)
+                e = 0.0 if 0.0 < e else e
             if sat_neg[i]:
-                e = max(e, 0.0)
+                e = 0.0 if 0.0 > e else e
             i_factor = e / I_FACTOR_RATE_RAD_S
-            i_factor = max(0.0, 1.0 - i_factor * i_factor)
+            i_factor = 1.0 - i_factor * i_factor
+            i_factor = i_factor if i_factor > 0.0 else 0.0
             value = integ[i] + i_factor * ki[i] * e * dt_s
             if math.isfinite(value):
-                integ[i] = min(lim[i], max(-lim[i], value))
-        return np.array(torque)
+                low, high = -lim[i], lim[i]
+                value = value if value > low else low
+                integ[i] = value if value < high else high
+        return torque

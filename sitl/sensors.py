@@ -18,7 +18,7 @@ import numpy as np
 
 from sitl.config import SensorConfig
 from sitl.surface import Surface
-from sitl.truth import VehicleTruth
+from sitl.truth import VehicleTruth, positional_constructor
 
 ESTIMATE_CORRELATION_S = 2.0  # EKF2's output error wanders slowly rather than jumping per sample
 
@@ -58,6 +58,9 @@ def _sum4(a: list[float], b: list[float], c: list[float], d: list[float]) -> np.
     return np.array((((a[0] + b[0]) + c[0]) + d[0], ((a[1] + b[1]) + c[1]) + d[1], ((a[2] + b[2]) + c[2]) + d[2]))
 
 
+_make_imu_reading = positional_constructor(ImuReading)
+
+
 class Imu:
     """White noise per sample, a constant random bias per run, and an injectable bias step."""
 
@@ -86,9 +89,13 @@ class Imu:
 
     def sample(self, truth: VehicleTruth, t_s: float) -> ImuReading:
         c, s = self.cfg, self._scale
-        accel_noise = self._rng.normal(0.0, c.accel_noise_m_s2 * s, 3).tolist()
-        gyro_noise = self._rng.normal(0.0, c.gyro_noise_rad_s * s, 3).tolist()
-        return ImuReading(
+        # one draw of 6 standard normals for the two noise vectors: ``normal(0, sigma, 3)`` is
+        # ``0.0 + sigma * z`` of the same standard normals, so these are its values bit for bit
+        z = self._rng.standard_normal(6).tolist()
+        sa, sg = c.accel_noise_m_s2 * s, c.gyro_noise_rad_s * s
+        accel_noise = [0.0 + sa * z[0], 0.0 + sa * z[1], 0.0 + sa * z[2]]
+        gyro_noise = [0.0 + sg * z[3], 0.0 + sg * z[4], 0.0 + sg * z[5]]
+        return _make_imu_reading(
             t_s,
             _sum4(truth.specific_force_m_s2.tolist(), self.accel_bias_m_s2.tolist(), self._accel_step.tolist(),
                   accel_noise),
@@ -114,6 +121,9 @@ class EstimateReading:
     pos_var_m2: np.ndarray  # diagonal of the position covariance
     vel_var_m2_s2: np.ndarray
     att_var_rad2: np.ndarray
+
+
+_make_estimate_reading = positional_constructor(EstimateReading)
 
 
 class Px4Estimate:
@@ -142,11 +152,14 @@ class Px4Estimate:
         assert self._t_s is not None
         a = math.exp(-(t_s - self._t_s) / ESTIMATE_CORRELATION_S)
         b = math.sqrt(max(0.0, 1.0 - a * a))
-        err = self._err
-        for i, sig in enumerate(self._sigma):
-            k = b * sig
-            for j in range(3 * i, 3 * i + 3):
-                err[j] = a * err[j] + k * draw[j]
+        e0, e1, e2, e3, e4, e5, e6, e7, e8 = self._err
+        d0, d1, d2, d3, d4, d5, d6, d7, d8 = draw[:9]
+        sp, sv, sa = self._sigma
+        kp, kv, ka = b * sp, b * sv, b * sa
+        # written out (every physics step): err[j] = a * err[j] + (b * sigma_group) * draw[j]
+        self._err = [a * e0 + kp * d0, a * e1 + kp * d1, a * e2 + kp * d2,
+                     a * e3 + kv * d3, a * e4 + kv * d4, a * e5 + kv * d5,
+                     a * e6 + ka * d6, a * e7 + ka * d7, a * e8 + ka * d8]
 
     def sample(self, truth: VehicleTruth, t_s: float) -> EstimateReading:
         moved = self._t_s is not None and t_s > self._t_s
@@ -163,7 +176,7 @@ class Px4Estimate:
         wx, wy, wz = truth.rates_rad_s.tolist()
         sig = self._gyro_sigma
         nx, ny, nz = draw[-3:]
-        return EstimateReading(
+        return _make_estimate_reading(
             t_s,
             np.array((px + e[0], py + e[1], pz + e[2])),
             np.array((vx + e[3], vy + e[4], vz + e[5])),
@@ -276,6 +289,9 @@ class RangeReading:
     kind: str  # what the ray hit: "ground" | "deck" | ""
 
 
+_make_range_reading = positional_constructor(RangeReading)
+
+
 class Rangefinder:
     """TeraRanger One under the centre of mass, looking along body z (down).
 
@@ -294,13 +310,14 @@ class Rangefinder:
         c = self.cfg
         # body z in world axes: quat_to_rot(q)[:, 2], without building the whole matrix
         w, x, y, z = truth.q_wxyz.tolist()
-        axis = np.array((2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)))
-        true_d, kind = surface.ray_distance(truth.p_m, axis, t_s)
+        # plain floats into the ray (it converts each element to float anyway)
+        axis = (2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y))
+        true_d, kind = surface.ray_distance(truth.p_m.tolist(), axis, t_s)
         noise = self._rng.normal(0.0, self._sigma)
         dropped = self._rng.random() < c.range_dropout
         valid = c.range_min_m <= true_d <= c.range_max_m and not dropped
         distance = true_d + noise if valid else math.nan
-        return RangeReading(t_s, distance, c.range_min_m, c.range_max_m, 100 if valid else 1, true_d, kind)
+        return _make_range_reading(t_s, distance, c.range_min_m, c.range_max_m, 100 if valid else 1, true_d, kind)
 
     def poll(self, truth: VehicleTruth, t_s: float, surface: Surface) -> RangeReading | None:
         return self.sample(truth, t_s, surface) if self._schedule.due(t_s) else None
