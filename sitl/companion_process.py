@@ -3,9 +3,10 @@
 On the vehicle the companion is another computer, joined to PX4 by MAVLink bytes alone; in a
 lockstep run it is a child process joined to the emulator by those bytes (and by the detections
 the simulated camera delivers on its schedule). The scheduler (sitl/lockstep.py) sends each
-physics step's inputs to the child (``submit``) and, before the next step's physics, collects the
-child's answer to the step before (``reply``): the packets the companion sent and a
-``CompanionStatus`` for the run's end check. The companion's packets reach the emulator one physics
+physics step's inputs to the child (``submit``: those of the steps between two control ticks go
+together, with the tick) and, at a control tick, before the next step's physics, collects the
+child's answer (``reply``): the packets the companion sent and a ``CompanionStatus`` for the
+run's end check. The companion's packets reach the emulator one physics
 step after they were sent in either mode (``Lockstep``), so the child works on step k while the
 emulator computes step k + 1, and a seeded run gives the same MAVLink bytes, the same result and the
 same flight log in process and out of it.
@@ -60,13 +61,18 @@ def plan_step(companion: Any, t_s: float, plan: bool) -> None:
 
 
 def _serve(conn: Connection, companion: Any, status: Status, on_end: OnEnd) -> None:
-    """The child: ("step", t, inputs, plan, control) in, (packets, status) out; ("end", payload)
-    in, ("summary", on_end(companion, payload)) out, and the child is done."""
+    """The child: ("steps", [(t, inputs), ...], plan, control) in (the steps since the last
+    control tick; plan and control belong to the last), and at a control tick (packets, status)
+    out; ("end", payload) in, ("summary", on_end(companion, payload), CPU s) out, and the child is
+    done."""
     while True:
         msg = conn.recv()
         try:
-            if msg[0] == "step":
-                _, t_s, inputs, plan, control = msg
+            if msg[0] == "steps":
+                _, steps, plan, control = msg
+                for t_s, inputs in steps[:-1]:
+                    apply_step(companion, t_s, inputs, False)
+                t_s, inputs = steps[-1]
                 packets = apply_step(companion, t_s, inputs, control)
                 if control:  # the answer goes before the planner runs: the emulator waits for it
                     conn.send(("ok", packets, status(companion)))
@@ -105,10 +111,11 @@ class CompanionProcess:
     def outstanding(self) -> int:
         return self._outstanding
 
-    def submit(self, t_s: float, inputs: list[Input], plan: bool, control: bool) -> None:
-        """Queue one step for the child (it may still be working on the ones before); a control
-        step has an answer to collect with ``reply``."""
-        self._conn.send(("step", t_s, inputs, plan, control))
+    def submit(self, steps: list[tuple[float, list[Input]]], plan: bool, control: bool) -> None:
+        """Queue steps for the child, (t_s, inputs) each (it may still be working on the ones
+        before): the steps between two control ticks go together, with the tick (``control``) and
+        its plan last; a control tick has an answer to collect with ``reply``."""
+        self._conn.send(("steps", steps, plan, control))
         self._outstanding += bool(control)
 
     def _recv(self) -> tuple[str, Any, Any]:

@@ -159,6 +159,7 @@ class Lockstep:
         # the companion's status at its newest control tick: what the end check reads (a companion
         # process reports it with the tick's packets)
         self._status = self.status_of(companion)
+        self._batch: list[tuple[float, list[Input]]] = []  # a companion process's steps since its last tick
 
     @property
     def step_count(self) -> int:
@@ -257,8 +258,10 @@ class Lockstep:
                 self._deliver([(0.0, 0, pkt) for pkt in self._up(sent, t)], t)
             plan_step(self.companion, t, plan)
         else:
-            proc.submit(t, inputs, plan, control)
-            if control:  # the companion's answer: its packets and status (the only wait)
+            self._batch.append((t, inputs))
+            if control:  # the steps since the last tick go with it; its answer is the only wait
+                proc.submit(self._batch, plan, control)
+                self._batch = []
                 sent, self._status = proc.reply()
                 self._deliver([(0.0, 0, pkt) for pkt in self._up(sent, t)], t)
         return t
@@ -333,6 +336,9 @@ class Lockstep:
         """``on_end(companion, payload)`` once the run is over (in the companion's child when it
         has one, which then stops: that child was given the same ``on_end``); returns its answer."""
         if self.companion_process is not None:
+            if self._batch:  # the steps after the last control tick: inputs the companion has had
+                self.companion_process.submit(self._batch, False, False)
+                self._batch = []
             return self.companion_process.finish(payload)
         return on_end(self.companion, payload)
 
