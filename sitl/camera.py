@@ -19,6 +19,7 @@ import math
 import queue
 import threading
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import cv2
@@ -28,6 +29,7 @@ from companion.geometry import quat_from_rotvec, quat_mul, quat_to_rot
 from companion.messages import Frame
 from companion.vision.calibration import CameraCalibration
 from companion.vision.tag import TagGeometry
+from sitl import ground_cache
 from sitl.config import RenderConfig
 from sitl.platform import PlatformTruth
 from sitl.truth import VehicleTruth
@@ -248,14 +250,17 @@ class CameraRenderer:
         # the texture made before and leaves the generator where making it would have
         key = (shape, self._ground_origin, render_cfg.decoys, repr(rng.bit_generator.state))
         cached = _GROUND_CACHE.pop(key, None)
-        if cached is None:
-            levels = _pyramid(self._make_ground(shape), 64)
-            for level in levels:
+        if cached is None:  # made before in another process? (sitl/ground_cache.py)
+            name = ground_cache.entry_name(key, Path(__file__))
+            cached = ground_cache.load(name)
+            if cached is None:
+                levels = _pyramid(self._make_ground(shape), 64)
+                cached = (levels, tuple(self.decoys), rng.bit_generator.state)
+                ground_cache.store(name, cached)
+            for level in cached[0]:
                 level.flags.writeable = False  # shared by the renderers of this key
-            made: _GroundEntry = (levels, tuple(self.decoys), rng.bit_generator.state)
-        else:
-            made = cached
-            rng.bit_generator.state = made[2]
+        made: _GroundEntry = cached
+        rng.bit_generator.state = made[2]
         _GROUND_CACHE[key] = made
         while len(_GROUND_CACHE) > GROUND_CACHE_SIZE:
             del _GROUND_CACHE[next(iter(_GROUND_CACHE))]  # the least recently used
