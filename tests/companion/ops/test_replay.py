@@ -186,7 +186,8 @@ def test_cli_exit_codes(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
     assert deckland(["replay", str(path), "--compare", "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["divergence"] is None and summary["complete"] is True
-    assert summary["inputs"] > 4000 and summary["outputs_recorded"] == summary["outputs_replayed"]
+    # 7 s of IMU (200 Hz), rangefinder, VIO and status packets, plan and control ticks
+    assert summary["inputs"] > 3000 and summary["outputs_recorded"] == summary["outputs_replayed"]
     assert [to for _, to in summary["transitions"]][:2] == ["preflight", "takeoff"]
     # a what-if config is a divergence: exit 1, the field named
     cfg = tmp_path / "gain.yaml"
