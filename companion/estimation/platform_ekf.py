@@ -113,9 +113,18 @@ def _motion(x: list[float], dt: float) -> list[float]:
     return out
 
 
-def _jacobian(x: list[float], dt: float) -> np.ndarray:
-    """d motion / d x at ``x`` over ``dt``."""
+# the identity the Jacobians start from, and where their non-constant entries go (flat indices, in
+# the order _step gives them): filling a copy costs less than building the nested list
+_EYE = {5: np.eye(5), 6: np.eye(6)}
+_J_FLAT = {5: np.array([3, 4, 8, 9]), 6: np.array([3, 4, 5, 9, 10, 11, 23])}
+
+
+def _step(x: list[float], dt: float) -> tuple[list[float], tuple[float, ...]]:
+    """``_motion(x, dt)`` and the entries of d motion / d x there that depend on ``x`` and ``dt``
+    (in the order of _J_FLAT), from one set of sines and cosines; the expressions are those of
+    _motion, so the state is the same bit for bit."""
     n = len(x)
+    out = list(x)
     th, v = x[_TH], x[_V]
     w = x[_W] if n > 5 else 0.0
     if abs(w * dt) > _SMALL_TURN:
@@ -126,41 +135,43 @@ def _jacobian(x: list[float], dt: float) -> np.ndarray:
         f0v, f1v = ds / w, dc / w
         f0w = v * dt * c1 / w - v * ds / (w * w)
         f1w = v * dt * s1 / w - v * dc / (w * w)
+        out[0] += f1th  # v / w * (sin(th1) - sin(th))
+        out[1] += v / w * dc
+        out[_TH] = th1
     else:
         c, s = math.cos(th), math.sin(th)
         f0th, f1th = -v * dt * s, v * dt * c
         f0v, f1v = dt * c, dt * s
         f0w, f1w = -0.5 * v * dt * dt * s, 0.5 * v * dt * dt * c
+        out[0] += v * dt * c - 0.5 * v * w * dt * dt * s
+        out[1] += v * dt * s + 0.5 * v * w * dt * dt * c
+        out[_TH] = th + w * dt
     if n > 5:
-        return np.array(
-            [
-                [1.0, 0.0, 0.0, f0th, f0v, f0w],
-                [0.0, 1.0, 0.0, f1th, f1v, f1w],
-                [0.0, 0.0, 1.0, 0.0, 0.0, 0.0],
-                [0.0, 0.0, 0.0, 1.0, 0.0, dt],
-                [0.0, 0.0, 0.0, 0.0, 1.0, 0.0],
-                [0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
-            ]
-        )
-    return np.array(
-        [
-            [1.0, 0.0, 0.0, f0th, f0v],
-            [0.0, 1.0, 0.0, f1th, f1v],
-            [0.0, 0.0, 1.0, 0.0, 0.0],
-            [0.0, 0.0, 0.0, 1.0, 0.0],
-            [0.0, 0.0, 0.0, 0.0, 1.0],
-        ]
-    )
+        return out, (f0th, f0v, f0w, f1th, f1v, f1w, dt)
+    return out, (f0th, f0v, f1th, f1v)
 
 
-def _propagate(x: list[float], p: np.ndarray, dt: float, qc: np.ndarray) -> tuple[list[float], np.ndarray]:
+def _jacobian(x: list[float], dt: float) -> np.ndarray:
+    """d motion / d x at ``x`` over ``dt``."""
+    n = len(x)
+    f = _EYE[n].copy()
+    f.flat[_J_FLAT[n]] = _step(x, dt)[1]
+    return f
+
+
+def _propagate(
+    x: list[float], p: np.ndarray, dt: float, qc: np.ndarray, qd: np.ndarray | None = None
+) -> tuple[list[float], np.ndarray]:
     """State and covariance over ``dt`` (one step). The process noise, continuous white noise of
-    diagonal density ``qc`` on the state, is integrated through the motion by Simpson's rule."""
-    f = _jacobian(x, dt)
-    x_mid = _motion(x, 0.5 * dt)
-    f_mid = _jacobian(x_mid, 0.5 * dt)
-    q = ((f * qc) @ f.T + 4.0 * ((f_mid * qc) @ f_mid.T) + np.diag(qc)) * (abs(dt) / 6.0)
-    return _motion(x, dt), f @ p @ f.T + q
+    diagonal density ``qc`` on the state, is integrated through the motion by Simpson's rule;
+    ``qd`` is ``np.diag(qc)`` when the caller has it (long predictions run this in a loop)."""
+    n = len(x)
+    x_end, entries = _step(x, dt)
+    f = _EYE[n].copy()
+    f.flat[_J_FLAT[n]] = entries
+    f_mid = _jacobian(_motion(x, 0.5 * dt), 0.5 * dt)
+    q = ((f * qc) @ f.T + 4.0 * ((f_mid * qc) @ f_mid.T) + (np.diag(qc) if qd is None else qd)) * (abs(dt) / 6.0)
+    return x_end, f @ p @ f.T + q
 
 
 def _motion_batch(x: np.ndarray, dt: float) -> np.ndarray:
@@ -211,9 +222,10 @@ def _propagate_batch(x: np.ndarray, p: np.ndarray, dt: float, qc: np.ndarray) ->
     h = dt / n_steps
     if x.shape[0] == 1:
         # one track (no hypotheses open): plain floats cost less than the stacked array operations
-        x1, p1 = x[0].tolist(), p[0]
+        x1, p1, qc1 = x[0].tolist(), p[0], qc[0]
+        qd1 = np.diag(qc1)
         for _ in range(n_steps):
-            x1, p1 = _propagate(x1, p1, h, qc[0])
+            x1, p1 = _propagate(x1, p1, h, qc1, qd1)
         return np.array([x1]), p1[None, :, :]
     qd = np.zeros_like(p)
     d = x.shape[1]
@@ -264,6 +276,7 @@ class PlatformEkf:
             self._noise(cfg.maneuver_accel_noise_m_s2, cfg.maneuver_heading_noise_rad_s,
                         cfg.ctrv_heading_noise_rad_s, cfg.maneuver_turn_accel_noise_rad_s2),
         ])
+        self._qd = [np.diag(qc) for qc in self._qc]  # the same as diagonal matrices
         onset = np.zeros(self.dim_x)
         onset[_V] = cfg.onset_speed_std_m_s**2
         if self.dim_x > 5:
@@ -387,9 +400,9 @@ class PlatformEkf:
             if dt != 0.0:
                 n_steps = max(1, math.ceil(abs(dt) / _MAX_COV_STEP_S))
                 h = dt / n_steps
-                qc = self._qc[main.mode]
+                qc, qd = self._qc[main.mode], self._qd[main.mode]
                 for _ in range(n_steps):
-                    x, p = _propagate(x, p, h, qc)
+                    x, p = _propagate(x, p, h, qc, qd)
             est = self._as_estimate(t_s, x, p)
             self._cached = (t_s, self._revision, est)
         # a fresh copy of the arrays each call: callers own what they are given
