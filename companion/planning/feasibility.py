@@ -136,8 +136,10 @@ def _quadratic_roots(qa: np.ndarray, qb: np.ndarray, qc: np.ndarray) -> tuple[np
     return r1, r2
 
 
-# Rows of the per-candidate table (each row is (3, N): one value per axis and candidate).
-_A6, _B2, _C, _D, _A2, _B, _R1, _R2, _AR1, _AR2, _TV, _JV2 = range(12)
+# Rows of the per-candidate table (each row is (3, N): one value per axis and candidate). The jerk's
+# roots and the vertex of its parabola are adjacent (one comparison tests all three against a
+# section), and so are the accelerations at the two roots.
+_A6, _B2, _C, _D, _A2, _B, _R1, _R2, _TV, _AR1, _AR2, _JV2 = range(12)
 # Levels of halving evaluated together in one pass after the first: fewer numpy passes (each has a
 # fixed cost) for a little speculative work on sections that an earlier level may already decide.
 _LOOKAHEAD = 2
@@ -173,48 +175,57 @@ def _section_labels(
 
     The exact thrust and rates are computed once per point, the box once per section. Sums and
     extremes over the axes are written out: numpy's reductions over short axes cost several times
-    an elementwise operation."""
+    an elementwise operation. The work is laid out with the candidates last, (..., Q or S, P):
+    numpy's inner loop runs along the last axis, and a short one (2 to 5 points) would make it
+    start hundreds of times per operation. Quantities that go through the same operations share
+    one array (their stack), so that each operation is one numpy call for all of them. Elementwise
+    the values are those of any other layout."""
     fmin2, fmax2 = limits.f_min_m_s2**2, limits.f_max_m_s2**2
     wmax2 = limits.w_max_rad_s**2
-    r = rows[:, :, :, None]  # (12, 3, P, 1): broadcasts over points and sections
-    tt = pts[None, :, :]  # (1, P, Q)
-    am = ((r[_A6] * tt + r[_B2]) * tt + r[_C]) * tt + r[_D]  # a - g at the points, (3, P, Q)
-    jm = (r[_A2] * tt + r[_B]) * tt + r[_C]  # jerk at the points
-    asq = am * am
-    jsq = jm * jm
-    jam = jm * am
-    f2 = asq[0] + asq[1] + asq[2]  # (P, Q)
-    j2 = jsq[0] + jsq[1] + jsq[2]
-    ja = jam[0] + jam[1] + jam[2]
+    r = rows[:, :, None, :]  # (12, 3, 1, P): broadcasts over points and sections
+    tp = np.ascontiguousarray(pts.T)  # (Q, P)
+    n_q, n_p = tp.shape
+    # per axis and point: a - g, the jerk's square, the square of a - g, and jerk times (a - g)
+    w = np.empty((4, 3, n_q, n_p))
+    am = w[0]
+    np.add(((r[_A6] * tp + r[_B2]) * tp + r[_C]) * tp, r[_D], out=am)  # a - g at the points
+    jm = (r[_A2] * tp + r[_B]) * tp + r[_C]  # jerk at the points
+    np.multiply(jm, jm, out=w[1])
+    np.multiply(am, am, out=w[2])
+    np.multiply(jm, am, out=w[3])
+    sums = w[1:4, 0] + w[1:4, 1] + w[1:4, 2]  # (3, Q, P): |j|^2, |a - g|^2, j . (a - g)
+    j2, f2, ja = sums[0], sums[1], sums[2]
     # exact values at the points: thrust outside the limits, or |j x (a-g)|^2 / f^4 > w_max^2
     # (Lagrange's identity for the cross product)
-    pt_high = f2 > fmax2
-    pt_low = f2 < fmin2
-    pt_rates = j2 * f2 - ja * ja > wmax2 * f2 * f2
-    end_high = pt_high[:, left] | pt_high[:, right]  # (P, S)
-    end_low = pt_low[:, left] | pt_low[:, right]
-    end_rates = pt_rates[:, left] | pt_rates[:, right]
+    pt = np.empty((3, n_q, n_p), dtype=bool)
+    np.greater(f2, fmax2, out=pt[0])
+    np.less(f2, fmin2, out=pt[1])
+    np.greater(j2 * f2 - ja * ja, wmax2 * f2 * f2, out=pt[2])
+    ends = pt[:, left] | pt[:, right]  # (3, S, P)
+    end_high, end_low, end_rates = ends[0], ends[1], ends[2]
 
     # the box: per axis the extremes of a - g are at the ends or at the jerk's roots inside
-    t1, t2 = pts[:, left], pts[:, right]  # (P, S)
-    r1, r2, ar1, ar2 = r[_R1], r[_R2], r[_AR1], r[_AR2]
-    in1 = (r1 > t1) & (r1 < t2)  # (3, P, S)
-    in2 = (r2 > t1) & (r2 < t2)
-    a_left, a_right = am[:, :, left], am[:, :, right]
+    t1, t2 = tp[left], tp[right]  # (S, P)
+    w_left, w_right = w[0:2, :, left], w[0:2, :, right]  # (2, 3, S, P): a - g and |j|^2
+    a_left, a_right = w_left[0], w_right[0]
+    rt = r[_R1 : _TV + 1]  # the jerk's two roots and its vertex
+    inside = (rt > t1) & (rt < t2)  # (3, 3, S, P)
     # a root outside the section stands in as its left end, which the extremes include anyway
-    at1, at2 = np.where(in1, ar1, a_left), np.where(in2, ar2, a_left)
-    amin = np.minimum(np.minimum(a_left, a_right), np.minimum(at1, at2))
-    amax = np.maximum(np.maximum(a_left, a_right), np.maximum(at1, at2))
-    box = np.maximum(amin * amin, amax * amax)
+    at = np.where(inside[0:2], r[_AR1 : _AR2 + 1], a_left)
+    amin = np.minimum(np.minimum(a_left, a_right), np.minimum(at[0], at[1]))
+    amax = np.maximum(np.maximum(a_left, a_right), np.maximum(at[0], at[1]))
+    # per axis: the box's largest |a - g|^2, its smallest, and the largest |j|^2
+    bx = np.empty((3,) + amin.shape)
+    box = bx[0]
+    np.maximum(amin * amin, amax * amax, out=box)
     axis_high = np.maximum(np.maximum(box[0], box[1]), box[2]) > fmax2
-    fmax_sq = box[0] + box[1] + box[2]
     # the value of [amin, amax] nearest zero bounds |a - g| on that axis from below
-    near = np.maximum(amin, 0.0) + np.minimum(amax, 0.0)
+    near = bx[1]
+    np.add(np.maximum(amin, 0.0), np.minimum(amax, 0.0), out=near)
     near *= near
-    fmin_sq = near[0] + near[1] + near[2]
-    tv = r[_TV]
-    jbox = np.maximum(np.maximum(jsq[:, :, left], jsq[:, :, right]), np.where((tv > t1) & (tv < t2), r[_JV2], 0.0))
-    jmax_sq = jbox[0] + jbox[1] + jbox[2]
+    np.maximum(np.maximum(w_left[1], w_right[1]), np.where(inside[2], r[_JV2], 0.0), out=bx[2])
+    bounds = bx[:, 0] + bx[:, 1] + bx[:, 2]
+    fmax_sq, fmin_sq, jmax_sq = bounds[0], bounds[1], bounds[2]
     # a thrust bound near zero gives no rate bound (the reference code's divide-by-zero guard)
     low_bound = fmin_sq < fmin2 if fmin2 > 1e-12 else fmin_sq <= 1e-12
     unsure = low_bound | (fmax_sq > fmax2) | (jmax_sq > wmax2 * fmin_sq)
@@ -226,15 +237,16 @@ def _section_labels(
     label = np.where(axis_high, _I8[_THRUST_HIGH], label)
     label = np.where(end_rates, _I8[_RATES], label)
     label = np.where(end_low, _I8[_THRUST_LOW], label)
-    return np.where(end_high, _I8[_THRUST_HIGH], label)
+    return np.where(end_high, _I8[_THRUST_HIGH], label).T
 
 
 def _candidate_table(batch: PrimitiveBatch, g: np.ndarray) -> np.ndarray:
     """(12, 3, N): the coefficients and what depends on the candidate only. The extremes of a(t) - g
     on any section are at its ends or at the roots of j(t), so the roots and the accelerations
     there are computed once; so is the vertex of the jerk parabola (the extreme of j)."""
-    al, be, ga = batch.alpha.T, batch.beta.T, batch.gamma.T
-    ag = (batch.a0_m_s2 - g).T
+    # (3, N) and contiguous: numpy's inner loop then runs along the candidates, not the 3 axes
+    al, be, ga = (np.ascontiguousarray(c.T) for c in (batch.alpha, batch.beta, batch.gamma))
+    ag = np.ascontiguousarray(batch.a0_m_s2.T) - g[:, None]
     r1, r2 = _quadratic_roots(0.5 * al, be, ga)
     a6, b2 = al / 6.0, be / 2.0
 
@@ -247,7 +259,7 @@ def _candidate_table(batch: PrimitiveBatch, g: np.ndarray) -> np.ndarray:
         tv = np.where(al != 0.0, -be / al, np.nan)
     tv0 = np.where(np.isnan(tv), 0.0, tv)
     jv = (al / 2.0 * tv0 + be) * tv0 + ga
-    return np.stack([a6, b2, ga, ag, al / 2.0, be, r1, r2, ar1, ar2, tv, jv * jv])
+    return np.stack([a6, b2, ga, ag, al / 2.0, be, r1, r2, tv, ar1, ar2, jv * jv])
 
 
 def input_feasibility(batch: PrimitiveBatch, limits: InputLimits, gravity_m_s2: np.ndarray) -> np.ndarray:
