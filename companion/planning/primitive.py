@@ -215,32 +215,35 @@ def solve(
     af = _as_batch_vectors("af_m_s2", af_m_s2, n)
     m = CASE_MATRICES[(pf is not None, vf is not None, af is not None)]
 
-    tc = t[:, None]
-    t2 = tc * tc
+    # the arithmetic runs on contiguous (3, N) arrays, each axis a row: numpy's inner loop then
+    # runs along the candidates (on (N, 3) it would restart for every 3 values); elementwise the
+    # values are the same, and the results go back to (N, 3)
+    p0r, v0r, a0r = (np.ascontiguousarray(v.T) for v in (p0, v0, a0))
+    t2 = t * t
     # x = M @ rhs, column by column so that a free state costs nothing
-    x_alpha = np.zeros((n, 3))
-    x_beta = np.zeros((n, 3))
-    x_gamma = np.zeros((n, 3))
+    x_alpha = np.zeros((3, n))
+    x_beta = np.zeros((3, n))
+    x_gamma = np.zeros((3, n))
     if pf is not None:
-        d = pf - p0 - v0 * tc - 0.5 * a0 * t2
+        d = np.ascontiguousarray(pf.T) - p0r - v0r * t - 0.5 * a0r * t2
         x_alpha += m[0, 0] * d
         x_beta += m[1, 0] * d
         x_gamma += m[2, 0] * d
     if vf is not None:
-        d = (vf - v0 - a0 * tc) * tc
+        d = (np.ascontiguousarray(vf.T) - v0r - a0r * t) * t
         x_alpha += m[0, 1] * d
         x_beta += m[1, 1] * d
         x_gamma += m[2, 1] * d
     if af is not None:
-        d = (af - a0) * t2
+        d = (np.ascontiguousarray(af.T) - a0r) * t2
         x_alpha += m[0, 2] * d
         x_beta += m[1, 2] * d
         x_gamma += m[2, 2] * d
 
-    t3 = t2 * tc
-    alpha = x_alpha / (t3 * t2)
-    beta = x_beta / (t2 * t2)
-    gamma = x_gamma / t3
+    t3 = t2 * t
+    alpha = np.ascontiguousarray((x_alpha / (t3 * t2)).T)
+    beta = np.ascontiguousarray((x_beta / (t2 * t2)).T)
+    gamma = np.ascontiguousarray((x_gamma / t3).T)
     # integral of (alpha t^2/2 + beta t + gamma)^2 over [0, T], in the scaled unknowns
     per_axis = (
         x_gamma * x_gamma
@@ -250,5 +253,6 @@ def solve(
         + x_alpha * x_beta / 4.0
         + x_alpha * x_alpha / 20.0
     )
-    cost = per_axis.sum(axis=1) / (t3[:, 0] * t2[:, 0])
+    # the axes summed in numpy's order for a sum over a row of three: (x + y) + z
+    cost = (per_axis[0] + per_axis[1] + per_axis[2]) / (t3 * t2)
     return PrimitiveBatch(t, p0, v0, a0, alpha, beta, gamma, cost)
