@@ -262,6 +262,10 @@ class MavlinkCodec:
         signed ones, STATUSTEXT and ids outside the dialect go through pymavlink as before.
         """
         buf = self._buf
+        if fast and not buf:
+            one = self._scan_one(data)
+            if one is not None:
+                return one
         buf += data
         out: list[tuple[int, int, int, Any]] = []
         n = len(buf)
@@ -367,6 +371,26 @@ class MavlinkCodec:
         else:
             self._buf = bytearray(buf[i:])
         return out
+
+    def _scan_one(self, data: bytes) -> list[tuple[int, int, int, Any]] | None:
+        """``_scan``'s answer when nothing is left over and ``data`` is exactly one unsigned MAVLink 2
+        frame of the dialect with a good CRC (what the autopilot sends, one frame a packet); None
+        for anything else, which the general scan then frames as before."""
+        n = len(data)
+        if n < _HEADER_V2 + _CRC or data[0] != _STX_V2 or data[2] or data[1] + _HEADER_V2 + _CRC != n:
+            return None
+        msg_id = data[7] | (data[8] << 8) | (data[9] << 16)
+        cls = mavlink.mavlink_map.get(msg_id)
+        if cls is None or msg_id == mavlink.MAVLINK_MSG_ID_STATUSTEXT:
+            return None
+        plen = data[1]
+        if not wire.crc_ok(data, _HEADER_V2, plen, cls.crc_extra, 0):
+            return None
+        self.stats["packets_ok"] += 1
+        rec = None
+        if msg_id in self._handlers:
+            rec = _record_unpacker(msg_id)(data[_HEADER_V2 : _HEADER_V2 + plen])
+        return [(msg_id, data[5], data[6], rec)]
 
     def _stamp(self, t_autopilot_s: float, t_rx: float) -> float:
         """Measurement time on the companion clock; feeds the offset estimate."""
