@@ -174,6 +174,33 @@ def _propagate(
     return x_end, f @ p @ f.T + q
 
 
+def _propagate_steps(
+    x: list[float], p: np.ndarray, h: float, n_steps: int, qc: np.ndarray, qd: np.ndarray
+) -> tuple[list[float], np.ndarray]:
+    """``n_steps`` of ``_propagate`` over ``h`` each (a long prediction: the platform unseen for
+    seconds), the same numbers. The states and the Jacobians do not depend on the covariance, so
+    they are computed first, the process noise of all steps in one stacked product, and only
+    the covariance's own recursion goes step by step."""
+    n = len(x)
+    entries = []
+    entries_mid = []
+    half = 0.5 * h
+    for _ in range(n_steps):
+        x_end, e = _step(x, h)
+        entries.append(e)
+        entries_mid.append(_step(_motion(x, half), half)[1])
+        x = x_end
+    f = np.empty((2 * n_steps, n, n))
+    f[:] = _EYE[n]
+    f.reshape(2 * n_steps, n * n)[:, _J_FLAT[n]] = entries + entries_mid
+    fq = (f * qc) @ f.transpose(0, 2, 1)
+    q = (fq[:n_steps] + 4.0 * fq[n_steps:] + qd) * (abs(h) / 6.0)
+    for k in range(n_steps):
+        fk = f[k]
+        p = fk @ p @ fk.T + q[k]
+    return x, p
+
+
 def _motion_batch(x: np.ndarray, dt: float) -> np.ndarray:
     """``_motion`` for a stack of states ``x`` (n, dim_x)."""
     out = x.copy()
@@ -224,7 +251,9 @@ def _propagate_batch(x: np.ndarray, p: np.ndarray, dt: float, qc: np.ndarray) ->
         # one track (no hypotheses open): plain floats cost less than the stacked array operations
         x1, p1, qc1 = x[0].tolist(), p[0], qc[0]
         qd1 = np.diag(qc1)
-        for _ in range(n_steps):
+        if n_steps > 1:
+            x1, p1 = _propagate_steps(x1, p1, h, n_steps, qc1, qd1)
+        else:
             x1, p1 = _propagate(x1, p1, h, qc1, qd1)
         return np.array([x1]), p1[None, :, :]
     qd = np.zeros_like(p)
@@ -401,8 +430,10 @@ class PlatformEkf:
                 n_steps = max(1, math.ceil(abs(dt) / _MAX_COV_STEP_S))
                 h = dt / n_steps
                 qc, qd = self._qc[main.mode], self._qd[main.mode]
-                for _ in range(n_steps):
+                if n_steps == 1:
                     x, p = _propagate(x, p, h, qc, qd)
+                else:
+                    x, p = _propagate_steps(x, p, h, n_steps, qc, qd)
             est = self._as_estimate(t_s, x, p)
             self._cached = (t_s, self._revision, est)
         # a fresh copy of the arrays each call: callers own what they are given

@@ -10,7 +10,15 @@ import pytest
 
 from companion.config.schema import ConfigError, from_mapping
 from companion.estimation.config import EstimationConfig, PlatformEstimationConfig
-from companion.estimation.platform_ekf import PlatformEkf, _propagate, _propagate_batch
+from companion.estimation.platform_ekf import (
+    PlatformEkf,
+    _jacobian,
+    _motion,
+    _propagate,
+    _propagate_batch,
+    _propagate_steps,
+    _step,
+)
 from companion.messages import DetectionMethod, TagDetection
 from tools.eval_platform_ekf import make_path, nees_straight
 
@@ -243,6 +251,39 @@ def test_stacked_and_single_track_propagation_agree(dim_x):
     for i in range(4):
         x1, p1 = _propagate(xs[i].tolist(), ps[i], 0.2, qc[i])
         assert np.allclose(xb[i], x1, atol=1e-12) and np.allclose(pb[i], p1, atol=1e-12)
+
+
+@pytest.mark.parametrize("dim_x", [5, 6])
+@pytest.mark.parametrize("n_steps", [2, 7, 40])
+def test_long_prediction_in_one_stack_is_the_step_loop_bit_for_bit(dim_x, n_steps):
+    """A long prediction computes all its Jacobians and noise matrices in one stack and then runs
+    the covariance recursion: exactly the numbers of stepping ``_propagate`` one by one."""
+    rng = np.random.default_rng(17 + n_steps)
+    for trial in range(20):
+        x = rng.normal(0.0, 1.0, dim_x).tolist()
+        if dim_x > 5 and trial % 4 == 0:
+            x[5] = 1e-9  # the straight-line limit of the arc
+        a = rng.normal(0.0, 0.3, (dim_x, dim_x))
+        p = a @ a.T
+        qc = np.abs(rng.normal(0.0, 0.2, dim_x))
+        h = float(rng.choice([0.2, 0.2499, -0.21]))
+        xa, pa = x, p
+        for _ in range(n_steps):
+            xa, pa = _propagate(xa, pa, h, qc)
+        xb, pb = _propagate_steps(x, p, h, n_steps, qc, np.diag(qc))
+        assert xb == xa
+        assert pb.tobytes() == pa.tobytes()
+
+
+@pytest.mark.parametrize("w", [0.4, 1e-9])
+def test_step_is_the_motion_and_the_jacobian(w):
+    """``_step`` gives ``_motion``'s state and ``_jacobian``'s entries from one set of sines."""
+    x = [1.0, -2.0, 0.5, 0.3, 4.2, w]
+    x1, entries = _step(x, 0.25)
+    assert x1 == _motion(x, 0.25)
+    f = _jacobian(x, 0.25)
+    assert entries == (f[0, 3], f[0, 4], f[0, 5], f[1, 3], f[1, 4], f[1, 5], f[3, 5])
+    assert np.count_nonzero(f - np.diag(np.diag(f))) == sum(1 for e in entries if e != 0.0)
 
 
 def test_estimate_is_cached_but_callers_get_their_own_arrays():
