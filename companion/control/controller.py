@@ -317,7 +317,8 @@ class PositionController:
         w_ff_ref = _reference_rates(x_r, y_r, z_r, _norm3(t_ref), (j_ref[0], j_ref[1], j_ref[2]), yaw, yaw_rate)
         # numpy's product with a row-major 3x3 sums in an order of its own (fused multiply-adds):
         # that one stays an array product; the product with r_est's transpose is a plain sum
-        u0, u1, u2 = (np.column_stack((x_r, y_r, z_r)) @ np.array(w_ff_ref)).tolist()
+        r_ref = np.array(((x_r[0], y_r[0], z_r[0]), (x_r[1], y_r[1], z_r[1]), (x_r[2], y_r[2], z_r[2])))
+        u0, u1, u2 = (r_ref @ np.array(w_ff_ref)).tolist()  # the columns x_r, y_r, z_r (C order)
         r = r_est
         w_ff = (r[0] * u0 + r[3] * u1 + r[6] * u2, r[1] * u0 + r[4] * u1 + r[7] * u2, r[2] * u0 + r[5] * u1 + r[8] * u2)
 

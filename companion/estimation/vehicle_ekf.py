@@ -195,7 +195,6 @@ class VehicleEkf:
                             out.accel_m_s2.copy(), out.pos_std_m, out.estimate_invalid)
 
     def _state(self, t_s: float) -> VehicleState:
-        health = self.health(t_s)
         if not self._buf:
             nan3 = np.full(3, np.nan)
             return VehicleState(t_s, nan3, nan3.copy(), np.array([1.0, 0, 0, 0]), nan3.copy(),
@@ -222,7 +221,7 @@ class VehicleEkf:
         tx, ty, tz = wx * dt, wy * dt, wz * dt
         dw, dx, dy, dz = _rotvec_quat(tx, ty, tz)
         nw, nx, ny, nz = _mul_normalised(qw, qx, qy, qz, dw, dx, dy, dz)
-        pos_std = self._covariance_summary()[2]
+        finite, pos_var_max, pos_std = self._covariance_summary()
         return VehicleState(
             t_s=t_s,
             p_m=p,
@@ -231,7 +230,18 @@ class VehicleEkf:
             rates_rad_s=np.array((wx, wy, wz)),
             accel_m_s2=acc_world,
             pos_std_m=pos_std,
-            estimate_invalid=health.estimate_invalid,
+            estimate_invalid=self._invalid(t_s, last.t_s, finite, pos_var_max),
+        )
+
+    def _invalid(self, t_s: float, t_last_s: float, finite: bool, pos_var_max: float) -> bool:
+        """``health(t_s).estimate_invalid`` with the filter initialised, without building the
+        flags (the state is asked for at the control rate): the same conditions in its order."""
+        return (
+            t_s - t_last_s > self.cfg.input_timeout_s
+            or (self._vio_trusted and t_s - self._t_last_vio_s > self.cfg.vio_timeout_s)
+            or self._reject_streak >= max(1, self.cfg.vio_reset_after // 2)
+            or (not finite)
+            or pos_var_max > self.cfg.max_pos_std_m**2
         )
 
     def health(self, t_s: float) -> EstimatorHealth:

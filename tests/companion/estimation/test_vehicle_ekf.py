@@ -285,3 +285,26 @@ def test_process_noise_kept_per_step_length():
         expected[0:3, 0:3] += np.eye(3) * (ekf._q_dens[0] * dt**3 / 3.0)
         assert np.array_equal(q, expected)
     assert not np.array_equal(qa, qb)
+
+
+def test_state_invalid_flag_is_the_health_verdict(flight_run):
+    """``state`` decides ``estimate_invalid`` without building the health flags: the same verdict
+    as ``health`` while the visual pose is trusted, after it stops, and after the IMU stops."""
+    streams, _, _ = flight_run
+    cfg = VehicleEstimationConfig()
+    ekf = VehicleEkf(cfg)
+    verdicts = []
+    for _, msg in streams.events:
+        if isinstance(msg, VisualPose) and msg.t_s >= 10.0:
+            continue
+        feed(ekf, msg)
+        if isinstance(msg, ImuSample):
+            if msg.t_s >= 14.0:
+                break
+            for dt in (0.0, 0.003):
+                verdicts.append((ekf.state(msg.t_s + dt).estimate_invalid, ekf.health(msg.t_s + dt).estimate_invalid))
+    for t in (14.0, 14.0 + cfg.input_timeout_s + 0.01, 20.0):
+        verdicts.append((ekf.state(t).estimate_invalid, ekf.health(t).estimate_invalid))
+    assert all(a == b for a, b in verdicts)
+    # both verdicts occur: valid while the pose is trusted, invalid once it is lost
+    assert {b for _, b in verdicts} == {False, True}
