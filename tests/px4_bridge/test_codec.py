@@ -504,3 +504,30 @@ def test_stream_mode_is_independent_of_read_boundaries(garbage, cuts):
         Heartbeat, ImuSample, CommandAck
     ]
     assert pieces.stats["packets_ok"] == whole.stats["packets_ok"]
+
+
+@pytest.mark.parametrize("datagrams", [True, False])
+def test_one_frame_packets_decode_as_the_general_scan_does(datagrams):
+    """A packet that is exactly one good unsigned frame takes the short way through the scanner;
+    it gives what the general scan gives for the same frame behind a garbage byte, and a frame
+    with a broken CRC, or two frames in one packet, still go the general way."""
+    m = ap()
+    frames = [
+        m.highres_imu_encode(12_000_000, 0.1, -0.2, -9.81, 0.01, -0.02, 0.03, 0, 0, 0, 0, 0, 0, 0, 0x3F).pack(m),
+        m.attitude_quaternion_encode(12_001, 0.5, 0.5, -0.5, 0.5, 0.1, 0.2, 0.3).pack(m),
+        heartbeat(m, px4_custom_mode(4, 3), armed=True),
+        m.param_value_encode(b"MPC_XY_VEL_MAX", 12.0, 9, 1, 0).pack(m),  # no handler: counted only
+    ]
+    short, general = MavlinkCodec(1, 191, 197, datagrams=datagrams), MavlinkCodec(1, 191, 197, datagrams=datagrams)
+    for k, f in enumerate(frames):
+        a = short.decode(f, 100.0 + k)
+        b = general.decode(b"\x00" + f, 100.0 + k)
+        assert repr(a) == repr(b)
+    assert short.stats["packets_ok"] == general.stats["packets_ok"] == 4
+    assert short.stats["not_converted"] == 1 and short.stats["garbage_bytes"] == 0
+    bad = bytearray(frames[0])
+    bad[-1] ^= 0xFF
+    assert short.decode(bytes(bad), 110.0) == []
+    assert short.stats["bad_crc"] == 1
+    two = short.decode(frames[0] + frames[1], 111.0)
+    assert [type(x) for x in two] == [ImuSample, AttitudeSample]
