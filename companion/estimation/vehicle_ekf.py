@@ -29,11 +29,7 @@ from companion.estimation.config import VehicleEstimationConfig
 from companion.estimation.health import EstimatorHealth
 from companion.geometry import (
     GRAVITY_NED,
-    quat_conj,
     quat_from_euler,
-    quat_from_rotvec,
-    quat_mul,
-    quat_to_rotvec,
 )
 from companion.messages import ImuSample, RangeSample, VehicleState, VisualPose
 
@@ -437,7 +433,7 @@ class VehicleEkf:
         if meas.kind == "vio":
             resid = np.empty(6)
             resid[0:3] = meas.z[0:3] - x[0:3]
-            resid[3:6] = quat_to_rotvec(quat_mul(quat_conj(x[6:10]), meas.z[3:7]))
+            resid[3:6] = _attitude_residual(x[6:10].tolist(), meas.z[3:7].tolist())
             ok = self._update(x, p, _IDX_POSE, resid, meas.r, self.cfg.vio_gate_sigma)
             if first:
                 if ok:
@@ -482,8 +478,10 @@ class VehicleEkf:
         ikh[:, idx] -= k
         p[:, :] = ikh @ p @ ikh.T + k @ r @ k.T
         x[0:6] += dx[0:6]
-        qn = quat_mul(x[6:10], quat_from_rotvec(dx[6:9]))
-        x[6:10] = qn / math.sqrt(qn @ qn)
+        # quat_mul(q, quat_from_rotvec(dtheta)), normalised, in floats (the same expressions)
+        qw, qx, qy, qz = x[6:10].tolist()
+        tx, ty, tz = dx[6:9].tolist()
+        x[6:10] = _mul_normalised(qw, qx, qy, qz, *_rotvec_quat(tx, ty, tz))
         x[10:16] += dx[9:15]
         return True
 
@@ -511,3 +509,21 @@ def _mul_normalised(
     nz = qw * dz + qx * dy - qy * dx + qz * dw
     n = math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
     return nw / n, nx / n, ny / n, nz / n
+
+
+def _attitude_residual(q: list[float], q_meas: list[float]) -> tuple[float, float, float]:
+    """quat_to_rotvec(quat_mul(quat_conj(q), q_meas)) in floats, with companion.geometry's
+    expressions: the rotation (body frame, rad) from the estimate to the measured attitude."""
+    aw, ax, ay, az = q[0], -q[1], -q[2], -q[3]
+    bw, bx, by, bz = q_meas
+    w = aw * bw - ax * bx - ay * by - az * bz
+    x = aw * bx + ax * bw + ay * bz - az * by
+    y = aw * by - ax * bz + ay * bw + az * bx
+    z = aw * bz + ax * by - ay * bx + az * bw
+    if not w >= 0.0:  # quat_to_rotvec keeps q only for q[0] >= 0 (a NaN flips too)
+        w, x, y, z = -w, -x, -y, -z
+    s = math.sqrt(x * x + y * y + z * z)
+    if s < 1e-12:
+        return 2.0 * x, 2.0 * y, 2.0 * z
+    c = 2.0 * math.atan2(s, w)
+    return c * x / s, c * y / s, c * z / s

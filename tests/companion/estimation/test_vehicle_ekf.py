@@ -308,3 +308,24 @@ def test_state_invalid_flag_is_the_health_verdict(flight_run):
     assert all(a == b for a, b in verdicts)
     # both verdicts occur: valid while the pose is trusted, invalid once it is lost
     assert {b for _, b in verdicts} == {False, True}
+
+
+def test_float_quaternion_steps_are_geometry_bit_for_bit():
+    """The visual-pose residual and the update's attitude step in floats give companion.geometry's
+    numbers exactly (random attitudes, both signs of the error's scalar part, a tiny error)."""
+    from companion.estimation.vehicle_ekf import _attitude_residual, _mul_normalised, _rotvec_quat
+    from companion.geometry import quat_from_rotvec
+
+    rng = np.random.default_rng(5)
+    for k in range(2000):
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        qm = q + rng.normal(0.0, 1e-14 if k % 50 == 0 else 0.3, 4)
+        qm /= np.linalg.norm(qm)
+        ref = quat_to_rotvec(quat_mul(quat_conj(q), qm))
+        assert np.array(_attitude_residual(q.tolist(), qm.tolist())).tobytes() == ref.tobytes()
+        th = rng.normal(0.0, 1e-13 if k % 50 == 1 else 0.05, 3)
+        qn = quat_mul(q, quat_from_rotvec(th))
+        ref = qn / math.sqrt(qn @ qn)
+        got = np.array(_mul_normalised(*q.tolist(), *_rotvec_quat(*th.tolist())))
+        assert got.tobytes() == ref.tobytes()
