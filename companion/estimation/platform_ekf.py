@@ -50,6 +50,7 @@ import numpy as np
 from companion.estimation.config import PlatformEstimationConfig
 from companion.messages import PlatformEstimate, TagDetection
 
+_dot = np.dot
 _TH, _V, _W = 3, 4, 5  # indices of heading, speed and turn rate
 _SMALL_TURN = 1e-6  # rad: below this the arc is replaced by its straight-line limit
 _MAX_COV_STEP_S = 0.25  # long predictions propagate the covariance in steps of at most this
@@ -170,8 +171,9 @@ def _propagate(
     f = _EYE[n].copy()
     f.flat[_J_FLAT[n]] = entries
     f_mid = _jacobian(_motion(x, 0.5 * dt), 0.5 * dt)
-    q = ((f * qc) @ f.T + 4.0 * ((f_mid * qc) @ f_mid.T) + (np.diag(qc) if qd is None else qd)) * (abs(dt) / 6.0)
-    return x_end, f @ p @ f.T + q
+    # np.dot: the same BLAS products as @, with less dispatch
+    q = (_dot(f * qc, f.T) + 4.0 * _dot(f_mid * qc, f_mid.T) + (np.diag(qc) if qd is None else qd)) * (abs(dt) / 6.0)
+    return x_end, _dot(_dot(f, p), f.T) + q
 
 
 def _propagate_steps(
@@ -197,7 +199,7 @@ def _propagate_steps(
     q = (fq[:n_steps] + 4.0 * fq[n_steps:] + qd) * (abs(h) / 6.0)
     for k in range(n_steps):
         fk = f[k]
-        p = fk @ p @ fk.T + q[k]
+        p = _dot(_dot(fk, p), fk.T) + q[k]
     return x, p
 
 

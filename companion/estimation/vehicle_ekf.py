@@ -33,6 +33,9 @@ from companion.geometry import (
 )
 from companion.messages import ImuSample, RangeSample, VehicleState, VisualPose
 
+# np.dot for the matrix products: the same BLAS calls as the @ operator (the same numbers, checked
+# against it), with less dispatch (these run at the IMU rate and in every replay)
+_dot = np.dot
 _P, _V, _TH, _BA, _BG = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
 _IDX_POSE = np.array([0, 1, 2, 6, 7, 8])
 _IDX_Z = np.array([2])
@@ -207,7 +210,7 @@ class VehicleEkf:
             (2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)),
             (2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)),
         ))  # fmt: skip
-        acc_world = rot @ (last.accel_m_s2 - x[10:13]) + GRAVITY_NED
+        acc_world = _dot(rot, last.accel_m_s2 - x[10:13]) + GRAVITY_NED
         awx, awy, awz = acc_world.tolist()
         gx, gy, gz = last.gyro_rad_s.tolist()
         wx, wy, wz = gx - bgx, gy - bgy, gz - bgz
@@ -328,9 +331,9 @@ class VehicleEkf:
         # the estimate (and so the reference logs) is kept bit for bit
         rot = np.array(((r00, r01, r02), (r10, r11, r12), (r20, r21, r22)))
         acc = np.array((ax, ay, az))
-        awx, awy, awz = (rot @ acc + GRAVITY_NED).tolist()
+        awx, awy, awz = (_dot(rot, acc) + GRAVITY_NED).tolist()
         skew_acc = np.array(((0.0, -az, ay), (az, 0.0, -ax), (-ay, ax, 0.0)))  # geometry.skew(acc)
-        ra00, ra01, ra02, ra10, ra11, ra12, ra20, ra21, ra22 = (rot @ skew_acc).ravel().tolist()
+        ra00, ra01, ra02, ra10, ra11, ra12, ra20, ra21, ra22 = _dot(rot, skew_acc).ravel().tolist()
         dt2 = dt * dt
         # dq = quat_from_rotvec(w * dt)
         tx, ty, tz = (gmx - bgx) * dt, (gmy - bgy) * dt, (gmz - bgz) * dt
@@ -357,8 +360,11 @@ class VehicleEkf:
             2 * (dx * dz + dw * dy), 2 * (dy * dz - dw * dx), 1 - 2 * (dx * dx + dy * dy),
             -dt, -dt, -dt,
         )  # fmt: skip
-        pn = f @ p @ f.T + self._process_noise(dt)
-        return xn, 0.5 * (pn + pn.T)
+        pn = _dot(_dot(f, p), f.T)
+        pn += self._process_noise(dt)
+        sym = pn + pn.T
+        sym *= 0.5
+        return xn, sym
 
     def _process_noise(self, dt: float) -> np.ndarray:
         """Q over ``dt``: white noise on v, theta, ba, bg and its integral on p (shared, do not
@@ -468,15 +474,15 @@ class VehicleEkf:
         grid = _IX_POSE if idx is _IDX_POSE else _IX_Z if idx is _IDX_Z else np.ix_(idx, idx)
         s = p[grid] + r
         s_inv = np.linalg.inv(s)
-        d2 = float(resid @ s_inv @ resid)
+        d2 = float(_dot(_dot(resid, s_inv), resid))
         if not d2 <= gate_sigma * gate_sigma:
             return False
-        k = p[:, idx] @ s_inv
-        dx = k @ resid
+        k = _dot(p[:, idx], s_inv)
+        dx = _dot(k, resid)
         # Joseph form keeps P symmetric positive definite with the gated, sub-optimal updates
         ikh = _EYE15.copy()
         ikh[:, idx] -= k
-        p[:, :] = ikh @ p @ ikh.T + k @ r @ k.T
+        p[:, :] = _dot(_dot(ikh, p), ikh.T) + _dot(_dot(k, r), k.T)
         x[0:6] += dx[0:6]
         # quat_mul(q, quat_from_rotvec(dtheta)), normalised, in floats (the same expressions)
         qw, qx, qy, qz = x[6:10].tolist()

@@ -329,3 +329,22 @@ def test_float_quaternion_steps_are_geometry_bit_for_bit():
         ref = qn / math.sqrt(qn @ qn)
         got = np.array(_mul_normalised(*q.tolist(), *_rotvec_quat(*th.tolist())))
         assert got.tobytes() == ref.tobytes()
+
+
+def test_np_dot_is_the_at_operator_for_the_filters_products():
+    """The filters use np.dot for their matrix products (less dispatch than @) on the premise that
+    both make the same BLAS calls: the same numbers for every shape they use."""
+    rng = np.random.default_rng(8)
+    for _ in range(300):
+        for n in (15, 6, 5):
+            f = np.eye(n)
+            f.flat[rng.integers(0, n * n, 12)] = rng.normal(size=12)
+            a = rng.normal(size=(n, n))
+            p = a @ a.T
+            assert np.dot(np.dot(f, p), f.T).tobytes() == (f @ p @ f.T).tobytes()
+        k, s, v = rng.normal(size=(15, 6)), rng.normal(size=(6, 6)), rng.normal(size=6)
+        assert np.dot(np.dot(k, s), k.T).tobytes() == (k @ s @ k.T).tobytes()
+        assert np.dot(np.dot(v, s), v) == v @ s @ v and np.dot(k, v).tobytes() == (k @ v).tobytes()
+        r, w = rng.normal(size=(3, 3)), rng.normal(size=3)
+        assert np.dot(r, w).tobytes() == (r @ w).tobytes()
+        assert np.dot(r, s[:3, :3]).tobytes() == (r @ s[:3, :3]).tobytes()
