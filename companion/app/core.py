@@ -421,7 +421,7 @@ class CompanionCore:
             if ref_now is not None and self._reference_source is not None
             else (state.p_m, state.v_m_s, np.zeros(3))
         )
-        if not np.all(np.isfinite(p0)):
+        if not np.isfinite(p0).all():
             self._reference_source = None
             return
         if isinstance(target, Idle):
@@ -719,12 +719,13 @@ class CompanionCore:
         if self.log is not None:
             self.log.event(t_s, "tc")
         state = self.estimator.state(t_s)
-        if np.all(np.isfinite(state.p_m)):
+        p_finite = bool(np.isfinite(state.p_m).all())  # once: poses.add copies, never changes it
+        if p_finite:
             self.poses.add(t_s, state.p_m, state.q_wxyz)
         cmd = self.command
         healthy = not state.estimate_invalid
         if cmd is not None and cmd.stream_setpoints:
-            if self._reference_source is None or not np.all(np.isfinite(state.p_m)):
+            if self._reference_source is None or not p_finite:
                 sp = RateSetpoint(t_s, np.zeros(3), 0.0)
                 self.reference = None
             else:

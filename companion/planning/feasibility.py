@@ -244,22 +244,32 @@ def _candidate_table(batch: PrimitiveBatch, g: np.ndarray) -> np.ndarray:
     """(12, 3, N): the coefficients and what depends on the candidate only. The extremes of a(t) - g
     on any section are at its ends or at the roots of j(t), so the roots and the accelerations
     there are computed once; so is the vertex of the jerk parabola (the extreme of j)."""
-    # (3, N) and contiguous: numpy's inner loop then runs along the candidates, not the 3 axes
-    al, be, ga = (np.ascontiguousarray(c.T) for c in (batch.alpha, batch.beta, batch.gamma))
-    ag = np.ascontiguousarray(batch.a0_m_s2.T) - g[:, None]
-    r1, r2 = _quadratic_roots(0.5 * al, be, ga)
-    a6, b2 = al / 6.0, be / 2.0
+    # (3, N) and contiguous: numpy's inner loop then runs along the candidates, not the 3 axes;
+    # the rows are written in place (np.stack would copy them once more)
+    table = np.empty((12, 3, len(batch)))
+    al = np.ascontiguousarray(batch.alpha.T)
+    be, ga, ag = table[_B], table[_C], table[_D]
+    be[...] = batch.beta.T
+    ga[...] = batch.gamma.T
+    np.subtract(batch.a0_m_s2.T, g[:, None], out=ag)
+    table[_R1], table[_R2] = r1, r2 = _quadratic_roots(0.5 * al, be, ga)
+    a6, b2 = table[_A6], table[_B2]
+    np.divide(al, 6.0, out=a6)
+    np.divide(be, 2.0, out=b2)
 
-    def acc(t: np.ndarray) -> np.ndarray:
-        return ((a6 * t + b2) * t + ga) * t + ag
+    def acc(t: np.ndarray, out: np.ndarray) -> None:
+        np.add(((a6 * t + b2) * t + ga) * t, ag, out=out)
 
-    ar1 = acc(np.where(np.isnan(r1), 0.0, r1))
-    ar2 = acc(np.where(np.isnan(r2), 0.0, r2))
+    acc(np.where(np.isnan(r1), 0.0, r1), table[_AR1])
+    acc(np.where(np.isnan(r2), 0.0, r2), table[_AR2])
     with np.errstate(invalid="ignore", divide="ignore"):
         tv = np.where(al != 0.0, -be / al, np.nan)
+    table[_TV] = tv
     tv0 = np.where(np.isnan(tv), 0.0, tv)
+    np.divide(al, 2.0, out=table[_A2])
     jv = (al / 2.0 * tv0 + be) * tv0 + ga
-    return np.stack([a6, b2, ga, ag, al / 2.0, be, r1, r2, tv, ar1, ar2, jv * jv])
+    np.multiply(jv, jv, out=table[_JV2])
+    return table
 
 
 def input_feasibility(batch: PrimitiveBatch, limits: InputLimits, gravity_m_s2: np.ndarray) -> np.ndarray:
@@ -283,7 +293,8 @@ def input_feasibility(batch: PrimitiveBatch, limits: InputLimits, gravity_m_s2: 
 
     result[duration < limits.min_section_s] = _INDETERMINABLE
     cand = np.flatnonzero(duration >= limits.min_section_s)
-    pts = np.stack([np.zeros(cand.size), duration[cand]], axis=1)
+    pts = np.zeros((cand.size, 2))
+    pts[:, 1] = duration[cand]
     label = _section_labels(table if cand.size == n else table[:, :, cand], pts, *_WHOLE, limits)[:, 0]
     bad = label > 0
     record(cand[bad], pts[bad, 0], label[bad])
@@ -306,7 +317,8 @@ def input_feasibility(batch: PrimitiveBatch, limits: InputLimits, gravity_m_s2: 
                 cand, t1, t2 = cand[now], t1[now], t2[now]
         # the sections of the next _LOOKAHEAD levels under each queued section, in one pass; the
         # points are successive midpoints, exactly as the depth-first recursion makes them
-        grid = np.stack([t1, t2], axis=1)
+        grid = np.empty((cand.size, 2))
+        grid[:, 0], grid[:, 1] = t1, t2
         for _ in range(_LOOKAHEAD):
             finer = np.empty((grid.shape[0], 2 * grid.shape[1] - 1))
             finer[:, ::2] = grid
@@ -364,17 +376,13 @@ def distance_coefficients(batch: PrimitiveBatch, plane: Plane) -> np.ndarray:
     """Power coefficients (N, 6) of the signed distance in the normalised time tau = t / T."""
     nrm, q = plane.normal, plane.point_m
     t = batch.duration_s
-    c = np.stack(
-        [
-            (batch.p0_m - q) @ nrm,
-            (batch.v0_m_s @ nrm) * t,
-            (batch.a0_m_s2 @ nrm) / 2.0 * t**2,
-            (batch.gamma @ nrm) / 6.0 * t**3,
-            (batch.beta @ nrm) / 24.0 * t**4,
-            (batch.alpha @ nrm) / 120.0 * t**5,
-        ],
-        axis=1,
-    )
+    c = np.empty((len(batch), 6))
+    c[:, 0] = (batch.p0_m - q) @ nrm
+    c[:, 1] = (batch.v0_m_s @ nrm) * t
+    c[:, 2] = (batch.a0_m_s2 @ nrm) / 2.0 * t**2
+    c[:, 3] = (batch.gamma @ nrm) / 6.0 * t**3
+    c[:, 4] = (batch.beta @ nrm) / 24.0 * t**4
+    c[:, 5] = (batch.alpha @ nrm) / 120.0 * t**5
     return c
 
 
