@@ -118,6 +118,7 @@ def _motion(x: list[float], dt: float) -> list[float]:
 # the order _step gives them): filling a copy costs less than building the nested list
 _EYE = {5: np.eye(5), 6: np.eye(6)}
 _J_FLAT = {5: np.array([3, 4, 8, 9]), 6: np.array([3, 4, 5, 9, 10, 11, 23])}
+_DIAG = {5: np.arange(5), 6: np.arange(6)}  # diagonal indices (a range would be converted per call)
 
 
 def _step(x: list[float], dt: float) -> tuple[list[float], tuple[float, ...]]:
@@ -229,8 +230,8 @@ def _jacobian_batch(x: np.ndarray, dt: float | np.ndarray) -> np.ndarray:
     th1 = th + w * dt
     s0, c0, s1, c1 = np.sin(th), np.cos(th), np.sin(th1), np.cos(th1)
     ds, dc = s1 - s0, c0 - c1
-    f = np.zeros((n, d, d))
-    f[:, range(d), range(d)] = 1.0
+    f = np.empty((n, d, d))
+    f[:] = _EYE[d]
     f[:, 0, _TH] = np.where(turning, v / w_safe * (c1 - c0), -v * dt * s0)
     f[:, 1, _TH] = np.where(turning, v / w_safe * ds, v * dt * c0)
     f[:, 0, _V] = np.where(turning, ds / w_safe, dt * c0)
@@ -260,7 +261,7 @@ def _propagate_batch(x: np.ndarray, p: np.ndarray, dt: float, qc: np.ndarray) ->
         return np.array([x1]), p1[None, :, :]
     qd = np.zeros_like(p)
     d = x.shape[1]
-    qd[:, range(d), range(d)] = qc
+    qd[:, _DIAG[d], _DIAG[d]] = qc
     n = x.shape[0]
     qrow = np.concatenate([qc, 4.0 * qc])[:, None, :]  # Simpson's weights: 1 at the start, 4 mid-step
     spans = np.concatenate([np.full(n, h), np.full(n, 0.5 * h)])
@@ -545,7 +546,8 @@ class PlatformEkf:
         then speed kept positive, heading wrapped and turn rate clipped."""
         k = ps[:, :, 0:3] @ s_inv  # (n, d, 3)
         xs = xs + np.einsum("nij,nj->ni", k, y)
-        i_kh = np.broadcast_to(np.eye(self.dim_x), ps.shape).copy()
+        i_kh = np.empty(ps.shape)
+        i_kh[:] = _EYE[self.dim_x]
         i_kh[:, :, 0:3] -= k
         ps = i_kh @ ps @ i_kh.transpose(0, 2, 1) + k @ cov @ k.transpose(0, 2, 1)
         ps = 0.5 * (ps + ps.transpose(0, 2, 1))
