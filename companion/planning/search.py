@@ -37,6 +37,9 @@ Target = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray | None, np.ndarray 
 # the reasons histogram: the input test's labels, then "position" for input-feasible candidates
 # that cross the floor plane
 REASONS = tuple(r.label for r in InputFeasibility) + ("position",)
+_INPUT_LABELS = REASONS[:-1]
+_N_CODES = len(InputFeasibility)
+_FEASIBLE = int(InputFeasibility.FEASIBLE)
 
 
 @dataclass(frozen=True, eq=False)
@@ -55,8 +58,8 @@ class CandidateBatch:
         return (self.input_code == InputFeasibility.FEASIBLE) & self.position_ok
 
     def reasons(self) -> dict[str, int]:
-        counts = np.bincount(self.input_code.astype(np.intp), minlength=len(InputFeasibility))
-        out = {r.label: int(counts[r]) for r in InputFeasibility}
+        counts = np.bincount(self.input_code.astype(np.intp), minlength=_N_CODES).tolist()
+        out = dict(zip(_INPUT_LABELS, counts[:_N_CODES], strict=True))
         crossing = int(np.count_nonzero(~self.position_ok))
         out["feasible"] -= crossing
         out["position"] = crossing
@@ -236,8 +239,13 @@ class CandidateSearch:
 
     def _select(self, batch: CandidateBatch, yaw_rad: float, time_weight: float) -> SearchResult:
         reasons = batch.reasons()
-        best_i = batch.cheapest_feasible(time_weight)
-        n_feasible = 0 if best_i is None else int(np.count_nonzero(batch.feasible))
+        # batch.cheapest_feasible(time_weight) and the count, from one feasibility mask
+        ok = (batch.input_code == _FEASIBLE) & batch.position_ok
+        best_i: int | None = None
+        n_feasible = int(np.count_nonzero(ok))
+        if n_feasible:
+            cost = batch.primitives.cost + time_weight * batch.primitives.duration_s
+            best_i = int(np.argmin(np.where(ok, cost, np.inf)))
         if best_i is None:
             return SearchResult(self._running, False, 0, reasons, float("nan"), None, len(batch.primitives), batch)
         best = Trajectory.from_batch(batch.primitives, best_i, batch.t0_s, yaw_rad)

@@ -262,3 +262,20 @@ def test_a_new_heading_at_the_same_waypoint_replaces_the_running_trajectory() ->
     assert res.switched and res.chosen is not None and res.chosen.yaw_rad == 1.5
     # and the same heading again keeps it
     assert not s.plan_to_waypoint(1.04, *res.chosen.state(1.04)[:3], wp, FLOOR, yaw_rad=1.5).switched
+
+
+@pytest.mark.parametrize("time_weight", [0.0, 0.3])
+def test_selection_is_cheapest_feasible_with_its_count(time_weight) -> None:
+    """The cycle picks from one feasibility mask what ``cheapest_feasible`` picks, and counts it."""
+    s = search(n_candidates=200, horizon_min_s=0.3, horizon_max_s=6.0)
+    res = s.plan(2.0, P0, V0, A0, TARGET, FLOOR, GRAVITY_NED, time_weight=time_weight)
+    batch = res.candidates
+    assert batch is not None and res.best is not None
+    i = batch.cheapest_feasible(time_weight)
+    assert i is not None and res.best.cost == float(batch.primitives.cost[i])
+    assert res.best.duration_s == float(batch.primitives.duration_s[i])
+    assert res.n_feasible == int(np.count_nonzero(batch.feasible)) == res.reasons["feasible"]
+    counts = np.bincount(batch.input_code.astype(np.intp), minlength=len(InputFeasibility))
+    assert [res.reasons[r.label] for r in InputFeasibility if r != InputFeasibility.FEASIBLE] == [
+        int(counts[r]) for r in InputFeasibility if r != InputFeasibility.FEASIBLE
+    ]
