@@ -466,15 +466,15 @@ class PlatformEkf:
         dt = t - self._t_s
         th1 = th + w * dt
         p = np.empty((n, 3))
+        c1, s1 = np.cos(th1), np.sin(th1)  # once, for the position, the velocity and the acceleration
         if abs(w) * max(float(np.max(np.abs(dt))) if n else 0.0, 1e-9) > _SMALL_TURN:
-            p[:, 0] = x[0] + v / w * (np.sin(th1) - math.sin(th))
-            p[:, 1] = x[1] + v / w * (math.cos(th) - np.cos(th1))
+            p[:, 0] = x[0] + v / w * (s1 - math.sin(th))
+            p[:, 1] = x[1] + v / w * (math.cos(th) - c1)
         else:
             c, s = math.cos(th), math.sin(th)
             p[:, 0] = x[0] + v * dt * c - 0.5 * v * w * dt * dt * s
             p[:, 1] = x[1] + v * dt * s + 0.5 * v * w * dt * dt * c
         p[:, 2] = x[2]
-        c1, s1 = np.cos(th1), np.sin(th1)
         vel = np.zeros((n, 3))
         vel[:, 0], vel[:, 1] = v * c1, v * s1
         acc = np.zeros((n, 3))
