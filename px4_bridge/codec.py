@@ -651,11 +651,11 @@ class MavlinkCodec:
         ``time_boot_ms`` is the setpoint's time on the companion clock. Non-finite values are not
         sent (None, counted): a missing setpoint is PX4's offboard loss, a NaN one is undefined.
         """
-        rates = sp.rates_rad_s
+        rates = np.asarray(sp.rates_rad_s, dtype=np.float64).ravel().tolist()  # floats, as float(r) gives
         q = _IDENTITY_Q if sp.q_wxyz is None else tuple(float(c) for c in sp.q_wxyz)
         if not (
             math.isfinite(sp.thrust_norm)
-            and all(math.isfinite(float(r)) for r in rates)
+            and all(map(math.isfinite, rates))
             # the attitude, when given, a usable quaternion (the body-rate path sends the identity)
             and (sp.q_wxyz is None or (all(math.isfinite(c) for c in q) and sum(c * c for c in q) > 0.5))
         ):
@@ -668,9 +668,9 @@ class MavlinkCodec:
             target_component,
             TYPE_MASK_BODY_RATES if sp.q_wxyz is None else TYPE_MASK_ATTITUDE,
             q,
-            float(rates[0]),
-            float(rates[1]),
-            float(rates[2]),
+            rates[0],
+            rates[1],
+            rates[2],
             thrust,
         )
         if self._mav.signing.sign_outgoing:
