@@ -50,6 +50,7 @@ import numpy as np
 from companion.estimation.config import PlatformEstimationConfig
 from companion.messages import PlatformEstimate, TagDetection
 
+_dot = np.dot
 _TH, _V, _W = 3, 4, 5  # indices of heading, speed and turn rate
 _SMALL_TURN = 1e-6  # rad: below this the arc is replaced by its straight-line limit
 _MAX_COV_STEP_S = 0.25  # long predictions propagate the covariance in steps of at most this
@@ -113,9 +114,19 @@ def _motion(x: list[float], dt: float) -> list[float]:
     return out
 
 
-def _jacobian(x: list[float], dt: float) -> np.ndarray:
-    """d motion / d x at ``x`` over ``dt``."""
+# the identity the Jacobians start from, and where their non-constant entries go (flat indices, in
+# the order _step gives them): filling a copy costs less than building the nested list
+_EYE = {5: np.eye(5), 6: np.eye(6)}
+_J_FLAT = {5: np.array([3, 4, 8, 9]), 6: np.array([3, 4, 5, 9, 10, 11, 23])}
+_DIAG = {5: np.arange(5), 6: np.arange(6)}  # diagonal indices (a range would be converted per call)
+
+
+def _step(x: list[float], dt: float) -> tuple[list[float], tuple[float, ...]]:
+    """``_motion(x, dt)`` and the entries of d motion / d x there that depend on ``x`` and ``dt``
+    (in the order of _J_FLAT), from one set of sines and cosines; the expressions are those of
+    _motion, so the state is the same bit for bit."""
     n = len(x)
+    out = list(x)
     th, v = x[_TH], x[_V]
     w = x[_W] if n > 5 else 0.0
     if abs(w * dt) > _SMALL_TURN:
@@ -126,41 +137,71 @@ def _jacobian(x: list[float], dt: float) -> np.ndarray:
         f0v, f1v = ds / w, dc / w
         f0w = v * dt * c1 / w - v * ds / (w * w)
         f1w = v * dt * s1 / w - v * dc / (w * w)
+        out[0] += f1th  # v / w * (sin(th1) - sin(th))
+        out[1] += v / w * dc
+        out[_TH] = th1
     else:
         c, s = math.cos(th), math.sin(th)
         f0th, f1th = -v * dt * s, v * dt * c
         f0v, f1v = dt * c, dt * s
         f0w, f1w = -0.5 * v * dt * dt * s, 0.5 * v * dt * dt * c
+        out[0] += v * dt * c - 0.5 * v * w * dt * dt * s
+        out[1] += v * dt * s + 0.5 * v * w * dt * dt * c
+        out[_TH] = th + w * dt
     if n > 5:
-        return np.array(
-            [
-                [1.0, 0.0, 0.0, f0th, f0v, f0w],
-                [0.0, 1.0, 0.0, f1th, f1v, f1w],
-                [0.0, 0.0, 1.0, 0.0, 0.0, 0.0],
-                [0.0, 0.0, 0.0, 1.0, 0.0, dt],
-                [0.0, 0.0, 0.0, 0.0, 1.0, 0.0],
-                [0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
-            ]
-        )
-    return np.array(
-        [
-            [1.0, 0.0, 0.0, f0th, f0v],
-            [0.0, 1.0, 0.0, f1th, f1v],
-            [0.0, 0.0, 1.0, 0.0, 0.0],
-            [0.0, 0.0, 0.0, 1.0, 0.0],
-            [0.0, 0.0, 0.0, 0.0, 1.0],
-        ]
-    )
+        return out, (f0th, f0v, f0w, f1th, f1v, f1w, dt)
+    return out, (f0th, f0v, f1th, f1v)
 
 
-def _propagate(x: list[float], p: np.ndarray, dt: float, qc: np.ndarray) -> tuple[list[float], np.ndarray]:
+def _jacobian(x: list[float], dt: float) -> np.ndarray:
+    """d motion / d x at ``x`` over ``dt``."""
+    n = len(x)
+    f = _EYE[n].copy()
+    f.flat[_J_FLAT[n]] = _step(x, dt)[1]
+    return f
+
+
+def _propagate(
+    x: list[float], p: np.ndarray, dt: float, qc: np.ndarray, qd: np.ndarray | None = None
+) -> tuple[list[float], np.ndarray]:
     """State and covariance over ``dt`` (one step). The process noise, continuous white noise of
-    diagonal density ``qc`` on the state, is integrated through the motion by Simpson's rule."""
-    f = _jacobian(x, dt)
-    x_mid = _motion(x, 0.5 * dt)
-    f_mid = _jacobian(x_mid, 0.5 * dt)
-    q = ((f * qc) @ f.T + 4.0 * ((f_mid * qc) @ f_mid.T) + np.diag(qc)) * (abs(dt) / 6.0)
-    return _motion(x, dt), f @ p @ f.T + q
+    diagonal density ``qc`` on the state, is integrated through the motion by Simpson's rule;
+    ``qd`` is ``np.diag(qc)`` when the caller has it (long predictions run this in a loop)."""
+    n = len(x)
+    x_end, entries = _step(x, dt)
+    f = _EYE[n].copy()
+    f.flat[_J_FLAT[n]] = entries
+    f_mid = _jacobian(_motion(x, 0.5 * dt), 0.5 * dt)
+    # np.dot: the same BLAS products as @, with less dispatch
+    q = (_dot(f * qc, f.T) + 4.0 * _dot(f_mid * qc, f_mid.T) + (np.diag(qc) if qd is None else qd)) * (abs(dt) / 6.0)
+    return x_end, _dot(_dot(f, p), f.T) + q
+
+
+def _propagate_steps(
+    x: list[float], p: np.ndarray, h: float, n_steps: int, qc: np.ndarray, qd: np.ndarray
+) -> tuple[list[float], np.ndarray]:
+    """``n_steps`` of ``_propagate`` over ``h`` each (a long prediction: the platform unseen for
+    seconds), the same numbers. The states and the Jacobians do not depend on the covariance, so
+    they are computed first, the process noise of all steps in one stacked product, and only
+    the covariance's own recursion goes step by step."""
+    n = len(x)
+    entries = []
+    entries_mid = []
+    half = 0.5 * h
+    for _ in range(n_steps):
+        x_end, e = _step(x, h)
+        entries.append(e)
+        entries_mid.append(_step(_motion(x, half), half)[1])
+        x = x_end
+    f = np.empty((2 * n_steps, n, n))
+    f[:] = _EYE[n]
+    f.reshape(2 * n_steps, n * n)[:, _J_FLAT[n]] = entries + entries_mid
+    fq = (f * qc) @ f.transpose(0, 2, 1)
+    q = (fq[:n_steps] + 4.0 * fq[n_steps:] + qd) * (abs(h) / 6.0)
+    for k in range(n_steps):
+        fk = f[k]
+        p = _dot(_dot(fk, p), fk.T) + q[k]
+    return x, p
 
 
 def _motion_batch(x: np.ndarray, dt: float) -> np.ndarray:
@@ -189,8 +230,8 @@ def _jacobian_batch(x: np.ndarray, dt: float | np.ndarray) -> np.ndarray:
     th1 = th + w * dt
     s0, c0, s1, c1 = np.sin(th), np.cos(th), np.sin(th1), np.cos(th1)
     ds, dc = s1 - s0, c0 - c1
-    f = np.zeros((n, d, d))
-    f[:, range(d), range(d)] = 1.0
+    f = np.empty((n, d, d))
+    f[:] = _EYE[d]
     f[:, 0, _TH] = np.where(turning, v / w_safe * (c1 - c0), -v * dt * s0)
     f[:, 1, _TH] = np.where(turning, v / w_safe * ds, v * dt * c0)
     f[:, 0, _V] = np.where(turning, ds / w_safe, dt * c0)
@@ -211,13 +252,16 @@ def _propagate_batch(x: np.ndarray, p: np.ndarray, dt: float, qc: np.ndarray) ->
     h = dt / n_steps
     if x.shape[0] == 1:
         # one track (no hypotheses open): plain floats cost less than the stacked array operations
-        x1, p1 = x[0].tolist(), p[0]
-        for _ in range(n_steps):
-            x1, p1 = _propagate(x1, p1, h, qc[0])
+        x1, p1, qc1 = x[0].tolist(), p[0], qc[0]
+        qd1 = np.diag(qc1)
+        if n_steps > 1:
+            x1, p1 = _propagate_steps(x1, p1, h, n_steps, qc1, qd1)
+        else:
+            x1, p1 = _propagate(x1, p1, h, qc1, qd1)
         return np.array([x1]), p1[None, :, :]
     qd = np.zeros_like(p)
     d = x.shape[1]
-    qd[:, range(d), range(d)] = qc
+    qd[:, _DIAG[d], _DIAG[d]] = qc
     n = x.shape[0]
     qrow = np.concatenate([qc, 4.0 * qc])[:, None, :]  # Simpson's weights: 1 at the start, 4 mid-step
     spans = np.concatenate([np.full(n, h), np.full(n, 0.5 * h)])
@@ -264,6 +308,7 @@ class PlatformEkf:
             self._noise(cfg.maneuver_accel_noise_m_s2, cfg.maneuver_heading_noise_rad_s,
                         cfg.ctrv_heading_noise_rad_s, cfg.maneuver_turn_accel_noise_rad_s2),
         ])
+        self._qd = [np.diag(qc) for qc in self._qc]  # the same as diagonal matrices
         onset = np.zeros(self.dim_x)
         onset[_V] = cfg.onset_speed_std_m_s**2
         if self.dim_x > 5:
@@ -387,9 +432,11 @@ class PlatformEkf:
             if dt != 0.0:
                 n_steps = max(1, math.ceil(abs(dt) / _MAX_COV_STEP_S))
                 h = dt / n_steps
-                qc = self._qc[main.mode]
-                for _ in range(n_steps):
-                    x, p = _propagate(x, p, h, qc)
+                qc, qd = self._qc[main.mode], self._qd[main.mode]
+                if n_steps == 1:
+                    x, p = _propagate(x, p, h, qc, qd)
+                else:
+                    x, p = _propagate_steps(x, p, h, n_steps, qc, qd)
             est = self._as_estimate(t_s, x, p)
             self._cached = (t_s, self._revision, est)
         # a fresh copy of the arrays each call: callers own what they are given
@@ -419,15 +466,15 @@ class PlatformEkf:
         dt = t - self._t_s
         th1 = th + w * dt
         p = np.empty((n, 3))
+        c1, s1 = np.cos(th1), np.sin(th1)  # once, for the position, the velocity and the acceleration
         if abs(w) * max(float(np.max(np.abs(dt))) if n else 0.0, 1e-9) > _SMALL_TURN:
-            p[:, 0] = x[0] + v / w * (np.sin(th1) - math.sin(th))
-            p[:, 1] = x[1] + v / w * (math.cos(th) - np.cos(th1))
+            p[:, 0] = x[0] + v / w * (s1 - math.sin(th))
+            p[:, 1] = x[1] + v / w * (math.cos(th) - c1)
         else:
             c, s = math.cos(th), math.sin(th)
             p[:, 0] = x[0] + v * dt * c - 0.5 * v * w * dt * dt * s
             p[:, 1] = x[1] + v * dt * s + 0.5 * v * w * dt * dt * c
         p[:, 2] = x[2]
-        c1, s1 = np.cos(th1), np.sin(th1)
         vel = np.zeros((n, 3))
         vel[:, 0], vel[:, 1] = v * c1, v * s1
         acc = np.zeros((n, 3))
@@ -499,7 +546,8 @@ class PlatformEkf:
         then speed kept positive, heading wrapped and turn rate clipped."""
         k = ps[:, :, 0:3] @ s_inv  # (n, d, 3)
         xs = xs + np.einsum("nij,nj->ni", k, y)
-        i_kh = np.broadcast_to(np.eye(self.dim_x), ps.shape).copy()
+        i_kh = np.empty(ps.shape)
+        i_kh[:] = _EYE[self.dim_x]
         i_kh[:, :, 0:3] -= k
         ps = i_kh @ ps @ i_kh.transpose(0, 2, 1) + k @ cov @ k.transpose(0, 2, 1)
         ps = 0.5 * (ps + ps.transpose(0, 2, 1))

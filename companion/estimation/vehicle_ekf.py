@@ -29,14 +29,13 @@ from companion.estimation.config import VehicleEstimationConfig
 from companion.estimation.health import EstimatorHealth
 from companion.geometry import (
     GRAVITY_NED,
-    quat_conj,
     quat_from_euler,
-    quat_from_rotvec,
-    quat_mul,
-    quat_to_rotvec,
 )
 from companion.messages import ImuSample, RangeSample, VehicleState, VisualPose
 
+# np.dot for the matrix products: the same BLAS calls as the @ operator (the same numbers, checked
+# against it), with less dispatch (these run at the IMU rate and in every replay)
+_dot = np.dot
 _P, _V, _TH, _BA, _BG = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
 _IDX_POSE = np.array([0, 1, 2, 6, 7, 8])
 _IDX_Z = np.array([2])
@@ -195,7 +194,6 @@ class VehicleEkf:
                             out.accel_m_s2.copy(), out.pos_std_m, out.estimate_invalid)
 
     def _state(self, t_s: float) -> VehicleState:
-        health = self.health(t_s)
         if not self._buf:
             nan3 = np.full(3, np.nan)
             return VehicleState(t_s, nan3, nan3.copy(), np.array([1.0, 0, 0, 0]), nan3.copy(),
@@ -212,7 +210,7 @@ class VehicleEkf:
             (2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)),
             (2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)),
         ))  # fmt: skip
-        acc_world = rot @ (last.accel_m_s2 - x[10:13]) + GRAVITY_NED
+        acc_world = _dot(rot, last.accel_m_s2 - x[10:13]) + GRAVITY_NED
         awx, awy, awz = acc_world.tolist()
         gx, gy, gz = last.gyro_rad_s.tolist()
         wx, wy, wz = gx - bgx, gy - bgy, gz - bgz
@@ -222,7 +220,7 @@ class VehicleEkf:
         tx, ty, tz = wx * dt, wy * dt, wz * dt
         dw, dx, dy, dz = _rotvec_quat(tx, ty, tz)
         nw, nx, ny, nz = _mul_normalised(qw, qx, qy, qz, dw, dx, dy, dz)
-        pos_std = self._covariance_summary()[2]
+        finite, pos_var_max, pos_std = self._covariance_summary()
         return VehicleState(
             t_s=t_s,
             p_m=p,
@@ -231,7 +229,18 @@ class VehicleEkf:
             rates_rad_s=np.array((wx, wy, wz)),
             accel_m_s2=acc_world,
             pos_std_m=pos_std,
-            estimate_invalid=health.estimate_invalid,
+            estimate_invalid=self._invalid(t_s, last.t_s, finite, pos_var_max),
+        )
+
+    def _invalid(self, t_s: float, t_last_s: float, finite: bool, pos_var_max: float) -> bool:
+        """``health(t_s).estimate_invalid`` with the filter initialised, without building the
+        flags (the state is asked for at the control rate): the same conditions in its order."""
+        return (
+            t_s - t_last_s > self.cfg.input_timeout_s
+            or (self._vio_trusted and t_s - self._t_last_vio_s > self.cfg.vio_timeout_s)
+            or self._reject_streak >= max(1, self.cfg.vio_reset_after // 2)
+            or (not finite)
+            or pos_var_max > self.cfg.max_pos_std_m**2
         )
 
     def health(self, t_s: float) -> EstimatorHealth:
@@ -322,9 +331,9 @@ class VehicleEkf:
         # the estimate (and so the reference logs) is kept bit for bit
         rot = np.array(((r00, r01, r02), (r10, r11, r12), (r20, r21, r22)))
         acc = np.array((ax, ay, az))
-        awx, awy, awz = (rot @ acc + GRAVITY_NED).tolist()
+        awx, awy, awz = (_dot(rot, acc) + GRAVITY_NED).tolist()
         skew_acc = np.array(((0.0, -az, ay), (az, 0.0, -ax), (-ay, ax, 0.0)))  # geometry.skew(acc)
-        ra00, ra01, ra02, ra10, ra11, ra12, ra20, ra21, ra22 = (rot @ skew_acc).ravel().tolist()
+        ra00, ra01, ra02, ra10, ra11, ra12, ra20, ra21, ra22 = _dot(rot, skew_acc).ravel().tolist()
         dt2 = dt * dt
         # dq = quat_from_rotvec(w * dt)
         tx, ty, tz = (gmx - bgx) * dt, (gmy - bgy) * dt, (gmz - bgz) * dt
@@ -351,8 +360,11 @@ class VehicleEkf:
             2 * (dx * dz + dw * dy), 2 * (dy * dz - dw * dx), 1 - 2 * (dx * dx + dy * dy),
             -dt, -dt, -dt,
         )  # fmt: skip
-        pn = f @ p @ f.T + self._process_noise(dt)
-        return xn, 0.5 * (pn + pn.T)
+        pn = _dot(_dot(f, p), f.T)
+        pn += self._process_noise(dt)
+        sym = pn + pn.T
+        sym *= 0.5
+        return xn, sym
 
     def _process_noise(self, dt: float) -> np.ndarray:
         """Q over ``dt``: white noise on v, theta, ba, bg and its integral on p (shared, do not
@@ -427,7 +439,7 @@ class VehicleEkf:
         if meas.kind == "vio":
             resid = np.empty(6)
             resid[0:3] = meas.z[0:3] - x[0:3]
-            resid[3:6] = quat_to_rotvec(quat_mul(quat_conj(x[6:10]), meas.z[3:7]))
+            resid[3:6] = _attitude_residual(x[6:10].tolist(), meas.z[3:7].tolist())
             ok = self._update(x, p, _IDX_POSE, resid, meas.r, self.cfg.vio_gate_sigma)
             if first:
                 if ok:
@@ -462,18 +474,20 @@ class VehicleEkf:
         grid = _IX_POSE if idx is _IDX_POSE else _IX_Z if idx is _IDX_Z else np.ix_(idx, idx)
         s = p[grid] + r
         s_inv = np.linalg.inv(s)
-        d2 = float(resid @ s_inv @ resid)
+        d2 = float(_dot(_dot(resid, s_inv), resid))
         if not d2 <= gate_sigma * gate_sigma:
             return False
-        k = p[:, idx] @ s_inv
-        dx = k @ resid
+        k = _dot(p[:, idx], s_inv)
+        dx = _dot(k, resid)
         # Joseph form keeps P symmetric positive definite with the gated, sub-optimal updates
         ikh = _EYE15.copy()
         ikh[:, idx] -= k
-        p[:, :] = ikh @ p @ ikh.T + k @ r @ k.T
+        p[:, :] = _dot(_dot(ikh, p), ikh.T) + _dot(_dot(k, r), k.T)
         x[0:6] += dx[0:6]
-        qn = quat_mul(x[6:10], quat_from_rotvec(dx[6:9]))
-        x[6:10] = qn / math.sqrt(qn @ qn)
+        # quat_mul(q, quat_from_rotvec(dtheta)), normalised, in floats (the same expressions)
+        qw, qx, qy, qz = x[6:10].tolist()
+        tx, ty, tz = dx[6:9].tolist()
+        x[6:10] = _mul_normalised(qw, qx, qy, qz, *_rotvec_quat(tx, ty, tz))
         x[10:16] += dx[9:15]
         return True
 
@@ -501,3 +515,21 @@ def _mul_normalised(
     nz = qw * dz + qx * dy - qy * dx + qz * dw
     n = math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
     return nw / n, nx / n, ny / n, nz / n
+
+
+def _attitude_residual(q: list[float], q_meas: list[float]) -> tuple[float, float, float]:
+    """quat_to_rotvec(quat_mul(quat_conj(q), q_meas)) in floats, with companion.geometry's
+    expressions: the rotation (body frame, rad) from the estimate to the measured attitude."""
+    aw, ax, ay, az = q[0], -q[1], -q[2], -q[3]
+    bw, bx, by, bz = q_meas
+    w = aw * bw - ax * bx - ay * by - az * bz
+    x = aw * bx + ax * bw + ay * bz - az * by
+    y = aw * by - ax * bz + ay * bw + az * bx
+    z = aw * bz + ax * by - ay * bx + az * bw
+    if not w >= 0.0:  # quat_to_rotvec keeps q only for q[0] >= 0 (a NaN flips too)
+        w, x, y, z = -w, -x, -y, -z
+    s = math.sqrt(x * x + y * y + z * z)
+    if s < 1e-12:
+        return 2.0 * x, 2.0 * y, 2.0 * z
+    c = 2.0 * math.atan2(s, w)
+    return c * x / s, c * y / s, c * z / s

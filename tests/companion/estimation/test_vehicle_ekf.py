@@ -285,3 +285,66 @@ def test_process_noise_kept_per_step_length():
         expected[0:3, 0:3] += np.eye(3) * (ekf._q_dens[0] * dt**3 / 3.0)
         assert np.array_equal(q, expected)
     assert not np.array_equal(qa, qb)
+
+
+def test_state_invalid_flag_is_the_health_verdict(flight_run):
+    """``state`` decides ``estimate_invalid`` without building the health flags: the same verdict
+    as ``health`` while the visual pose is trusted, after it stops, and after the IMU stops."""
+    streams, _, _ = flight_run
+    cfg = VehicleEstimationConfig()
+    ekf = VehicleEkf(cfg)
+    verdicts = []
+    for _, msg in streams.events:
+        if isinstance(msg, VisualPose) and msg.t_s >= 10.0:
+            continue
+        feed(ekf, msg)
+        if isinstance(msg, ImuSample):
+            if msg.t_s >= 14.0:
+                break
+            for dt in (0.0, 0.003):
+                verdicts.append((ekf.state(msg.t_s + dt).estimate_invalid, ekf.health(msg.t_s + dt).estimate_invalid))
+    for t in (14.0, 14.0 + cfg.input_timeout_s + 0.01, 20.0):
+        verdicts.append((ekf.state(t).estimate_invalid, ekf.health(t).estimate_invalid))
+    assert all(a == b for a, b in verdicts)
+    # both verdicts occur: valid while the pose is trusted, invalid once it is lost
+    assert {b for _, b in verdicts} == {False, True}
+
+
+def test_float_quaternion_steps_are_geometry_bit_for_bit():
+    """The visual-pose residual and the update's attitude step in floats give companion.geometry's
+    numbers exactly (random attitudes, both signs of the error's scalar part, a tiny error)."""
+    from companion.estimation.vehicle_ekf import _attitude_residual, _mul_normalised, _rotvec_quat
+    from companion.geometry import quat_from_rotvec
+
+    rng = np.random.default_rng(5)
+    for k in range(2000):
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        qm = q + rng.normal(0.0, 1e-14 if k % 50 == 0 else 0.3, 4)
+        qm /= np.linalg.norm(qm)
+        ref = quat_to_rotvec(quat_mul(quat_conj(q), qm))
+        assert np.array(_attitude_residual(q.tolist(), qm.tolist())).tobytes() == ref.tobytes()
+        th = rng.normal(0.0, 1e-13 if k % 50 == 1 else 0.05, 3)
+        qn = quat_mul(q, quat_from_rotvec(th))
+        ref = qn / math.sqrt(qn @ qn)
+        got = np.array(_mul_normalised(*q.tolist(), *_rotvec_quat(*th.tolist())))
+        assert got.tobytes() == ref.tobytes()
+
+
+def test_np_dot_is_the_at_operator_for_the_filters_products():
+    """The filters use np.dot for their matrix products (less dispatch than @) on the premise that
+    both make the same BLAS calls: the same numbers for every shape they use."""
+    rng = np.random.default_rng(8)
+    for _ in range(300):
+        for n in (15, 6, 5):
+            f = np.eye(n)
+            f.flat[rng.integers(0, n * n, 12)] = rng.normal(size=12)
+            a = rng.normal(size=(n, n))
+            p = a @ a.T
+            assert np.dot(np.dot(f, p), f.T).tobytes() == (f @ p @ f.T).tobytes()
+        k, s, v = rng.normal(size=(15, 6)), rng.normal(size=(6, 6)), rng.normal(size=6)
+        assert np.dot(np.dot(k, s), k.T).tobytes() == (k @ s @ k.T).tobytes()
+        assert np.dot(np.dot(v, s), v) == v @ s @ v and np.dot(k, v).tobytes() == (k @ v).tobytes()
+        r, w = rng.normal(size=(3, 3)), rng.normal(size=3)
+        assert np.dot(r, w).tobytes() == (r @ w).tobytes()
+        assert np.dot(r, s[:3, :3]).tobytes() == (r @ s[:3, :3]).tobytes()
