@@ -34,7 +34,7 @@ def main(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     cfg = load_companion_config(args.config)
     sitl_cfg = load_sitl_config(args.sitl_config)
-    run = simulate(scenario, sitl_cfg, cfg, log_dir=args.log, companion_process=True)
+    run = simulate(scenario, sitl_cfg, cfg, log_dir=args.log)
     result = run.result
     summary = result.contract()
     if args.json:

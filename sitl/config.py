@@ -96,11 +96,6 @@ class RenderConfig:
     exposure_s: float = bounded(0.004, 0.0, 0.1, "s")
     decoys: int = bounded(40, 0, 1000)
     latency_s: float = bounded(0.01, 0.0, 1.0, "s")  # capture to delivery
-    # lockstep only: the detector's time per image, so a detection reaches the companion
-    # latency_s + detection_s after its capture (15 ms: the detector takes ~0.4 ms here, the paper's
-    # 12 ms on the Odroid XU4; 22 ms in all landed 195 of the 200 campaign runs against 197 at
-    # 15 ms; the real app's detections carry their measured times instead)
-    detection_s: float = bounded(0.005, 0.0, 1.0, "s")
     pad_texture: str = "tag"  # tag | apriltag
 
 

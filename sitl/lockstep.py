@@ -28,7 +28,6 @@ from companion.clock import SimClock, wall_time
 from companion.geometry import tilt_rad
 from companion.messages import Frame, TagDetection
 from sitl.camera_worker import CameraWorker
-from sitl.companion_process import CompanionProcess, Input, apply_step, plan_step
 from sitl.scenario import Scenario
 
 
@@ -79,29 +78,6 @@ class SimResult:
 
 
 @dataclass(frozen=True)
-class CompanionStatus:
-    """What the run's end check reads of the companion after a step: the mission command's state
-    (None before the first), whether its policy says it is finished, and the reason of the newest
-    entry in the policy's history ("" without one). Small and picklable: a companion process sends
-    one with every step's packets."""
-
-    state: Any = None
-    finished: bool = False
-    reason: str = ""
-
-    @staticmethod
-    def of(companion: Any) -> CompanionStatus:
-        cmd = getattr(companion, "command", None)
-        policy = getattr(companion, "policy", None)
-        history = getattr(policy, "history", None)
-        return CompanionStatus(
-            None if cmd is None else cmd.state,
-            bool(getattr(policy, "finished", False)),
-            str(getattr(history[-1], "reason", "")) if history else "",
-        )
-
-
-@dataclass(frozen=True)
 class LockstepRates:
     control_hz: float = 100.0
     plan_hz: float = 50.0
@@ -124,12 +100,7 @@ class Lockstep:
         detect: Callable[[np.ndarray, float, int], TagDetection | None] | None = None,
         physics_rate_hz: float = 400.0,
         camera_worker: CameraWorker | None = None,
-        companion_process: CompanionProcess | None = None,
-        status_of: Callable[[Any], CompanionStatus] | None = None,
     ) -> None:
-        """``companion_process``: the companion runs in that child (forked from ``companion``,
-        which this scheduler then leaves alone); ``status_of`` reads a ``CompanionStatus`` off the
-        companion (the child uses the same one; ``CompanionStatus.of`` by default)."""
         self.emulator = emulator
         self.companion = companion
         self.scenario = scenario
@@ -154,12 +125,6 @@ class Lockstep:
         # fault injection (sitl/faults.py FaultInjector): link faults on the byte path, camera faults
         # on the rendered frame, and its edge-triggered faults once per step; None without faults
         self.faults: Any = None
-        self.companion_process = companion_process
-        self.status_of = status_of or CompanionStatus.of
-        # the companion's status at its newest control tick: what the end check reads (a companion
-        # process reports it with the tick's packets)
-        self._status = self.status_of(companion)
-        self._batch: list[tuple[float, list[Input]]] = []  # a companion process's steps since its last tick
 
     @property
     def step_count(self) -> int:
@@ -169,51 +134,21 @@ class Lockstep:
         self._order += 1
         heapq.heappush(self._pending, (due_s, self._order, kind, payload))
 
-    def _down(self, pkt: bytes, t: float, inputs: list[Input]) -> None:
-        """One emulator packet towards the companion: lost, scheduled after the latency, or one of
-        this step's inputs."""
-        delay = self.rates.link_latency_s
-        if self.faults is not None:
-            extra = self.faults.link("down", t)
-            if extra is None:
-                return
-            delay += extra
+    def _faulty_link(self, direction: str, kind: str, pkt: bytes, t: float) -> None:
+        """One packet through the link faults: lost, or delivered after the latency."""
+        extra = self.faults.link(direction, t)
+        if extra is None:
+            return
+        delay = self.rates.link_latency_s + extra
         if delay > 0.0:
-            self._schedule(t + delay, "rx", pkt)
+            self._schedule(t + delay, kind, pkt)
+        elif kind == "rx":
+            self.companion.receive(pkt, t)
         else:
-            inputs.append(("rx", pkt))
-
-    def _up(self, packets: list[bytes], t_sent: float) -> list[bytes]:
-        """The companion's packets sent at ``t_sent``: the lost ones dropped, the late ones
-        scheduled; returns the rest, which the emulator gets now (they act from the next step)."""
-        held = []
-        for pkt in packets:
-            delay = self.rates.link_latency_s
-            if self.faults is not None:
-                extra = self.faults.link("up", t_sent)
-                if extra is None:
-                    continue
-                delay += extra
-            if delay > 0.0:
-                self._schedule(t_sent + delay, "tx", pkt)
-            else:
-                held.append(pkt)
-        return held
-
-    @property
-    def companion_status(self) -> CompanionStatus:
-        """The companion's status after the step before the newest one (what the run's end check
-        reads: in a companion process that is the newest the scheduler knows, see ``step``)."""
-        return self._status
+            self.emulator.receive(pkt, t, "api")
 
     def step(self) -> float:
-        """Advance one physics step; returns the new time.
-
-        The emulator's packets of this step reach the companion at once (or after the link's
-        latency); the companion's packets of this step reach the emulator after the next step's
-        physics, so they act one physics step later: the child of a ``companion_process`` works on
-        step k while the emulator computes step k + 1, and the in-process path keeps the same rule,
-        so both give the same bytes."""
+        """Advance one physics step; returns the new time."""
         if self.faults is not None:
             self.faults.before_step(self._step * self.dt_s)
         self.emulator.step(self.dt_s)
@@ -225,51 +160,43 @@ class Lockstep:
         # pose can cost it a few hundred us), so the detection is more often ready when due; the
         # job enters the schedule at its old place, after the packets
         detect_job = camera_due and self.camera_worker is not None and self._camera_job(t)
-        inputs: list[Input] = []
         for pkt in self.emulator.drain("api"):
-            self._down(pkt, t, inputs)
+            if self.faults is not None:
+                self._faulty_link("down", "rx", pkt, t)
+            elif self.rates.link_latency_s > 0.0:
+                self._schedule(t + self.rates.link_latency_s, "rx", pkt)
+            else:
+                self.companion.receive(pkt, t)
         if detect_job:
             # every detect job is scheduled; one without a detection delivers nothing (the in-process
             # path schedules only real detections, the order among the delivered ones is the same)
             self._schedule(t + self.rates.detector_latency_s, "job", t)
         elif camera_due and self.camera_worker is None and self.render is not None:
             self._camera(t)
-        late_tx: list[tuple[float, int, bytes]] = []  # (due, order, packet): the late uplink now due
         while self._pending and self._pending[0][0] <= t + 1e-12:
-            due, order, kind, payload = heapq.heappop(self._pending)
+            _, _, kind, payload = heapq.heappop(self._pending)
             if kind == "rx":
-                inputs.append(("rx", payload))
+                self.companion.receive(payload, t)
             elif kind == "det":
-                inputs.append(("det", payload))
+                self.companion.on_detection(payload, t)
             elif kind == "job":
                 det = self._collect(payload)
                 if det is not None:
-                    inputs.append(("det", det))
+                    self.companion.on_detection(det, t)
             elif kind == "tx":
-                late_tx.append((due, order, payload))
-        plan = self._step % self._every_plan == 0
-        control = self._step % self._every_control == 0
-        self._deliver(late_tx, t)
-        proc = self.companion_process
-        if proc is None:
-            sent = apply_step(self.companion, t, inputs, control)
-            if control:
-                self._status = self.status_of(self.companion)
-                self._deliver([(0.0, 0, pkt) for pkt in self._up(sent, t)], t)
-            plan_step(self.companion, t, plan)
-        else:
-            self._batch.append((t, inputs))
-            if control:  # the steps since the last tick go with it; its answer is the only wait
-                proc.submit(self._batch, plan, control)
-                self._batch = []
-                sent, self._status = proc.reply()
-                self._deliver([(0.0, 0, pkt) for pkt in self._up(sent, t)], t)
+                self.emulator.receive(payload, t, "api")
+        if self._step % self._every_plan == 0:
+            self.companion.plan_tick(t)
+        if self._step % self._every_control == 0:
+            self.companion.control_tick(t)
+        for pkt in self.companion.drain():
+            if self.faults is not None:
+                self._faulty_link("up", "tx", pkt, t)
+            elif self.rates.link_latency_s > 0.0:
+                self._schedule(t + self.rates.link_latency_s, "tx", pkt)
+            else:
+                self.emulator.receive(pkt, t, "api")
         return t
-
-    def _deliver(self, packets: list[tuple[float, int, bytes]], t: float) -> None:
-        """(due, order, packet) to the emulator, in due order (the order they were scheduled in)."""
-        for _, _, pkt in sorted(packets, key=lambda e: e[:2]) if len(packets) > 1 else packets:
-            self.emulator.receive(pkt, t, "api")
 
     def _camera(self, t: float) -> None:
         assert self.render is not None
@@ -332,16 +259,6 @@ class Lockstep:
             self._collect(t_cap)
         self.camera_worker.close()
 
-    def end_companion(self, on_end: Callable[[Any, Any], Any], payload: Any) -> Any:
-        """``on_end(companion, payload)`` once the run is over (in the companion's child when it
-        has one, which then stops: that child was given the same ``on_end``); returns its answer."""
-        if self.companion_process is not None:
-            if self._batch:  # the steps after the last control tick: inputs the companion has had
-                self.companion_process.submit(self._batch, False, False)
-                self._batch = []
-            return self.companion_process.finish(payload)
-        return on_end(self.companion, payload)
-
     def run(self, until: Callable[[float], str | None], time_limit_s: float) -> tuple[str, float, float]:
         """Step until ``until(t)`` returns an outcome or the time limit; (outcome, sim s, wall s)."""
         start = wall_time()
@@ -356,8 +273,6 @@ class Lockstep:
         except BaseException:
             if self.camera_worker is not None:
                 self.camera_worker.close()
-            if self.companion_process is not None:
-                self.companion_process.close()
             raise
         self.finish()
         return outcome or "timeout", t, wall_time() - start

@@ -27,11 +27,10 @@ from companion.vision.calibration import calibration_from_config
 from companion.vision.tag import TagGeometry
 from sitl.camera_worker import CameraWorker
 from sitl.camera_worker import available as camera_worker_available
-from sitl.companion_process import CompanionProcess
 from sitl.config import SitlConfig, load_sitl_config
 from sitl.emulator import Px4Emulator
 from sitl.faults import FaultInjector, FaultSpec
-from sitl.lockstep import CompanionStatus, Lockstep, LockstepRates, SimResult, classify_touchdown
+from sitl.lockstep import Lockstep, LockstepRates, SimResult, classify_touchdown
 from sitl.px4.commander import NavState
 from sitl.scenario import Scenario
 
@@ -43,52 +42,14 @@ HOLD_END_S = 10.0
 
 @dataclass
 class SimRun:
-    """Everything a finished run leaves behind (for plots, tests and the campaign). ``core`` is
-    the companion core after the run; a run whose companion had a process of its own has none."""
+    """Everything a finished run leaves behind (for plots, tests and the campaign)."""
 
     result: SimResult
     emulator: Px4Emulator
-    local_core: CompanionCore | None
+    core: CompanionCore
     lockstep: Lockstep
     references: list[tuple[float, np.ndarray]] = field(default_factory=list)
     faults: FaultInjector | None = None
-
-    @property
-    def core(self) -> CompanionCore:
-        if self.local_core is None:
-            raise RuntimeError("the companion ran in its own process: simulate(companion_process=False) keeps it here")
-        return self.local_core
-
-
-@dataclass(frozen=True)
-class CompanionSummary:
-    """What a run's result takes from the companion at its end (``on_end``; picklable)."""
-
-    t_first_detection_s: float | None
-    t_landing_start_s: float | None
-    detections_fused: int
-    final_state: MissionState | None
-    landing_aborts: int
-    reason: str
-
-
-def _end_of_run(core: CompanionCore, log: FlightLog | None, payload: tuple[float, str, str]) -> CompanionSummary:
-    """The companion's side of a run's end: the timeout's reason from its state, the end event in
-    its flight log (closed then), and its summary. Runs where the core is (its own process, or here)."""
-    sim_t, outcome, reason = payload
-    state = core.command.state if core.command is not None else None
-    if outcome == "timeout":
-        reason = f"time limit in state {state.value if state is not None else 'none'}"
-    if log is not None:
-        log.event(sim_t, "end", outcome=outcome, reason=reason)
-        log.close()
-    history = getattr(core.policy, "history", [])
-    # the check flight's history holds (t, phase) pairs, not transitions
-    aborts = [(getattr(tr, "from_state", None), getattr(tr, "to_state", None)) for tr in history]
-    return CompanionSummary(
-        core.t_first_detection_s, core.t_landing_start_s, core.counters["detections_fused"], state,
-        aborts.count((MissionState.LANDING, MissionState.TRACKING)), reason,
-    )
 
 
 def build_detector(cfg: CompanionConfig) -> Any:
@@ -129,10 +90,9 @@ def run_mission(
     camera: bool = True,
     record_references: bool = False,
     camera_process: bool = True,
-    companion_process: bool = True,
 ) -> SimResult:
     return simulate(scenario, sitl_cfg, cfg, log_dir, policy, camera, record_references,
-                    camera_process=camera_process, companion_process=companion_process).result
+                    camera_process=camera_process).result
 
 
 def simulate(
@@ -145,14 +105,10 @@ def simulate(
     record_references: bool = False,
     faults: FaultInjector | None = None,
     camera_process: bool = True,
-    companion_process: bool = False,
 ) -> SimRun:
     """One run (see the module docstring). ``camera_process``: render and detect in a forked worker
     beside the physics (sitl/camera_worker.py: the same result as in process, which is used without
-    fork, with faults, or when False is given). ``companion_process``: the companion core in a
-    forked process of its own (sitl/companion_process.py: the same bytes and result as in process,
-    which is used without fork, in a daemonic process such as a campaign's pool worker, with
-    faults, with ``record_references``, or when False is given); the run then has no ``core``."""
+    fork, with faults, or when False is given)."""
     sitl_cfg = sitl_cfg or load_sitl_config()
     cfg = cfg or load_companion_config()
     root = np.random.default_rng(scenario.seed)
@@ -198,25 +154,15 @@ def simulate(
         detector = build_detector(cfg)
         render = renderer.render
         detect = detector.detect
-    rates = LockstepRates(
-        control_hz=cfg.control.rate_hz, plan_hz=cfg.planning.rate_hz, camera_hz=cfg.camera.rate_hz,
-        detector_latency_s=sitl_cfg.render.latency_s + sitl_cfg.render.detection_s,
-    )
-    def on_end(companion: CompanionCore, payload: tuple[float, str, str]) -> CompanionSummary:
-        return _end_of_run(companion, log, payload)
-
-    child = None
-    if companion_process and faults is None and not record_references and camera_worker_available():
-        child = CompanionProcess(core, CompanionStatus.of, on_end)
+    rates = LockstepRates(control_hz=cfg.control.rate_hz, plan_hz=cfg.planning.rate_hz, camera_hz=cfg.camera.rate_hz)
     lock = Lockstep(
         emulator, core, scenario, rates, r_lock, render=render, detect=detect,
-        physics_rate_hz=sitl_cfg.vehicle.physics_rate_hz, camera_worker=worker, companion_process=child,
+        physics_rate_hz=sitl_cfg.vehicle.physics_rate_hz, camera_worker=worker,
     )
     if faults is not None:
         faults.attach(emulator, renderer)
         lock.faults = faults
-    run = SimRun(SimResult("timeout", None, None, None, None, None, 0.0, 0.0), emulator,
-                 core if child is None else None, lock, faults=faults)
+    run = SimRun(SimResult("timeout", None, None, None, None, None, 0.0, 0.0), emulator, core, lock, faults=faults)
     state: dict[str, Any] = {"touchdown": None, "settle_until": None, "reason": "", "held_since": None}
     margin = cfg.mission.area_margin_m + 10.0
 
@@ -229,36 +175,35 @@ def simulate(
             if tds:
                 state["touchdown"] = tds[0]
         td = state["touchdown"]
-        # the companion as of the step before (its packets of this step act at the next one)
-        status = lock.companion_status
         if td is not None:
-            handed = status.state in HANDOVER_STATES
+            handed = core.command is not None and core.command.state in HANDOVER_STATES
             if td.kind == "deck":
                 # run on until the motors are off (or 1 s): the touchdown is judged at first contact
-                done = status.state is MissionState.LANDED
+                done = core.command is not None and core.command.state is MissionState.LANDED
                 if done or t - td.t_s >= 1.0:
                     return classify_touchdown(td.offset_m, td.rel_speed_m_s, td.tilt_deg, td.on_pad)
                 return None
             if td.rel_speed_m_s >= 2.5 or td.tilt_deg >= 45.0:
                 state["reason"] = f"hit the ground at {td.rel_speed_m_s:.1f} m/s, tilt {td.tilt_deg:.0f} deg"
                 return "crashed"
-            if handed:
-                state["reason"] = f"handed to PX4 ({status.state.value}) and landed on the ground"
+            if handed and core.command is not None:
+                state["reason"] = f"handed to PX4 ({core.command.state.value}) and landed on the ground"
                 return "aborted"
             if policy is not None:
                 # the check flight lands on the ground by design: run on until it has disarmed
-                if status.finished:
+                if getattr(policy, "finished", False):
                     return "landed_off_platform"
                 return None
             state["reason"] = "touched down on the ground"
             return "landed_off_platform"
-        mission_state = status.state
+        mission_state = core.command.state if core.command is not None else None
         held = emulator.output.armed and emulator.output.nav_state == NavState.AUTO_LOITER
         if policy is None and held and mission_state in (MissionState.PX4_HOLD, MissionState.PILOT):
             if state["held_since"] is None:
                 state["held_since"] = t
             elif t - state["held_since"] >= HOLD_END_S:
-                why = status.reason or mission_state.value
+                history = getattr(core.policy, "history", [])
+                why = history[-1].reason if history else mission_state.value
                 state["reason"] = f"handed to PX4 ({why}); PX4 held it for {HOLD_END_S:.0f} s"
                 return "aborted"
         else:
@@ -270,36 +215,41 @@ def simulate(
         if not (area[0] - margin <= x <= area[1] + margin and area[2] - margin <= y <= area[3] + margin):
             state["reason"] = "left the mission area (fly-away)"
             return "crashed"
-        if policy is not None and status.finished:
+        if policy is not None and getattr(policy, "finished", False):
             return "landed_off_platform"
         return None
 
     outcome, sim_t, wall = lock.run(until, scenario.time_limit_s)
     td = state["touchdown"]
-    end: CompanionSummary = lock.end_companion(on_end, (sim_t, outcome, state["reason"]))
+    if outcome == "timeout":
+        final = core.command.state.value if core.command is not None else "none"
+        state["reason"] = f"time limit in state {final}"
+    if log is not None:
+        log.event(sim_t, "end", outcome=outcome, reason=state["reason"])
+        log.close()
     run.result = SimResult(
         outcome=outcome,
         touchdown_offset_m=None if td is None or not math.isfinite(td.offset_m) else float(td.offset_m),
         touchdown_rel_speed_m_s=None if td is None else float(td.rel_speed_m_s),
-        t_first_detection_s=end.t_first_detection_s,
-        t_landing_start_s=end.t_landing_start_s,
+        t_first_detection_s=core.t_first_detection_s,
+        t_landing_start_s=core.t_landing_start_s,
         t_touchdown_s=None if td is None else float(td.t_s),
         sim_time_s=round(sim_t, 6),
         wall_time_s=round(wall, 3),
-        reason=end.reason,
+        reason=state["reason"],
         extra={
             "frames": lock.frames_rendered,
             "frames_lost": lock.frames_lost,
             "detections": lock.detections,
-            "detections_fused": end.detections_fused,
-            "final_state": end.final_state.value if end.final_state is not None else None,
-            "companion_process": child is not None,
+            "detections_fused": core.counters["detections_fused"],
+            "final_state": core.command.state.value if core.command is not None else None,
         },
     )
-    if child is not None:
-        run.result.extra["companion_cpu_s"] = round(child.cpu_s, 3)
-    run.result.extra["landing_aborts"] = end.landing_aborts
-    run.result.extra["safe_outcome"] = safe_outcome(outcome, end.final_state)
+    history = getattr(core.policy, "history", [])
+    # the check flight's history holds (t, phase) pairs, not transitions
+    aborts = [(getattr(tr, "from_state", None), getattr(tr, "to_state", None)) for tr in history]
+    run.result.extra["landing_aborts"] = aborts.count((MissionState.LANDING, MissionState.TRACKING))
+    run.result.extra["safe_outcome"] = safe_outcome(outcome, core.command.state if core.command else None)
     if faults is not None:
         run.result.extra["faults"] = list(dict.fromkeys(f.kind for f in faults.faults))
         run.result.extra["fault_counts"] = dict(faults.counts)

@@ -23,7 +23,6 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 
 @dataclass(frozen=True)
@@ -35,62 +34,52 @@ class Timing:
     load_1min: float
     camera_wait_s: float  # wall time this process spent blocked on the camera worker's detections
     worker_cpu_s: float  # CPU time of the camera worker process (render and detect), 0 without one
-    companion_cpu_s: float  # CPU time of the companion's process, 0 when it ran in this one
-    companion_wait_s: float  # wall time this process spent blocked on the companion's control ticks
 
 
-def _time(run: Callable[[], tuple[float, str, float]]) -> Timing:
+def _time(run: Callable[[], tuple[float, str]]) -> Timing:
     from sitl.camera_worker import CameraWorker
-    from sitl.companion_process import CompanionProcess
 
-    waited = {"camera": 0.0, "companion": 0.0}
-    result, reply = CameraWorker.result, CompanionProcess.reply
+    waited = [0.0]
+    result = CameraWorker.result
 
-    def timed(f: Callable[[Any], Any], key: str) -> Callable[[Any], Any]:
-        def call(self: Any) -> Any:
-            w = time.perf_counter()
-            try:
-                return f(self)
-            finally:
-                waited[key] += time.perf_counter() - w
-
-        return call
+    def timed_result(self: CameraWorker) -> object:
+        w = time.perf_counter()
+        try:
+            return result(self)
+        finally:
+            waited[0] += time.perf_counter() - w
 
     load = os.getloadavg()[0]
-    CameraWorker.result = timed(result, "camera")  # type: ignore[method-assign,assignment]
-    CompanionProcess.reply = timed(reply, "companion")  # type: ignore[method-assign,assignment]
+    CameraWorker.result = timed_result  # type: ignore[method-assign,assignment]
     try:
-        # the children are joined when the run ends, so their CPU time is in this process's
-        # children's; the companion's process reports its own
+        # the worker is joined when the run ends, so its CPU time is in this process's children's
         k0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         w0, c0 = time.perf_counter(), time.process_time()
-        sim_s, outcome, companion_cpu = run()
+        sim_s, outcome = run()
         wall, cpu = time.perf_counter() - w0, time.process_time() - c0
         k1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     finally:
         CameraWorker.result = result  # type: ignore[method-assign]
-        CompanionProcess.reply = reply  # type: ignore[method-assign]
-    children = (k1.ru_utime + k1.ru_stime) - (k0.ru_utime + k0.ru_stime)
-    return Timing(wall, cpu, sim_s, outcome, load, waited["camera"], children - companion_cpu, companion_cpu,
-                  waited["companion"])
+    worker = (k1.ru_utime + k1.ru_stime) - (k0.ru_utime + k0.ru_stime)
+    return Timing(wall, cpu, sim_s, outcome, load, waited[0], worker)
 
 
-def _fly() -> tuple[float, str, float]:
+def _fly() -> tuple[float, str]:
     from sitl.cli_fly import fly
 
     report, _ = fly(7)
-    return report.sim_time_s, "passed" if report.passed() else "failed", 0.0
+    return report.sim_time_s, "passed" if report.passed() else "failed"
 
 
-def _default() -> tuple[float, str, float]:
+def _default() -> tuple[float, str]:
     from sitl.mission_sim import run_mission
     from sitl.scenario import load_scenario
 
     result = run_mission(load_scenario("default"))
-    return result.sim_time_s, result.outcome, float(result.extra.get("companion_cpu_s", 0.0))
+    return result.sim_time_s, result.outcome
 
 
-RUNS: dict[str, tuple[str, Callable[[], tuple[float, str, float]]]] = {
+RUNS: dict[str, tuple[str, Callable[[], tuple[float, str]]]] = {
     "fly": ("`deckland fly` check flight (no camera)", _fly),
     "default": ("`deckland sim --scenario default` (camera)", _default),
 }
@@ -111,8 +100,7 @@ def main(argv: list[str] | None = None) -> None:
             t = _time(run)
             timings.append(t)
             print(f"{name} #{i + 1}: wall {t.wall_s:.2f} s, cpu {t.cpu_s:.2f} s, camera wait {t.camera_wait_s:.2f} s, "
-                  f"worker cpu {t.worker_cpu_s:.2f} s, companion cpu {t.companion_cpu_s:.2f} s, "
-                  f"companion wait {t.companion_wait_s:.2f} s, "
+                  f"worker cpu {t.worker_cpu_s:.2f} s, "
                   f"sim {t.sim_s:.2f} s, {t.sim_s / t.wall_s:.1f}x, {t.outcome}, load {t.load_1min:.2f}", flush=True)
         best = min(timings, key=lambda t: t.wall_s)
         rows.append((label, best, timings))
@@ -125,24 +113,23 @@ def main(argv: list[str] | None = None) -> None:
         f"at {commit or 'an unknown commit'}; "
         f"`.venv/bin/python -m tools.bench_lockstep`.",
         "",
-        f"Best of {args.repeat} by wall time (construction included). CPU is the emulator's (main) process; "
+        f"Best of {args.repeat} by wall time (construction included: the first run in a fresh process "
+        "also loads or makes the rendered ground, sitl/ground_cache.py). CPU is the main process only "
+        "(the emulator and the companion); "
         "camera wait is the wall time it spent blocked on the camera worker's detections; worker cpu is "
-        "the camera worker process's CPU time (render and detect); companion cpu is the companion's own "
-        "process's (0: it ran in the main process) and companion wait the main process's time blocked on "
-        "its control ticks; "
+        "the camera worker process's CPU time (render and detect); "
         "load is the 1-minute load average when that run started (2 means both cores busy); "
         "min cpu is the least main-process CPU time of the repeats (the least load-dependent number).",
         "",
-        "| run | outcome | sim s | wall s | cpu s | camera wait s | worker cpu s | companion cpu s | companion wait s "
-        "| x real time | load | all wall s | min cpu s |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| run | outcome | sim s | wall s | cpu s | camera wait s | worker cpu s | x real time | load | all wall s "
+        "| min cpu s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for label, best, timings in rows:
         walls = ", ".join(f"{t.wall_s:.2f}" for t in timings)
         min_cpu = min(t.cpu_s for t in timings)
         lines.append(f"| {label} | {best.outcome} | {best.sim_s:.2f} | {best.wall_s:.2f} | {best.cpu_s:.2f} | "
-                     f"{best.camera_wait_s:.2f} | {best.worker_cpu_s:.2f} | {best.companion_cpu_s:.2f} | "
-                     f"{best.companion_wait_s:.2f} | {best.sim_s / best.wall_s:.1f} | "
+                     f"{best.camera_wait_s:.2f} | {best.worker_cpu_s:.2f} | {best.sim_s / best.wall_s:.1f} | "
                      f"{best.load_1min:.2f} | {walls} | {min_cpu:.2f} |")
     text = "\n".join(lines) + "\n"
     print(text)

@@ -60,18 +60,10 @@ def test_kill_in_flight_then_restart_resumes(tmp_path: Path) -> None:
     lock = Lockstep(emulator, first, scenario, LockstepRates(), r_lock, renderer.render, detector.detect,
                     physics_rate_hz=sitl_cfg.vehicle.physics_rate_hz)
 
-    # fly 1.5 s into the exploration (along a leg: PX4 holds the last body rates until its
-    # offboard-loss timeout, and those of a hard turn held that long roll the vehicle over), then
-    # "kill -9": no goodbye, the log is not closed
-    def exploring(t: float) -> str | None:
-        history = first.policy.history  # type: ignore[attr-defined]
-        if history and history[-1].to_state is MissionState.EXPLORATION and t >= history[-1].t_s + 1.5:
-            return "exploring"
-        return None
-
-    lock.run(exploring, 60.0)
+    # fly until tracking the platform, then "kill -9": no goodbye, the log is not closed
+    lock.run(lambda t: "tracking" if first.command and first.command.state is MissionState.TRACKING else None, 60.0)
     t_kill = lock.clock.now()
-    assert first.command is not None and first.command.state is MissionState.EXPLORATION
+    assert first.command is not None and first.command.state is MissionState.TRACKING
     lock.companion = Dead()
     lock.run(lambda t: "gap" if t >= t_kill + 3.0 else None, 200.0)
 
