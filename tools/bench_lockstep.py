@@ -90,6 +90,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--only", choices=sorted(RUNS), default=None)
     parser.add_argument("--no-write", action="store_true", help="print only, leave benchmarks/lockstep.md")
+    parser.add_argument("--note", default="", help="a paragraph written under the table (what changed)")
     args = parser.parse_args(argv)
     names = [args.only] if args.only else list(RUNS)
     rows = []
@@ -131,6 +132,8 @@ def main(argv: list[str] | None = None) -> None:
         lines.append(f"| {label} | {best.outcome} | {best.sim_s:.2f} | {best.wall_s:.2f} | {best.cpu_s:.2f} | "
                      f"{best.camera_wait_s:.2f} | {best.worker_cpu_s:.2f} | {best.sim_s / best.wall_s:.1f} | "
                      f"{best.load_1min:.2f} | {walls} | {min_cpu:.2f} |")
+    if args.note:
+        lines += ["", args.note]
     text = "\n".join(lines) + "\n"
     print(text)
     if not args.no_write:
