@@ -514,7 +514,11 @@ def test_check_flight_against_deckland_sitl_climbs_in_offboard_and_stops_in_hold
         why = proc.stderr.read() if proc.poll() is not None and proc.stderr else ""
         assert ready.startswith("deckland sitl: ready"), ready + why
         assert f"(local {api_port + 40})" in ready, ready
-        cfg = load_companion_config(overrides={"bridge": {"url": f"udp://{api_port}@127.0.0.1:{api_port + 40}"}})
+        # PX4's estimate kept in the flight log at 10 Hz (stopped by default while the companion
+        # flies on its own EKF): the test reads the climb from it
+        cfg = load_companion_config(overrides={"bridge": {
+            "url": f"udp://{api_port}@127.0.0.1:{api_port + 40}", "rate_px4_estimate_own_ekf_hz": 10.0,
+        }})
         flight = CheckFlight()
         app = App(cfg, MonotonicClock(), policy=flight, camera=False, log_dir=tmp_path / "logs")
         t_stop: list[float] = []
