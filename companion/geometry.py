@@ -4,6 +4,7 @@ and rotate body vectors into the world: ``v_world = quat_to_rot(q) @ v_body``. W
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -42,18 +43,25 @@ def rot_to_quat(r: np.ndarray) -> np.ndarray:
     return q if q[0] >= 0.0 else -q
 
 
-def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product a * b."""
+def quat_mul_floats(
+    a: Sequence[float] | np.ndarray, b: Sequence[float] | np.ndarray
+) -> tuple[float, float, float, float]:
+    """Hamilton product a * b of two (w, x, y, z) sequences, as floats: the one expression
+    ``quat_mul`` and the per-sample filter and controller steps all use (the same numbers to the
+    bit, without numpy's small-array cost)."""
     aw, ax, ay, az = a
     bw, bx, by, bz = b
-    return np.array(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ]
+    return (
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
     )
+
+
+def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product a * b."""
+    return np.array(quat_mul_floats(a, b))
 
 
 def quat_conj(q: np.ndarray) -> np.ndarray:

@@ -31,7 +31,7 @@ import numpy as np
 
 from companion.control.config import ControlConfig
 from companion.control.thrust_model import thrust_to_norm
-from companion.geometry import GRAVITY_NED
+from companion.geometry import GRAVITY_NED, quat_mul_floats
 from companion.messages import ControlOutput, Reference, VehicleState
 
 _ALMOST_ZERO = 1e-6
@@ -146,13 +146,8 @@ def attitude_from_thrust(t_m_s2: np.ndarray, yaw_rad: float, q_est: np.ndarray) 
 
 
 def _tilt_rates(q_est: Vec4, q_des: Vec4, k_rp: float, k_yaw: float) -> Vec:
-    # q_e = quat_conj(q_est) * q_des (geometry.quat_mul's expressions)
-    aw, ax, ay, az = q_est[0], -q_est[1], -q_est[2], -q_est[3]
-    bw, bx, by, bz = q_des
-    w = aw * bw - ax * bx - ay * by - az * bz
-    x = aw * bx + ax * bw + ay * bz - az * by
-    y = aw * by - ax * bz + ay * bw + az * bx
-    z = aw * bz + ax * by - ay * bx + az * bw
+    # q_e = quat_conj(q_est) * q_des
+    w, x, y, z = quat_mul_floats((q_est[0], -q_est[1], -q_est[2], -q_est[3]), q_des)
     if w < 0.0:
         w, x, y, z = -w, -x, -y, -z
     a = math.sqrt(w * w + z * z)

@@ -30,6 +30,7 @@ from companion.estimation.health import EstimatorHealth
 from companion.geometry import (
     GRAVITY_NED,
     quat_from_euler,
+    quat_mul_floats,
 )
 from companion.messages import ImuSample, RangeSample, VehicleState, VisualPose
 
@@ -509,10 +510,7 @@ def _mul_normalised(
     qw: float, qx: float, qy: float, qz: float, dw: float, dx: float, dy: float, dz: float
 ) -> tuple[float, float, float, float]:
     """quat_mul(q, d), normalised (w, x, y, z)."""
-    nw = qw * dw - qx * dx - qy * dy - qz * dz
-    nx = qw * dx + qx * dw + qy * dz - qz * dy
-    ny = qw * dy - qx * dz + qy * dw + qz * dx
-    nz = qw * dz + qx * dy - qy * dx + qz * dw
+    nw, nx, ny, nz = quat_mul_floats((qw, qx, qy, qz), (dw, dx, dy, dz))
     n = math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
     return nw / n, nx / n, ny / n, nz / n
 
@@ -520,12 +518,7 @@ def _mul_normalised(
 def _attitude_residual(q: list[float], q_meas: list[float]) -> tuple[float, float, float]:
     """quat_to_rotvec(quat_mul(quat_conj(q), q_meas)) in floats, with companion.geometry's
     expressions: the rotation (body frame, rad) from the estimate to the measured attitude."""
-    aw, ax, ay, az = q[0], -q[1], -q[2], -q[3]
-    bw, bx, by, bz = q_meas
-    w = aw * bw - ax * bx - ay * by - az * bz
-    x = aw * bx + ax * bw + ay * bz - az * by
-    y = aw * by - ax * bz + ay * bw + az * bx
-    z = aw * bz + ax * by - ay * bx + az * bw
+    w, x, y, z = quat_mul_floats((q[0], -q[1], -q[2], -q[3]), q_meas)
     if not w >= 0.0:  # quat_to_rotvec keeps q only for q[0] >= 0 (a NaN flips too)
         w, x, y, z = -w, -x, -y, -z
     s = math.sqrt(x * x + y * y + z * z)
