@@ -42,15 +42,14 @@ def crc16(data: bytes | bytearray | memoryview) -> int:
     return int(_common.x25crc(bytes(data)).crc)
 
 
+_BYTE = [bytes((i,)) for i in range(256)]
+
+
 def frame_v2(payload: bytes, msg_id: int, crc_extra: int, seq: int, system_id: int, component_id: int) -> bytes:
     """One unsigned MAVLink 2 frame, byte for byte what ``MAVLink.send`` writes without signing."""
     body = payload.rstrip(b"\x00") or payload[:1]
     head = _HEADER_V2.pack(STX_V2, len(body), 0, 0, seq, system_id, component_id, msg_id & 0xFFFF, msg_id >> 16)
-    crc = crc16(head[1:] + body + bytes((crc_extra,)))
-    return head + body + _CRC.pack(crc)
-
-
-_BYTE = [bytes((i,)) for i in range(256)]
+    return b"".join((head, body, _CRC.pack(crc16(head[1:] + body + _BYTE[crc_extra]))))
 
 
 def crc_ok(frame: bytes | bytearray, header_len: int, payload_len: int, crc_extra: int, start: int = 0) -> bool:
@@ -119,9 +118,6 @@ def record_unpacker(cls: Any) -> Callable[[bytes], Any]:
     return scope["unpack"]  # type: ignore[no-any-return]
 
 
-_STRIP = b"\x00"
-
-
 class FastSender:
     """Packs messages for one pymavlink ``MAVLink`` object without building message objects.
 
@@ -134,8 +130,6 @@ class FastSender:
         self.mav = mav
         self._dialect = dialect
         self._packers: dict[int, tuple[Callable[..., bytes], int]] = {}
-        # msg_id -> (payload packer, CRC_EXTRA as one byte, msg_id low 16 bits, high 8 bits)
-        self._frames: dict[int, tuple[Callable[..., bytes], bytes, int, int]] = {}
         self._encoders: dict[int, Callable[..., Any]] = {}
 
     def _packer(self, msg_id: int) -> tuple[Callable[..., bytes], int]:
@@ -144,12 +138,6 @@ class FastSender:
             cls = self._dialect.mavlink_map[msg_id]
             found = (payload_packer(cls), cls.crc_extra)
             self._packers[msg_id] = found
-        return found
-
-    def _frame_parts(self, msg_id: int) -> tuple[Callable[..., bytes], bytes, int, int]:
-        pack, crc_extra = self._packer(msg_id)
-        found = (pack, _BYTE[crc_extra], msg_id & 0xFFFF, msg_id >> 16)
-        self._frames[msg_id] = found
         return found
 
     def send(self, msg_id: int, *args: Any) -> None:
@@ -162,17 +150,8 @@ class FastSender:
                 self._encoders[msg_id] = enc
             mav.send(enc(mav, *args))
             return
-        found = self._frames.get(msg_id)
-        pack, extra, id_lo, id_hi = found if found is not None else self._frame_parts(msg_id)
-        # ``frame_v2`` written out (the per-message cost of the lockstep streams): the same bytes
-        payload = pack(*args)
-        body = payload.rstrip(_STRIP) or payload[:1]
-        head = _HEADER_V2.pack(STX_V2, len(body), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, id_lo, id_hi)
-        if _mcrf4xx is not None:
-            crc = int(_mcrf4xx(head[1:] + body + extra, 0xFFFF))
-        else:
-            crc = crc16(head[1:] + body + extra)
-        buf = b"".join((head, body, _CRC.pack(crc)))
+        pack, crc_extra = self._packer(msg_id)
+        buf = frame_v2(pack(*args), msg_id, crc_extra, mav.seq, mav.srcSystem, mav.srcComponent)
         mav.file.write(buf)
         mav.seq = (mav.seq + 1) % 256
         mav.total_packets_sent += 1
