@@ -619,19 +619,11 @@ class MavlinkCodec:
 
     def _frame(self, msg_id: int, payload: bytes) -> bytes:
         """An unsigned frame of a packed payload (wire.py), numbered and counted as ``_pack`` does."""
-        mav = self._mav
-        buf = wire.frame_v2(payload, msg_id, mavlink.mavlink_map[msg_id].crc_extra, mav.seq, mav.srcSystem,
-                            mav.srcComponent)
-        mav.seq = (mav.seq + 1) % 256
-        mav.total_packets_sent += 1
-        mav.total_bytes_sent += len(buf)
-        return buf
+        return wire.frame_for(self._mav, msg_id, mavlink.mavlink_map[msg_id].crc_extra, payload)
 
     def _pack(self, msg: mavlink.MAVLink_message) -> bytes:
         buf = msg.pack(self._mav)
-        self._mav.seq = (self._mav.seq + 1) % 256
-        self._mav.total_packets_sent += 1
-        self._mav.total_bytes_sent += len(buf)
+        wire.count_sent(self._mav, buf)
         return buf
 
     def encode_heartbeat(self, system_status: int = MAV_STATE_ACTIVE) -> bytes:

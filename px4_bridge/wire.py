@@ -10,7 +10,8 @@ message type, generated from pymavlink's own message classes (``fieldnames``, ``
   order, same defaults) and returning the full wire-order payload, exactly ``cls.pack``'s struct;
 - ``frame_v2(payload, msg_id, crc_extra, seq, system_id, component_id)``: an unsigned MAVLink 2
   frame, trailing zeros of the payload stripped as pymavlink does (at least one byte kept), CRC-16
-  (MCRF4XX, with CRC_EXTRA) over header and payload;
+  (MCRF4XX, with CRC_EXTRA) over header and payload; ``frame_for(mav, ...)`` the same from a
+  pymavlink ``MAVLink`` object's ids and sequence number, advanced and counted (``count_sent``);
 - ``record_unpacker(cls)``: payload bytes (possibly truncated) -> a named tuple whose fields are
   the message's ``fieldnames`` with pymavlink's decoded values (arrays as lists, strings stripped);
 - ``crc_ok(frame, header_len, payload_len, crc_extra)``: the frame's CRC check.
@@ -50,6 +51,21 @@ def frame_v2(payload: bytes, msg_id: int, crc_extra: int, seq: int, system_id: i
     body = payload.rstrip(b"\x00") or payload[:1]
     head = _HEADER_V2.pack(STX_V2, len(body), 0, 0, seq, system_id, component_id, msg_id & 0xFFFF, msg_id >> 16)
     return b"".join((head, body, _CRC.pack(crc16(head[1:] + body + _BYTE[crc_extra]))))
+
+
+def frame_for(mav: Any, msg_id: int, crc_extra: int, payload: bytes) -> bytes:
+    """``frame_v2`` from pymavlink ``MAVLink`` object ``mav``'s system, component and sequence
+    number, which it then advances and counts as ``MAVLink.send`` does."""
+    buf = frame_v2(payload, msg_id, crc_extra, mav.seq, mav.srcSystem, mav.srcComponent)
+    count_sent(mav, buf)
+    return buf
+
+
+def count_sent(mav: Any, buf: bytes) -> None:
+    """Advance ``mav``'s sequence number and its sent counters for the frame ``buf``."""
+    mav.seq = (mav.seq + 1) % 256
+    mav.total_packets_sent += 1
+    mav.total_bytes_sent += len(buf)
 
 
 def crc_ok(frame: bytes | bytearray, header_len: int, payload_len: int, crc_extra: int, start: int = 0) -> bool:
@@ -151,8 +167,4 @@ class FastSender:
             mav.send(enc(mav, *args))
             return
         pack, crc_extra = self._packer(msg_id)
-        buf = frame_v2(pack(*args), msg_id, crc_extra, mav.seq, mav.srcSystem, mav.srcComponent)
-        mav.file.write(buf)
-        mav.seq = (mav.seq + 1) % 256
-        mav.total_packets_sent += 1
-        mav.total_bytes_sent += len(buf)
+        mav.file.write(frame_for(mav, msg_id, crc_extra, pack(*args)))
