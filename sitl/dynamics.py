@@ -422,8 +422,7 @@ class Multirotor:
     @property
     def angular_accel_rad_s2(self) -> np.ndarray:
         """Body FRD angular acceleration (rad/s^2) at the current state under the last inputs."""
-        g = self._get
-        return np.array([g[15](), g[16](), g[17]()])
+        return np.array(self.angular_accel_floats())
 
     def angular_accel_floats(self) -> list[float]:
         """``angular_accel_rad_s2`` as three floats."""
