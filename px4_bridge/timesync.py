@@ -54,6 +54,14 @@ class AutopilotClockOffset:
         return upper
 
     @property
+    def offset_halfwidth_s(self) -> float:
+        """Half the width of [lower, upper] bound: how far the estimate may be from the true offset
+        (two-way TIMESYNC); NaN with upper bounds only, where the error is the unknown downlink latency."""
+        if not self._window or not self._lower or self._lower[0][1] > self._window[0][1]:
+            return math.nan
+        return 0.5 * (self._window[0][1] - self._lower[0][1])
+
+    @property
     def synced(self) -> bool:
         return bool(self._window)
 

@@ -69,7 +69,7 @@ from companion.planning.feasibility import Plane
 from companion.planning.search import CandidateSearch, offset_target
 from companion.planning.search import Target as PlanTarget
 from companion.planning.trajectory import Trajectory
-from companion.vision.pose import to_world
+from companion.vision.pose import camera_pose_cov, to_world
 from px4_bridge.commands import CommandTicket
 from px4_bridge.link import AutopilotLink
 
@@ -277,7 +277,8 @@ class CompanionCore:
                     yaw_cam=det.yaw_cam_rad, stage_ms=det.stage_ms,
                 )
             return
-        world = to_world(det, pose[0], pose[1], self.r_body_cam, self.t_body_cam_m)
+        att_cov, pos_cov = self._camera_pose_cov(t_s)
+        world = to_world(det, pose[0], pose[1], self.r_body_cam, self.t_body_cam_m, att_cov, pos_cov)
         if not det.t_s <= self._sighting_t_s and np.all(np.isfinite(world.p_world_m)):
             self._sighting_t_s, self._sighting_p_m = det.t_s, np.asarray(world.p_world_m, float).copy()
         fused = self.platform.update(world)
@@ -302,6 +303,14 @@ class CompanionCore:
                 p_world=world.p_world_m,
                 fused=fused,
             )
+
+    def _camera_pose_cov(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """The camera pose's covariance for a detection arriving at ``t_s`` (vision.pose.camera_pose_cov):
+        the rates and velocity are the newest estimate's (the capture was a detector latency ago), the
+        time uncertainty the clock offset's half-width (two-way TIMESYNC)."""
+        st = self.estimator.state(t_s)
+        return camera_pose_cov(self.cfg.estimation.platform.camera_att_std_deg,
+                               self.link.codec.clock.offset_halfwidth_s, st.rates_rad_s, st.v_m_s)
 
     # ------------------------------------------------------------------------------ cycles
 

@@ -72,6 +72,10 @@ class PlatformEstimationConfig:
     max_turn_rate_rad_s: float = bounded(1.5, 0.01, 10.0, "rad/s")  # ctrv turn rate is clipped here
     reinit_after_rejections: int = bounded(10, 1, 1000)  # consecutive gated detections
     meas_std_min_m: float = bounded(0.005, 1e-4, 10.0, "m")  # floor on the detection sigma
+    # the camera's pose at capture, as the detection's world covariance sees it (core.on_detection):
+    # the camera-to-IMU alignment and the attitude estimate (a fixed sigma), and the time alignment
+    # (the clock offset's uncertainty times the body rates and the velocity)
+    camera_att_std_deg: float = bounded(0.2, 0.0, 10.0, "deg")
 
 
 @dataclass(frozen=True)

@@ -72,3 +72,24 @@ def test_round_trips_remove_the_one_way_latency_bias():
     c.observe(1.0, 11.0)
     c.observe_round_trip(20.0, 1.5, 20.1)  # lower bound 18.5 > upper bound 10
     assert c.offset_s == 10.0
+
+
+def test_offset_halfwidth_bounds_the_error_of_an_asymmetric_link():
+    offset, up, down = 50.0, 0.010, 0.0  # the companion's packets late, the autopilot's not
+    c = AutopilotClockOffset()
+    assert math.isnan(c.offset_halfwidth_s)
+    for k in range(400):
+        t_ap = 10.0 + k * 0.005
+        c.observe(t_ap, t_ap + offset + down)
+    assert math.isnan(c.offset_halfwidth_s)  # upper bounds only: the downlink latency is unknown
+    for k in range(10):
+        t1 = 12.0 + 0.1 * k + offset
+        tc = t1 - offset + up
+        c.observe_round_trip(t1, tc, tc + offset + down)
+    # the midpoint is off by half the asymmetry, which the half-width covers
+    assert c.offset_s - offset == pytest.approx(-0.005, abs=1e-9)
+    assert c.offset_halfwidth_s == pytest.approx(0.005, abs=1e-9)
+    assert abs(c.offset_s - offset) <= c.offset_halfwidth_s + 1e-12
+    # crossed bounds (a clock step): the upper bound alone, whose error is unknown again
+    c.observe_round_trip(13.5 + offset + 5.0, 13.5, 13.6 + offset + 5.0)
+    assert math.isnan(c.offset_halfwidth_s)
