@@ -75,7 +75,7 @@ class PlatformEstimationConfig:
     # the camera's pose at capture, as the detection's world covariance sees it (core.on_detection):
     # the camera-to-IMU alignment and the attitude estimate (a fixed sigma), and the time alignment
     # (the clock offset's uncertainty times the body rates and the velocity)
-    camera_att_std_deg: float = bounded(0.2, 0.0, 10.0, "deg")
+    camera_att_std_deg: float = bounded(0.1, 0.0, 10.0, "deg")
 
 
 @dataclass(frozen=True)
