@@ -4,6 +4,7 @@ and the emulator, and the companion's failsafe hands the vehicle to PX4."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from sitl.faults import FaultInjector, FaultSpec
 from sitl.mission_sim import simulate
@@ -58,3 +59,22 @@ def test_a_lossy_uplink_switches_to_attitude_setpoints_and_the_vehicle_flies_on(
     assert run.emulator.output.armed and run.emulator.output.nav_state == NavState.OFFBOARD
     assert max(tilts) < 45.0  # it flipped (86 deg) with body rates
     assert run.emulator.truth.p_m[2] < -5.0  # still up at the exploration height, not in the ground
+
+
+@pytest.mark.slow
+def test_a_landing_holds_with_the_companions_packets_10_ms_late() -> None:
+    """The late-uplink weakness (benchmarks/latency.md): with every packet from the companion 10 ms
+    late, TIMESYNC's midpoint is 5 ms off (its answers come back at once), the captures are placed
+    with an attitude 5 ms off, and at 13 m that is 0.1-0.2 m on the ground, ten times the detector's
+    error. Taken at their word, those detections swung the platform filter's speed by metres per
+    second and the campaign's run 0 never matched it (timeout). The offset's half-width now goes
+    into each detection's covariance (vision.pose.camera_pose_cov) and the run lands."""
+    from sitl.cli_campaign import CampaignSpec, draw_scenarios
+
+    overrides = dict(draw_scenarios(CampaignSpec(runs=200, seed=2017))[0])  # straight, 5.7 m/s
+    overrides["faults"] = {"link_latency_up": {"t_s": 0.0, "latency_s": 0.01, "duration_s": 1e4}}
+    run = simulate(load_scenario("default", overrides=overrides))
+    clock = run.core.link.codec.clock
+    assert clock.offset_halfwidth_s == pytest.approx(0.005, abs=1e-4)
+    assert run.result.outcome == "landed_on_platform"
+    assert run.result.touchdown_offset_m is not None and run.result.touchdown_offset_m < 0.4
