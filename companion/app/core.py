@@ -307,10 +307,12 @@ class CompanionCore:
     def _camera_pose_cov(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
         """The camera pose's covariance for a detection arriving at ``t_s`` (vision.pose.camera_pose_cov):
         the rates and velocity are the newest estimate's (the capture was a detector latency ago), the
-        time uncertainty the clock offset's half-width (two-way TIMESYNC)."""
+        time uncertainty the clock offset's half-width (two-way TIMESYNC) and the capture stamp's."""
+        pc = self.cfg.estimation.platform
+        half = self.link.codec.clock.offset_halfwidth_s
+        time_std_s = math.hypot(half if math.isfinite(half) else 0.0, pc.camera_time_std_s)
         st = self.estimator.state(t_s)
-        return camera_pose_cov(self.cfg.estimation.platform.camera_att_std_deg,
-                               self.link.codec.clock.offset_halfwidth_s, st.rates_rad_s, st.v_m_s)
+        return camera_pose_cov(pc.camera_att_std_deg, time_std_s, st.rates_rad_s, st.v_m_s)
 
     # ------------------------------------------------------------------------------ cycles
 

@@ -73,9 +73,13 @@ class PlatformEstimationConfig:
     reinit_after_rejections: int = bounded(10, 1, 1000)  # consecutive gated detections
     meas_std_min_m: float = bounded(0.005, 1e-4, 10.0, "m")  # floor on the detection sigma
     # the camera's pose at capture, as the detection's world covariance sees it (core.on_detection):
-    # the camera-to-IMU alignment and the attitude estimate (a fixed sigma), and the time alignment
-    # (the clock offset's uncertainty times the body rates and the velocity)
+    # the camera-to-IMU alignment and the attitude estimate (a fixed sigma: 0.1 deg is the SITL
+    # estimate's error at capture; a vehicle adds its camera calibration's residual), and the time
+    # alignment, times the body rates and the velocity: the clock offset's half-width (two-way
+    # TIMESYNC) and the capture stamp's own uncertainty (a camera's exposure to its timestamp; SITL
+    # stamps exactly)
     camera_att_std_deg: float = bounded(0.1, 0.0, 10.0, "deg")
+    camera_time_std_s: float = bounded(0.0, 0.0, 0.5, "s")
 
 
 @dataclass(frozen=True)
