@@ -48,6 +48,13 @@ class MissionConfig:
     match_position_m: float = bounded(0.4, 0.01, 5.0, "m")
     match_velocity_m_s: float = bounded(0.7, 0.01, 5.0, "m/s")
     abort_error_m: float = bounded(0.8, 0.05, 5.0, "m")
+    # landing, the estimated horizontal error above descent_pause_error_m: the descent holds its height
+    # (PX4 precland's acceptance radius, PLD_HACC_RAD) until the error is back within
+    # descent_resume_error_m, and aborts after descent_pause_max_s. A figure-8's lobe change in the
+    # last metre pulled the vehicle 0.74 m off and its feet onto the deck's edge (the default landing)
+    descent_pause_error_m: float = bounded(0.3, 0.05, 5.0, "m")
+    descent_resume_error_m: float = bounded(0.2, 0.01, 5.0, "m")
+    descent_pause_max_s: float = bounded(2.0, 0.1, 60.0, "s")
     commit_height_m: float = bounded(0.6, 0.0, 5.0, "m")
     # landing above the commit height without a detection for blind_abort_s (the tag out of view)
     # while the prediction's horizontal std is above blind_max_std_m: aborted. A straight or steady
@@ -131,6 +138,8 @@ class MissionConfig:
     def validate(self) -> str:
         if self.takeoff_timeout_s <= self.takeoff_time_s:
             return "takeoff_timeout_s: must be longer than takeoff_time_s"
+        if self.descent_resume_error_m > self.descent_pause_error_m:
+            return "descent_resume_error_m: must not exceed descent_pause_error_m"
         if self.motor_off_height_m >= self.tracking_height_m:
             return "motor_off_height_m: must be below tracking_height_m"
         return ""

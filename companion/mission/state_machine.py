@@ -119,6 +119,7 @@ class MissionStateMachine:
         self._handover_confirmed = False
         self._slow_link_since_t_s = math.nan  # since when the link has been slower than allowed
         self._deck_missing_since_t_s = math.nan  # since when the rangefinder has seen no deck below
+        self._paused_since_t_s = math.nan  # LANDING: since when the descent has held (NaN: descending)
         self._sinking_since_t_s = math.nan  # since when the vehicle has sunk faster than its reference
         self._resume_p_m: np.ndarray | None = None
 
@@ -189,6 +190,7 @@ class MissionStateMachine:
         elif state is S.TRACKING:
             self._matched_since_t_s = math.nan
         elif state is S.LANDING:
+            self._paused_since_t_s = math.nan
             self._deck_missing_since_t_s = math.nan
             self._below_motor_off_since_t_s = math.nan
             self._resting_since_t_s = math.nan
@@ -379,6 +381,15 @@ class MissionStateMachine:
                 self._transition(S.TRACKING, inp.t_s, f"landing aborted: {e_xy:.2f} m off the deck")
             elif blind:
                 self._transition(S.TRACKING, inp.t_s, f"landing aborted: {blind}")
+        if self.state is S.LANDING and self._descent_paused(inp, platform):
+            if inp.t_s - self._paused_since_t_s >= cfg.descent_pause_max_s - _TIME_EPS_S:
+                self._transition(S.TRACKING, inp.t_s,
+                                 f"landing aborted: off the deck's centre for {cfg.descent_pause_max_s:.1f} s")
+            # below the commit height the flare's tilt limit and the deck leave no room to catch up:
+            # back up to it at the final descent's rate, then hold
+            if height < cfg.commit_height_m:
+                return Descend(-cfg.final_descent_m_s), True
+            return Descend(0.0), True
         # the last decimetres slower, so that the drop after the motors stop stays gentle; above the
         # tracking height (matched during the lock's descent from the chase height) at the lock's
         # rate, so that a landing begun high does not spend seconds more under a turning platform
@@ -387,6 +398,25 @@ class MissionStateMachine:
         if height > cfg.tracking_height_m + cfg.takeoff_tolerance_m:
             return Descend(max(cfg.landing_descent_m_s, cfg.lock_descent_m_s)), True
         return Descend(cfg.landing_descent_m_s), True
+
+    def _descent_paused(self, inp: MissionInputs, platform: PlatformEstimate | None) -> bool:
+        """Whether the descent holds its height: the estimated horizontal error above
+        ``descent_pause_error_m``, and until it is back within ``descent_resume_error_m``. Sets the
+        pause's start (NaN when not paused); without an estimate the other rules decide."""
+        cfg = self.cfg
+        if platform is None:
+            self._paused_since_t_s = math.nan
+            return False
+        e_xy, _ = self._match_errors(inp, platform)
+        paused = not math.isnan(self._paused_since_t_s)
+        limit = cfg.descent_resume_error_m if paused else cfg.descent_pause_error_m
+        if e_xy > limit:
+            if not paused:
+                self._paused_since_t_s = inp.t_s
+                self._texts.append(f"descent paused: {e_xy:.2f} m off the deck's centre")
+            return True
+        self._paused_since_t_s = math.nan
+        return False
 
     def _tag_in_view(self, inp: MissionInputs) -> bool:
         """A detection within the last ``blind_abort_s``."""
