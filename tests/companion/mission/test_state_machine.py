@@ -301,14 +301,62 @@ def test_landing_aborts_above_the_commit_height_and_not_below() -> None:
     reason = f.machine.history[-1].reason
     assert reason.startswith("landing aborted: ") and float(reason.split()[2]) > f.cfg.abort_error_m
     assert t_track > t_land
-    # back on the deck: matched again, a new landing; 0.8 m off below the commit height does not abort
+    # back on the deck: matched again, a new landing; off by less than the pause radius below the
+    # commit height, it lands (an abort radius never applies there)
     f.tracking_offset_m = np.zeros(3)
     f.run_until(S.LANDING, 5.0)
     while f.machine.state is S.LANDING and f.range_m() > f.cfg.commit_height_m - 0.05:
         f.tick()
-    f.tracking_offset_m = np.array([0.0, 0.7, 0.0])  # still over the 1.5 m pad: the rangefinder sees the deck
+    f.tracking_offset_m = np.array([0.0, 0.25, 0.0])
     f.run_until(S.LANDED, 5.0)
     assert f.states()[-4:] == [S.LANDING, S.TRACKING, S.LANDING, S.LANDED]
+
+
+def test_landing_off_the_centre_holds_the_descent_climbs_back_from_below_the_commit_height_and_resumes() -> None:
+    """PX4 precland's acceptance radius: a lobe change in the last metre pulled the vehicle off the
+    centre faster than the flare's tilt limit let it follow, and its feet came down on the deck's
+    edge 0.74 m off. Now the descent holds while the error is above descent_pause_error_m, climbs back
+    to the commit height from below it, and resumes within descent_resume_error_m."""
+    f = FlightScript()
+    cfg = f.cfg
+    _landing(f)
+    while f.machine.state is S.LANDING and f.range_m() > cfg.commit_height_m - 0.1:
+        f.tick()
+    assert f.machine.state is S.LANDING
+    low = f.range_m()
+    f.tracking_offset_m = np.array([0.0, 0.5, 0.0])  # off by more than the pause radius, still over the pad
+    ranges = []
+    for _ in range(3):
+        cmd = f.tick()
+        ranges.append(f.range_m())
+    assert f.machine.state is S.LANDING and isinstance(cmd.target, Descend)
+    assert cmd.target.descent_m_s == pytest.approx(-cfg.final_descent_m_s)  # back up, not down
+    assert ranges[-1] > min(ranges) and min(ranges) < low + 1e-9
+    cmd = f.advance(0.8)  # up at the commit height: holding there
+    assert f.range_m() == pytest.approx(cfg.commit_height_m, abs=0.05)
+    assert isinstance(cmd.target, Descend) and cmd.target.descent_m_s == 0.0
+    assert any(c.statustext and "descent paused: 0.3" in c.statustext for c in f.log)  # said once, at 0.36 m
+    # between the resume and the pause radius it still holds (hysteresis); within the resume radius
+    # it descends again and lands
+    f.tracking_offset_m = np.array([0.0, 0.25, 0.0])
+    cmd = f.advance(0.2)
+    assert isinstance(cmd.target, Descend) and cmd.target.descent_m_s == 0.0
+    f.tracking_offset_m = np.array([0.0, 0.1, 0.0])
+    cmd = f.advance(0.1)
+    assert isinstance(cmd.target, Descend) and cmd.target.descent_m_s > 0.0
+    f.run_until(S.LANDED, 5.0)
+    assert f.states()[-2:] == [S.LANDING, S.LANDED]
+
+
+def test_landing_held_off_the_centre_for_descent_pause_max_s_aborts() -> None:
+    f = FlightScript()
+    _landing(f)
+    f.advance(0.5)
+    f.tracking_offset_m = np.array([0.0, 0.5, 0.0])  # under the abort radius, over the pause radius
+    t_off = f.t_s
+    t_track = f.run_until(S.TRACKING, 5.0)
+    assert t_track - t_off == pytest.approx(f.cfg.descent_pause_max_s, abs=0.15)
+    assert f.machine.history[-1].reason == "landing aborted: off the deck's centre for 2.0 s"
 
 
 def test_platform_lost_predict_then_search_then_exploration() -> None:
