@@ -48,10 +48,12 @@ class MissionConfig:
     match_position_m: float = bounded(0.4, 0.01, 5.0, "m")
     match_velocity_m_s: float = bounded(0.7, 0.01, 5.0, "m/s")
     abort_error_m: float = bounded(0.8, 0.05, 5.0, "m")
-    # landing, the estimated horizontal error above descent_pause_error_m: the descent holds its height
-    # (PX4 precland's acceptance radius, PLD_HACC_RAD) until the error is back within
-    # descent_resume_error_m, and aborts after descent_pause_max_s. A figure-8's lobe change in the
-    # last metre pulled the vehicle 0.74 m off and its feet onto the deck's edge (the default landing)
+    # landing within descent_pause_height_m of the deck, the estimated horizontal error above
+    # descent_pause_error_m: the descent holds its height (PX4 precland's acceptance radius,
+    # PLD_HACC_RAD) until the error is back within descent_resume_error_m, and aborts after
+    # descent_pause_max_s. A figure-8's lobe change in the last metre pulled the vehicle 0.74 m off
+    # and its feet onto the deck's edge (the default landing). Higher up abort_error_m decides.
+    descent_pause_height_m: float = bounded(2.0, 0.0, 50.0, "m")  # rangefinder, above the deck
     descent_pause_error_m: float = bounded(0.3, 0.05, 5.0, "m")
     descent_resume_error_m: float = bounded(0.2, 0.01, 5.0, "m")
     descent_pause_max_s: float = bounded(2.0, 0.1, 60.0, "s")

@@ -381,7 +381,7 @@ class MissionStateMachine:
                 self._transition(S.TRACKING, inp.t_s, f"landing aborted: {e_xy:.2f} m off the deck")
             elif blind:
                 self._transition(S.TRACKING, inp.t_s, f"landing aborted: {blind}")
-        if self.state is S.LANDING and self._descent_paused(inp, platform):
+        if self.state is S.LANDING and self._descent_paused(inp, platform, height):
             if inp.t_s - self._paused_since_t_s >= cfg.descent_pause_max_s - _TIME_EPS_S:
                 self._transition(S.TRACKING, inp.t_s,
                                  f"landing aborted: off the deck's centre for {cfg.descent_pause_max_s:.1f} s")
@@ -399,12 +399,13 @@ class MissionStateMachine:
             return Descend(max(cfg.landing_descent_m_s, cfg.lock_descent_m_s)), True
         return Descend(cfg.landing_descent_m_s), True
 
-    def _descent_paused(self, inp: MissionInputs, platform: PlatformEstimate | None) -> bool:
-        """Whether the descent holds its height: the estimated horizontal error above
-        ``descent_pause_error_m``, and until it is back within ``descent_resume_error_m``. Sets the
-        pause's start (NaN when not paused); without an estimate the other rules decide."""
+    def _descent_paused(self, inp: MissionInputs, platform: PlatformEstimate | None, height_m: float) -> bool:
+        """Whether the descent holds its height: within ``descent_pause_height_m`` of the deck, the
+        estimated horizontal error above ``descent_pause_error_m``, and until it is back within
+        ``descent_resume_error_m``. Sets the pause's start (NaN when not paused); without an estimate
+        or a height (NaN) the other rules decide."""
         cfg = self.cfg
-        if platform is None:
+        if platform is None or not height_m <= cfg.descent_pause_height_m:
             self._paused_since_t_s = math.nan
             return False
         e_xy, _ = self._match_errors(inp, platform)

@@ -351,8 +351,13 @@ def test_landing_off_the_centre_holds_the_descent_climbs_back_from_below_the_com
 def test_landing_held_off_the_centre_for_descent_pause_max_s_aborts() -> None:
     f = FlightScript()
     _landing(f)
-    f.advance(0.5)
     f.tracking_offset_m = np.array([0.0, 0.5, 0.0])  # under the abort radius, over the pause radius
+    # higher than descent_pause_height_m the descent goes on (abort_error_m decides there)
+    assert f.range_m() > f.cfg.descent_pause_height_m + 0.3
+    cmd = f.advance(0.2)
+    assert isinstance(cmd.target, Descend) and cmd.target.descent_m_s > 0.0
+    while f.range_m() > f.cfg.descent_pause_height_m:
+        f.tick()
     t_off = f.t_s
     t_track = f.run_until(S.TRACKING, 5.0)
     assert t_track - t_off == pytest.approx(f.cfg.descent_pause_max_s, abs=0.15)
