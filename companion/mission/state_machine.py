@@ -487,7 +487,8 @@ class MissionStateMachine:
         the landing commands it (NED: vertical speed below ``touchdown_speed_m_s``)."""
         cfg = self.cfg
         resting = (
-            height_m < cfg.motor_off_height_m + cfg.touchdown_margin_m
+            math.isnan(self._paused_since_t_s)  # a paused descent holds its height: not resting
+            and height_m < cfg.motor_off_height_m + cfg.touchdown_margin_m
             and height_m <= cfg.commit_height_m
             and float(inp.vehicle.v_m_s[2]) < cfg.touchdown_speed_m_s
             and not self._estimate_puts_deck_below(inp)

@@ -733,3 +733,23 @@ def test_a_vehicle_resting_on_the_deck_above_the_motor_off_height_stops_its_moto
     g.run_until(S.LANDED, 20.0)
     assert g.machine.history[-1].reason.endswith("m above the deck: motors off")
     assert not g.machine.history[-1].reason.startswith("touched down")
+
+
+def test_a_descent_paused_just_above_the_deck_is_not_taken_for_resting_on_it() -> None:
+    """Campaign run 192: paused 0.35 m above the deck (within touchdown_margin_m of the motor-off
+    height, not descending), the resting rule stopped the motors and the vehicle dropped, tilted, off
+    the centre. A paused descent holds (or climbs) by command: that is not the deck stopping it."""
+    f = FlightScript()
+    cfg = f.cfg
+    _landing(f)
+    while f.range_m() > cfg.motor_off_height_m + 0.8 * cfg.touchdown_margin_m:
+        f.tick()
+    assert f.machine.state is S.LANDING
+    f.tracking_offset_m = np.array([0.0, 0.5, 0.0])
+    z = float(f.p_m[2])
+    for _ in range(int(4.0 * cfg.touchdown_confirm_s / f.dt_s)):
+        cmd = f.tick()
+        f.p_m[2], f.v_m_s[2] = z, 0.0  # a real vehicle takes a few tenths of a second to turn upwards
+    assert f.range_m() < cfg.motor_off_height_m + cfg.touchdown_margin_m
+    assert f.machine.state is S.LANDING and isinstance(cmd.target, Descend) and cmd.target.descent_m_s < 0.0
+    assert S.LANDED not in f.states()
