@@ -62,6 +62,11 @@ class LinkObservation:
     companion_signs: bool = False  # the bridge has a key (bridge.signing_key_file) and signs
     key_file_mode: int | None = None  # permission bits of the key file (0o600 wanted)
     signing_rejected: dict[str, int] = field(default_factory=dict)  # refused by the bridge, by reason
+    # two-way TIMESYNC (px4_bridge/timesync.py): answers, the newest round trip, and the clock
+    # offset's half-width, how far a one-way delay can bias the capture times (NaN: not known)
+    round_trips: int = 0
+    round_trip_s: float = math.nan
+    offset_halfwidth_s: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -166,3 +171,7 @@ class Expectations:
     battery_warn_frac: float = 0.6  # start a test flight with at least this
     cell_warn_v: float = 3.6  # resting LiPo cell voltage below this: nearly empty
     tag_max_distance_m: float = 20.0  # a detection farther than this is not the tag held under the camera
+    # a round trip above this: WARN (benchmarks/latency.md: 10 ms each way, or 20 ms up, still land);
+    # above control.attitude_fallback_delay_s the app flies attitudes, above mission.max_link_delay_s
+    # it hands the vehicle to PX4: FAIL
+    round_trip_warn_s: float = 0.02

@@ -153,6 +153,31 @@ def _link_items(link: LinkObservation, exp: Expectations) -> list[CheckItem]:
     return items
 
 
+def _timing_item(link: LinkObservation, cfg: CompanionConfig, exp: Expectations) -> CheckItem | None:
+    """The TIMESYNC round trip against what the landing tolerates; None without a link."""
+    if not link.connected:
+        return None
+    title = "link round trip (TIMESYNC)"
+    if link.round_trips == 0 or not math.isfinite(link.round_trip_s):
+        return CheckItem("link_timing", title, Status.WARN,
+                         "no TIMESYNC answer: capture times rest on one-way offsets, biased by the downlink's "
+                         "latency (bridge.timesync_rate_hz > 0, and PX4 answers TIMESYNC on this link)")
+    rtt_ms = 1e3 * link.round_trip_s
+    half_ms = 1e3 * link.offset_halfwidth_s if math.isfinite(link.offset_halfwidth_s) else math.nan
+    text = f"{rtt_ms:.1f} ms over {link.round_trips} answers; clock offset within ±{half_ms:.1f} ms"
+    fallback_s, handover_s = cfg.control.attitude_fallback_delay_s, cfg.mission.max_link_delay_s
+    if link.round_trip_s > handover_s:
+        return CheckItem("link_timing", title, Status.FAIL, text + f": above mission.max_link_delay_s "
+                         f"({1e3 * handover_s:g} ms), the app would hand the vehicle to PX4", value=round(rtt_ms, 2))
+    if link.round_trip_s > exp.round_trip_warn_s:
+        more = (f"; above control.attitude_fallback_delay_s ({1e3 * fallback_s:g} ms) it flies attitude setpoints"
+                if link.round_trip_s > fallback_s else "")
+        return CheckItem("link_timing", title, Status.WARN, text + f": above {1e3 * exp.round_trip_warn_s:g} ms, "
+                         "the landings were measured up to that (benchmarks/latency.md)" + more,
+                         value=round(rtt_ms, 2))
+    return CheckItem("link_timing", title, Status.PASS, text, value=round(rtt_ms, 2))
+
+
 def _signing_item(link: LinkObservation) -> CheckItem:
     """PASS when both ends sign with a 0600 key file; WARN when signing is off or mixed."""
     title = "MAVLink signing"
@@ -343,6 +368,9 @@ def evaluate(obs: Observations, cfg: CompanionConfig, exp: Expectations | None =
     exp = exp or Expectations()
     link_ok = obs.link.connected
     items = _link_items(obs.link, exp)
+    timing = _timing_item(obs.link, cfg, exp)
+    if timing is not None:
+        items.append(timing)
     items += _param_items(obs.params, cfg, link_ok)
     s = obs.streams
     items.append(_rate_item("rate.imu", "HIGHRES_IMU rate", s.get("imu"), exp, link_ok))

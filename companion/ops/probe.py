@@ -304,6 +304,8 @@ def _result(s: _AutopilotSession, cfg: CompanionConfig, url: str, names: list[st
         companion_signs=s.link.codec.signing is not None, key_file_mode=_key_file_mode(s.link),
         signing_rejected={k[len("signing_"):]: int(v) for k, v in stats.items() if k.startswith("signing_") and v},
         stream_requests=s.link.streams.status(), statustexts=tuple(s.texts),
+        round_trips=s.link.codec.clock.round_trips, round_trip_s=s.link.codec.clock.last_round_trip_s,
+        offset_halfwidth_s=s.link.codec.clock.offset_halfwidth_s,
     )
     b = cfg.bridge
     w = timing.window_s

@@ -48,7 +48,8 @@ def good() -> Observations:
     link = LinkObservation("udp://14540@127.0.0.1:14580", True, window_s=3.0, heartbeats=3, heartbeat_hz=1.0,
                            autopilot=12, vehicle_type=2, system_id=1, system_status=3,
                            flight_sw_version=PX4_1_15_4, signed_packets=2000, companion_signs=True,
-                           key_file_mode=0o600, stream_requests={"HIGHRES_IMU": "confirmed"})
+                           key_file_mode=0o600, stream_requests={"HIGHRES_IMU": "confirmed"},
+                           round_trips=30, round_trip_s=0.0012, offset_halfwidth_s=0.0006)
     streams = {
         "imu": StreamObservation("HIGHRES_IMU", 600, 3.0, 200.0, 200.0),
         "vio": StreamObservation("visual pose ODOMETRY", 120, 3.0, 0.0, 40.0),
@@ -73,7 +74,7 @@ def test_all_good_passes() -> None:
     items = evaluate(good(), CFG)
     assert [i.key for i in items if i.status is not Status.PASS] == []
     assert exit_code(items) == 0
-    assert len(items) == 6 + len(PARAM_RULES) + 3 + 2 + 3 + 1 + len(MANUAL_ITEMS)
+    assert len(items) == 7 + len(PARAM_RULES) + 3 + 2 + 3 + 1 + len(MANUAL_ITEMS)
     text = format_text(items)
     assert text.splitlines()[-1] == f"READY: {len(items)} pass, 0 warn, 0 fail"
     assert "PX4 firmware version: v1.15.4 (official)" in text
@@ -254,6 +255,25 @@ def test_report_json_round_trip() -> None:
     assert data["items"][0] == {"item": "link", "title": "autopilot link and heartbeat", "status": "PASS",
                                 "reason": "udp://14540@127.0.0.1:14580: heartbeat 1.00 Hz from system 1",
                                 "manual": False, "value": 1.0}
+
+
+@pytest.mark.parametrize(
+    ("round_trips", "rtt_s", "status", "words"),
+    [
+        (30, 0.0012, Status.PASS, "1.2 ms over 30 answers; clock offset within ±0.6 ms"),
+        (30, 0.035, Status.WARN, "above 20 ms, the landings were measured up to that"),
+        (30, 0.08, Status.WARN, "above control.attitude_fallback_delay_s (60 ms) it flies attitude setpoints"),
+        (30, 0.2, Status.FAIL, "above mission.max_link_delay_s (120 ms), the app would hand the vehicle to PX4"),
+        (0, math.nan, Status.WARN, "no TIMESYNC answer"),
+    ],
+)
+def test_link_round_trip(round_trips: int, rtt_s: float, status: Status, words: str) -> None:
+    link = replace(good().link, round_trips=round_trips, round_trip_s=rtt_s, offset_halfwidth_s=0.5 * rtt_s)
+    item = next(i for i in evaluate(replace(good(), link=link), CFG) if i.key == "link_timing")
+    assert item.status is status and words in item.reason, item.reason
+    # no link: no timing item (the link item fails already)
+    down = replace(good(), link=LinkObservation("udp://x", False, "no heartbeat"))
+    assert not [i for i in evaluate(down, CFG) if i.key == "link_timing"]
 
 
 def test_firmware_text() -> None:
