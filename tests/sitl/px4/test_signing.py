@@ -243,7 +243,8 @@ def test_default_scenario_lands_with_signing_on(tmp_path: Path) -> None:
     run = simulate(load_scenario("default"), sitl, cfg)
     assert run.result.outcome == "landed_on_platform", run.result.reason
     link = run.core.link
-    assert link.codec.signing is not None and link.codec.signing.stats["good"] > 10_000
+    # every packet PX4 sends the companion is signed and checked: about 313 a simulated second
+    assert link.codec.signing is not None and link.codec.signing.stats["good"] > 250 * run.result.sim_time_s
     assert link.stats["signing_bad_signature"] == link.stats["signing_unsigned_rejected"] == 0
     assert run.emulator.endpoint.stats["signing_rejected"] == 0
     assert run.emulator.endpoint.signing.link_stats("api")["good"] > 1000
