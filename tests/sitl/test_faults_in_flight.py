@@ -78,3 +78,22 @@ def test_a_landing_holds_with_the_companions_packets_10_ms_late() -> None:
     assert clock.offset_halfwidth_s == pytest.approx(0.005, abs=1e-4)
     assert run.result.outcome == "landed_on_platform"
     assert run.result.touchdown_offset_m is not None and run.result.touchdown_offset_m < 0.4
+
+
+@pytest.mark.slow
+def test_a_landing_late_both_ways_flies_attitude_setpoints_and_lands() -> None:
+    """20 ms each way puts 40 ms into the attitude loop itself when the companion closes it with
+    body rates: 11 of the campaign's first 40 runs landed so (benchmarks/latency.md). Above a 30 ms
+    round trip (control.attitude_fallback_delay_s) the companion sends attitudes, PX4's own
+    attitude loop closes it, and 39 of 40 land; run 0 is one of them."""
+    from sitl.cli_campaign import CampaignSpec, draw_scenarios
+
+    overrides = dict(draw_scenarios(CampaignSpec(runs=200, seed=2017))[0])  # straight, 5.7 m/s
+    late = {"t_s": 0.0, "latency_s": 0.02, "duration_s": 1e4}
+    overrides["faults"] = {"link_latency_up": dict(late), "link_latency_down": dict(late)}
+    run = simulate(load_scenario("default", overrides=overrides))
+    clock = run.core.link.codec.clock
+    assert clock.last_round_trip_s == pytest.approx(0.04, abs=0.006)  # a step of 5 ms either way
+    assert clock.offset_halfwidth_s == pytest.approx(0.02, abs=0.003)  # symmetric: the midpoint is right
+    assert run.result.outcome == "landed_on_platform"
+    assert run.core.counters["attitude_setpoints"] > 1000
