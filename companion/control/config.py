@@ -14,10 +14,11 @@ class ControlConfig:
     # holds the vehicle between late or lost setpoints (body rates held for 0.3 s flip it). The link
     # counts as degraded when its data or TIMESYNC round trip are later than attitude_fallback_delay_s
     # or no TIMESYNC answer came for attitude_fallback_silence_s; and stays so for the hold time after.
-    # 30 ms: with 20 ms each way (a 40 ms round trip) body rates landed 11 of the campaign's first 40
-    # runs and attitudes 39; with 10 ms each way body rates landed 37 (benchmarks/latency.md)
+    # 15 ms: of the campaign's first 40 runs, with 20 ms each way (a 40 ms round trip) body rates
+    # landed 11 and attitudes 39; with 10 ms each way 37 and 39; with the uplink 20 ms late 37 and
+    # 40 (benchmarks/latency.md). Lockstep's round trip with no delay is 5 ms: body rates
     attitude_fallback: bool = True
-    attitude_fallback_delay_s: float = bounded(0.03, 0.005, 10.0, "s")
+    attitude_fallback_delay_s: float = bounded(0.015, 0.005, 10.0, "s")
     attitude_fallback_silence_s: float = bounded(0.35, 0.05, 10.0, "s")
     attitude_fallback_hold_s: float = bounded(2.0, 0.0, 60.0, "s")
     kp_xy: float = bounded(6.0, 0.0, 50.0, "1/s^2")

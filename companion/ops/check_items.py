@@ -171,7 +171,6 @@ class Expectations:
     battery_warn_frac: float = 0.6  # start a test flight with at least this
     cell_warn_v: float = 3.6  # resting LiPo cell voltage below this: nearly empty
     tag_max_distance_m: float = 20.0  # a detection farther than this is not the tag held under the camera
-    # a round trip above this: WARN (benchmarks/latency.md: 10 ms each way, or 20 ms up, still land);
-    # above control.attitude_fallback_delay_s the app flies attitudes, above mission.max_link_delay_s
-    # it hands the vehicle to PX4: FAIL
-    round_trip_warn_s: float = 0.02
+    # a round trip above this: WARN (benchmarks/latency.md: the landings were measured up to 20 ms
+    # each way); above mission.max_link_delay_s the app hands the vehicle to PX4: FAIL
+    round_trip_warn_s: float = 0.04

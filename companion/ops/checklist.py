@@ -166,15 +166,15 @@ def _timing_item(link: LinkObservation, cfg: CompanionConfig, exp: Expectations)
     half_ms = 1e3 * link.offset_halfwidth_s if math.isfinite(link.offset_halfwidth_s) else math.nan
     text = f"{rtt_ms:.1f} ms over {link.round_trips} answers; clock offset within ±{half_ms:.1f} ms"
     fallback_s, handover_s = cfg.control.attitude_fallback_delay_s, cfg.mission.max_link_delay_s
+    if link.round_trip_s > fallback_s:
+        text += (f"; above control.attitude_fallback_delay_s ({1e3 * fallback_s:g} ms) the app flies attitude "
+                 "setpoints")
     if link.round_trip_s > handover_s:
-        return CheckItem("link_timing", title, Status.FAIL, text + f": above mission.max_link_delay_s "
-                         f"({1e3 * handover_s:g} ms), the app would hand the vehicle to PX4", value=round(rtt_ms, 2))
+        return CheckItem("link_timing", title, Status.FAIL, text + f"; above mission.max_link_delay_s "
+                         f"({1e3 * handover_s:g} ms) it hands the vehicle to PX4", value=round(rtt_ms, 2))
     if link.round_trip_s > exp.round_trip_warn_s:
-        more = (f"; above control.attitude_fallback_delay_s ({1e3 * fallback_s:g} ms) it flies attitude setpoints"
-                if link.round_trip_s > fallback_s else "")
-        return CheckItem("link_timing", title, Status.WARN, text + f": above {1e3 * exp.round_trip_warn_s:g} ms, "
-                         "the landings were measured up to that (benchmarks/latency.md)" + more,
-                         value=round(rtt_ms, 2))
+        return CheckItem("link_timing", title, Status.WARN, text + f"; above {1e3 * exp.round_trip_warn_s:g} ms, "
+                         "the most the landings were measured with (benchmarks/latency.md)", value=round(rtt_ms, 2))
     return CheckItem("link_timing", title, Status.PASS, text, value=round(rtt_ms, 2))
 
 

@@ -83,7 +83,7 @@ def test_a_landing_holds_with_the_companions_packets_10_ms_late() -> None:
 @pytest.mark.slow
 def test_a_landing_late_both_ways_flies_attitude_setpoints_and_lands() -> None:
     """20 ms each way puts 40 ms into the attitude loop itself when the companion closes it with
-    body rates: 11 of the campaign's first 40 runs landed so (benchmarks/latency.md). Above a 30 ms
+    body rates: 11 of the campaign's first 40 runs landed so (benchmarks/latency.md). Above a 15 ms
     round trip (control.attitude_fallback_delay_s) the companion sends attitudes, PX4's own
     attitude loop closes it, and 39 of 40 land; run 0 is one of them."""
     from sitl.cli_campaign import CampaignSpec, draw_scenarios

@@ -261,9 +261,9 @@ def test_report_json_round_trip() -> None:
     ("round_trips", "rtt_s", "status", "words"),
     [
         (30, 0.0012, Status.PASS, "1.2 ms over 30 answers; clock offset within ±0.6 ms"),
-        (30, 0.025, Status.WARN, "above 20 ms, the landings were measured up to that"),
-        (30, 0.08, Status.WARN, "above control.attitude_fallback_delay_s (30 ms) it flies attitude setpoints"),
-        (30, 0.2, Status.FAIL, "above mission.max_link_delay_s (120 ms), the app would hand the vehicle to PX4"),
+        (30, 0.025, Status.PASS, "above control.attitude_fallback_delay_s (15 ms) the app flies attitude setpoints"),
+        (30, 0.06, Status.WARN, "above 40 ms, the most the landings were measured with"),
+        (30, 0.2, Status.FAIL, "above mission.max_link_delay_s (120 ms) it hands the vehicle to PX4"),
         (0, math.nan, Status.WARN, "no TIMESYNC answer"),
     ],
 )
