@@ -6,8 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from companion.config.companion import CompanionConfig
 from sitl.faults import FaultInjector, FaultSpec
-from sitl.mission_sim import simulate
+from sitl.mission_sim import SimRun, simulate
 from sitl.px4.commander import NavState
 from sitl.scenario import load_scenario
 
@@ -61,6 +62,19 @@ def test_a_lossy_uplink_switches_to_attitude_setpoints_and_the_vehicle_flies_on(
     assert run.emulator.truth.p_m[2] < -5.0  # still up at the exploration height, not in the ground
 
 
+def _campaign_run_0_late(up_s: float, down_s: float, cfg: CompanionConfig | None = None) -> SimRun:
+    """The committed campaign's run 0 (straight road, 5.7 m/s) with the link late for the whole
+    run: ``up_s`` the companion's packets, ``down_s`` PX4's (0: on time)."""
+    from sitl.cli_campaign import CampaignSpec, draw_scenarios
+
+    overrides = dict(draw_scenarios(CampaignSpec(runs=200, seed=2017))[0])
+    overrides["faults"] = {
+        f"link_latency_{direction}": {"t_s": 0.0, "latency_s": latency_s, "duration_s": 1e4}
+        for direction, latency_s in (("up", up_s), ("down", down_s)) if latency_s > 0.0
+    }
+    return simulate(load_scenario("default", overrides=overrides), cfg=cfg)
+
+
 @pytest.mark.slow
 def test_a_landing_holds_with_the_companions_packets_10_ms_late() -> None:
     """The late-uplink weakness (benchmarks/latency.md): with every packet from the companion 10 ms
@@ -68,14 +82,15 @@ def test_a_landing_holds_with_the_companions_packets_10_ms_late() -> None:
     with an attitude 5 ms off, and at 13 m that is 0.1-0.2 m on the ground, ten times the detector's
     error. Taken at their word, those detections swung the platform filter's speed by metres per
     second and the campaign's run 0 never matched it (timeout). The offset's half-width now goes
-    into each detection's covariance (vision.pose.camera_pose_cov) and the run lands."""
-    from sitl.cli_campaign import CampaignSpec, draw_scenarios
+    into each detection's covariance (vision.pose.camera_pose_cov) and the run lands. On body rates
+    throughout: the 15 ms round trip would otherwise switch it to attitudes for part of the run."""
+    from companion.config.companion import load_companion_config
 
-    overrides = dict(draw_scenarios(CampaignSpec(runs=200, seed=2017))[0])  # straight, 5.7 m/s
-    overrides["faults"] = {"link_latency_up": {"t_s": 0.0, "latency_s": 0.01, "duration_s": 1e4}}
-    run = simulate(load_scenario("default", overrides=overrides))
+    cfg = load_companion_config(overrides={"control": {"attitude_fallback": False}})
+    run = _campaign_run_0_late(0.01, 0.0, cfg)
     clock = run.core.link.codec.clock
     assert clock.offset_halfwidth_s == pytest.approx(0.005, abs=1e-4)
+    assert run.core.counters["attitude_setpoints"] == 0
     assert run.result.outcome == "landed_on_platform"
     assert run.result.touchdown_offset_m is not None and run.result.touchdown_offset_m < 0.4
 
@@ -86,12 +101,7 @@ def test_a_landing_late_both_ways_flies_attitude_setpoints_and_lands() -> None:
     body rates: 11 of the campaign's first 40 runs landed so (benchmarks/latency.md). Above a 15 ms
     round trip (control.attitude_fallback_delay_s) the companion sends attitudes, PX4's own
     attitude loop closes it, and 39 of 40 land; run 0 is one of them."""
-    from sitl.cli_campaign import CampaignSpec, draw_scenarios
-
-    overrides = dict(draw_scenarios(CampaignSpec(runs=200, seed=2017))[0])  # straight, 5.7 m/s
-    late = {"t_s": 0.0, "latency_s": 0.02, "duration_s": 1e4}
-    overrides["faults"] = {"link_latency_up": dict(late), "link_latency_down": dict(late)}
-    run = simulate(load_scenario("default", overrides=overrides))
+    run = _campaign_run_0_late(0.02, 0.02)
     clock = run.core.link.codec.clock
     assert clock.last_round_trip_s == pytest.approx(0.04, abs=0.006)  # a step of 5 ms either way
     assert clock.offset_halfwidth_s == pytest.approx(0.02, abs=0.003)  # symmetric: the midpoint is right
