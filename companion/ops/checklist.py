@@ -163,8 +163,11 @@ def _timing_item(link: LinkObservation, cfg: CompanionConfig, exp: Expectations)
                          "no TIMESYNC answer: capture times rest on one-way offsets, biased by the downlink's "
                          "latency (bridge.timesync_rate_hz > 0, and PX4 answers TIMESYNC on this link)")
     rtt_ms = 1e3 * link.round_trip_s
-    half_ms = 1e3 * link.offset_halfwidth_s if math.isfinite(link.offset_halfwidth_s) else math.nan
-    text = f"{rtt_ms:.1f} ms over {link.round_trips} answers; clock offset within ±{half_ms:.1f} ms"
+    text = f"{rtt_ms:.1f} ms over {link.round_trips} answers; "
+    if math.isfinite(link.offset_halfwidth_s):
+        text += f"clock offset within ±{1e3 * link.offset_halfwidth_s:.1f} ms"
+    else:  # the bounds crossed (a clock step): the upper bound alone, of unknown error
+        text += "clock offset bounds inconsistent (a clock step?)"
     fallback_s, handover_s = cfg.control.attitude_fallback_delay_s, cfg.mission.max_link_delay_s
     if link.round_trip_s > fallback_s:
         text += (f"; above control.attitude_fallback_delay_s ({1e3 * fallback_s:g} ms) the app flies attitude "

@@ -271,6 +271,10 @@ def test_link_round_trip(round_trips: int, rtt_s: float, status: Status, words: 
     link = replace(good().link, round_trips=round_trips, round_trip_s=rtt_s, offset_halfwidth_s=0.5 * rtt_s)
     item = next(i for i in evaluate(replace(good(), link=link), CFG) if i.key == "link_timing")
     assert item.status is status and words in item.reason, item.reason
+    # crossed bounds (a clock step) say so rather than "±nan ms"
+    link = replace(good().link, offset_halfwidth_s=math.nan)
+    item = next(i for i in evaluate(replace(good(), link=link), CFG) if i.key == "link_timing")
+    assert "nan" not in item.reason and "clock offset bounds inconsistent" in item.reason
     # no link: no timing item (the link item fails already)
     down = replace(good(), link=LinkObservation("udp://x", False, "no heartbeat"))
     assert not [i for i in evaluate(down, CFG) if i.key == "link_timing"]
