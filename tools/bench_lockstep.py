@@ -24,6 +24,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from tools.machine import reference_s
+
 
 @dataclass(frozen=True)
 class Timing:
@@ -93,6 +95,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--note", default="", help="a paragraph written under the table (what changed)")
     args = parser.parse_args(argv)
     names = [args.only] if args.only else list(RUNS)
+    ref = reference_s()
+    print(f"machine reference workload (tools/machine.py): {ref:.3f} s", flush=True)
     rows = []
     for name in names:
         label, run = RUNS[name]
@@ -112,7 +116,8 @@ def main(argv: list[str] | None = None) -> None:
         f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, shared with other "
         f"sessions; {datetime.datetime.now(datetime.UTC).strftime('%Y-%m-%d %H:%M UTC')}; "
         f"at {commit or 'an unknown commit'}; "
-        f"`.venv/bin/python -m tools.bench_lockstep`.",
+        f"`.venv/bin/python -m tools.bench_lockstep`; machine reference workload "
+        f"(tools/machine.py, lower is faster) {ref:.3f} s.",
         "",
         f"Best of {args.repeat} by wall time (construction included: the first run in a fresh process "
         "also loads or makes the rendered ground, sitl/ground_cache.py). CPU is the main process only "
