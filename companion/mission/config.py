@@ -109,6 +109,9 @@ class MissionConfig:
     look_around_yaw_tolerance_deg: float = bounded(20.0, 1.0, 90.0, "deg")
     lane_overlap_frac: float = bounded(0.2, 0.0, 0.9)  # camera footprints of adjacent lanes overlap
     exploration_spiral_legs: int = bounded(8, 0, 40)  # a square spiral out from the start before the lawnmower
+    # each sweep after the first turns its lanes by 90 deg (along x, then y, then x...): a platform
+    # that moves keeps its phase to a repeated pattern and can slip between the same lanes each time
+    exploration_alternate_lanes: bool = True
     # a detection the platform filter cannot start from yet (one or two at the edge of the view): a
     # square spiral of this many legs round it at the exploration height, then the pattern resumes
     # (0: no such spiral); at most one per glimpse_repeat_s, and only for a sighting this young

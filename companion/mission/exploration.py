@@ -24,13 +24,23 @@ def lawnmower(
     z_m: float,
     lane_spacing_m: float,
     start_xy_m: np.ndarray,
+    along: str = "x",
 ) -> list[tuple[np.ndarray, float]]:
     """Boustrophedon waypoints (position, yaw) covering ``area_m`` = (x_min, x_max, y_min, y_max).
 
-    Lanes run along x, ``lane_spacing_m`` apart, inset by half a spacing from the edges (a single
-    centre lane when the area is narrower than that); the pattern starts at the corner nearest to
-    ``start_xy_m``. Each waypoint's yaw points along its lane so the image width lies across it.
+    Lanes run along x (``along="y"``: along y), ``lane_spacing_m`` apart, inset by half a spacing
+    from the edges (a single centre lane when the area is narrower than that); the pattern starts at
+    the corner nearest to ``start_xy_m``. Each waypoint's yaw points along its lane so the image
+    width lies across it.
     """
+    if along == "y":
+        # the x-lane pattern of the area with x and y swapped, swapped back; yaw mirrors about 45 deg
+        x_min, x_max, y_min, y_max = area_m
+        start = np.asarray(start_xy_m, dtype=float)
+        swapped = lawnmower((y_min, y_max, x_min, x_max), z_m, lane_spacing_m, start[::-1].copy())
+        return [(np.array([p[1], p[0], p[2]]), 0.5 * math.pi - yaw) for p, yaw in swapped]
+    if along != "x":
+        raise ValueError(f"lawnmower lanes run along 'x' or 'y', not {along!r}")
     x_min, x_max, y_min, y_max = area_m
     half = 0.5 * lane_spacing_m
     x_lo, x_hi = (x_min + half, x_max - half) if x_max - x_min > lane_spacing_m else ((x_min + x_max) / 2,) * 2

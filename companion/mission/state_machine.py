@@ -108,6 +108,7 @@ class MissionStateMachine:
         self._ground_z_m = 0.0
         self._pattern: list[tuple[np.ndarray, float]] = []
         self._pattern_index = 0
+        self._sweeps = 0  # EXPLORATION: lawnmower sweeps finished since it began
         self._matched_since_t_s = math.nan
         self._lost_t_s = math.nan
         self._last_platform: PlatformEstimate | None = None
@@ -642,10 +643,14 @@ class MissionStateMachine:
 
     def _start_pattern(self, p_m: np.ndarray, spiral_first: bool = False) -> None:
         """The exploration waypoints: on the first sweep a square spiral out from where the vehicle
-        is (the nearby area first, no transit to a far corner), then the lawnmower over the area."""
+        is (the nearby area first, no transit to a far corner), then the lawnmower over the area;
+        a later sweep starts where the last ended, its lanes turned by 90 deg on every other one
+        (``exploration_alternate_lanes``)."""
         z = self._ground_z_m - self.cfg.exploration_height_m
         assert self._in is not None
-        self._pattern = lawnmower(self._in.area_m, z, self.lane_spacing_m, p_m[:2])
+        self._sweeps = 0 if spiral_first else self._sweeps + 1
+        along = "y" if self.cfg.exploration_alternate_lanes and self._sweeps % 2 == 1 else "x"
+        self._pattern = lawnmower(self._in.area_m, z, self.lane_spacing_m, p_m[:2], along)
         if spiral_first:
             points = [
                 self._inside_area(np.array([p_m[0] + o[0], p_m[1] + o[1], z]))

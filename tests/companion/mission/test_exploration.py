@@ -40,6 +40,31 @@ def test_lawnmower_covers_the_area_and_starts_at_the_nearest_corner(start: tuple
         assert math.cos(yaw0) == pytest.approx(math.copysign(1.0, p1[0] - p0[0]))
 
 
+@pytest.mark.parametrize("start", [(-29.0, -19.0), (29.0, 19.0), (5.0, 18.0)])
+def test_lawnmower_along_y_covers_the_area_with_lanes_along_y(start: tuple[float, float]) -> None:
+    area = (-30.0, 30.0, -20.0, 20.0)  # not square: the lanes' count differs from the x pattern's
+    spacing = 11.46
+    pts = lawnmower(area, -8.0, spacing, np.array(start), along="y")
+    xs = np.array([p[0] for p, _ in pts])
+    ys = np.array([p[1] for p, _ in pts])
+    assert xs.min() >= -30.0 and xs.max() <= 30.0 and ys.min() >= -20.0 and ys.max() <= 20.0
+    lanes = np.unique(xs)
+    assert len(lanes) == 6
+    grid = np.linspace(-30.0, 30.0, 601)
+    assert np.max(np.min(np.abs(grid[:, None] - lanes[None, :]), axis=1)) <= spacing / 2 + 1e-9
+    first = np.array([xs[0], ys[0]])
+    corners = [np.array([x, y]) for x in (lanes[0], lanes[-1]) for y in (ys.min(), ys.max())]
+    assert np.linalg.norm(first - start) == pytest.approx(min(np.linalg.norm(c - start) for c in corners))
+    # each lane keeps its x and is flown with the yaw along it (east or west), so the image's width
+    # lies across the lanes as on the x pattern
+    for (p0, yaw0), (p1, yaw1) in zip(pts[0::2], pts[1::2], strict=True):
+        assert p0[0] == p1[0] and yaw0 == yaw1
+        assert math.sin(yaw0) == pytest.approx(math.copysign(1.0, p1[1] - p0[1]))
+        assert math.cos(yaw0) == pytest.approx(0.0, abs=1e-12)
+    with pytest.raises(ValueError, match="along"):
+        lawnmower(area, -8.0, spacing, np.array(start), along="z")
+
+
 def test_lawnmower_in_an_area_smaller_than_the_footprint_is_its_centre() -> None:
     pts = lawnmower((0.0, 4.0, 10.0, 12.0), -8.0, 11.0, np.zeros(2))
     assert len(pts) == 1

@@ -520,10 +520,11 @@ def test_without_rangefinder_and_battery_reading_the_mission_still_lands_on_the_
     assert t_landed - t_land == pytest.approx(expected_descent_s, abs=0.1)
 
 
-def test_exploration_flies_the_lawnmower_and_sweeps_again() -> None:
+@pytest.mark.parametrize("alternate", [True, False])
+def test_exploration_flies_the_lawnmower_and_sweeps_again(alternate: bool) -> None:
     # at 8 m the spiral's last point does not coincide with the lawnmower's first corner (which would
     # merge two targets into one in the list below)
-    f = FlightScript(cfg=replace(MissionConfig(), exploration_height_m=8.0))
+    f = FlightScript(cfg=replace(MissionConfig(), exploration_height_m=8.0, exploration_alternate_lanes=alternate))
     f.run_until(S.EXPLORATION, 20.0)
     # the lawnmower starts at the corner nearest to where exploration began (a tie at the centre
     # goes to the side the vehicle is on by a hair, so use its actual position)
@@ -545,9 +546,19 @@ def test_exploration_flies_the_lawnmower_and_sweeps_again() -> None:
     assert len(flown) > n + 2  # a second sweep has begun
     for got, (want, _) in zip(flown[:n], expected, strict=True):
         np.testing.assert_allclose(got, want)
-    # the second sweep starts at the corner where the first ended (already reached, so not flown again)
-    second = lawnmower(AREA_M, -f.cfg.exploration_height_m, f.machine.lane_spacing_m, expected[-1][0][:2])
+    # the second sweep starts at the corner where the first ended (already reached, so not flown again),
+    # its lanes along y (exploration_alternate_lanes) or along x again
+    second = lawnmower(AREA_M, -f.cfg.exploration_height_m, f.machine.lane_spacing_m, expected[-1][0][:2],
+                       along="y" if alternate else "x")
     np.testing.assert_allclose(second[0][0], expected[-1][0])
+    lane_axis = 0 if alternate else 1  # the coordinate a lane keeps
+    assert second[1][0][lane_axis] == second[0][0][lane_axis]
+    # and so on: in 300 s the sweeps went on turning (x, y, x, ...), or stayed along x
+    m = f.machine
+    assert m._sweeps >= 2
+    lane = m._pattern[-2:]
+    keeps = 0 if alternate and m._sweeps % 2 == 1 else 1
+    assert lane[0][0][keeps] == lane[1][0][keeps] and lane[0][0][1 - keeps] != lane[1][0][1 - keeps]
     np.testing.assert_allclose(flown[n], second[1][0])
     np.testing.assert_allclose(flown[n + 1], second[2][0])
 
