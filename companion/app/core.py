@@ -45,7 +45,6 @@ from companion.messages import (
     LocalPosition,
     MainMode,
     Odometry,
-    PlatformEstimate,
     RangeSample,
     RateSetpoint,
     Reference,
@@ -128,17 +127,6 @@ def _leg_goal(
     return p0_m + u * (0.5 * (v_along + speed) * horizon_s), u * speed, horizon_s
 
 
-def _hold_at(p_m: np.ndarray) -> Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """A plan target (positions, velocities, accelerations at the given times) that stays at ``p_m``."""
-    p = np.asarray(p_m, float)
-
-    def target(times_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        k = np.asarray(times_s).shape[0]
-        return np.broadcast_to(p, (k, 3)).copy(), np.zeros((k, 3)), np.zeros((k, 3))
-
-    return target
-
-
 def _hold_reference(t_s: float, p_m: np.ndarray, yaw_rad: float) -> Reference:
     z = np.zeros(3)
     return Reference(t_s, np.asarray(p_m, float), z, z, z, yaw_rad)
@@ -180,7 +168,6 @@ class CompanionCore:
         self.controller = PositionController(cfg.control)
         self.hover = HoverThrustModel(cfg.control)
         self.policy: MissionPolicy = policy or MissionStateMachine(cfg.mission, image_width_px, fx_px)
-        self._image_width_px, self._fx_px = image_width_px, fx_px
         self.log = log
         self.status = AutopilotStatus()
         self.poses = PoseHistory(span_s=2.0)
@@ -626,9 +613,6 @@ class CompanionCore:
         if cov.shape[0] >= 6 and math.sqrt(max(0.0, float(cov[5, 5]))) < cfg.unsure_turn_std_rad_s:
             # the turn rate is already known well enough (a circle or a figure-8 at speed): a straight
             # line would aim at the tangent and leave the vehicle chasing the platform round its turn
-            centre = self._turn_centre(est, height)
-            if centre is not None:
-                return height, durations, _hold_at(centre)
             return height, durations, self.platform.predict_many
         p_est = np.asarray(est.p_m, float)
         v_est = np.asarray(est.v_m_s, float)
@@ -639,22 +623,6 @@ class CompanionCore:
             return p_est + v_est * dt, np.broadcast_to(v_est, (k, 3)).copy(), np.zeros((k, 3))
 
         return height, durations, straight
-
-    def _turn_centre(self, est: PlatformEstimate, height_m: float) -> np.ndarray | None:
-        """The centre of the platform's turn (world NED, on the deck) when its radius is within
-        ``planning.unsure_loiter_radius_frac`` of the footprint's half width at ``height_m``: from
-        there the whole turn is in view; None otherwise (a wide or no turn: the intercept)."""
-        frac = self.cfg.planning.unsure_loiter_radius_frac
-        w = float(est.turn_rate_rad_s)
-        if frac <= 0.0 or not math.isfinite(w) or abs(w) < 1e-3:
-            return None
-        radius = float(est.speed_m_s) / w  # signed: > 0 turning right (clockwise seen from above)
-        half_width = 0.5 * height_m * self._image_width_px / self._fx_px
-        if not abs(radius) <= frac * half_width:
-            return None
-        psi = float(est.heading_rad)
-        p = np.asarray(est.p_m, float)
-        return np.array([p[0] - radius * math.sin(psi), p[1] + radius * math.cos(psi), p[2]])
 
     def _yaw_hold(self, state: VehicleState) -> float:
         """The heading kept while tracking and landing: the one the vehicle had when tracking began

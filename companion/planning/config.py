@@ -31,11 +31,6 @@ class PlanningConfig:
     # ... aiming at the filter's own (turning) prediction once its turn rate's std is below this, at a
     # straight-line one before (a turn rate fitted to a few detections predicts worse than none)
     unsure_turn_std_rad_s: float = bounded(0.2, 0.0, 10.0, "rad/s")
-    # ... and, that turn rate known, on a turn whose radius is within this fraction of the camera
-    # footprint's half width at the vehicle's height, at the turn's centre instead: the vehicle waits
-    # there with the platform circling in view until the filter is confident, where an intercept of a
-    # tight fast loop overshoots it by metres at each try (0: never)
-    unsure_loiter_radius_frac: float = bounded(0.8, 0.0, 10.0)
     floor_clearance_m: float = bounded(0.5, 0.0, 20.0, "m")  # above the deck until landing
     # a waypoint leg (takeoff, exploration, hold) is re-planned this often, not every planning cycle:
     # its plan starts from the running reference and reaches four seconds ahead, so one made a few
