@@ -142,8 +142,12 @@ def _run_one(args: tuple[int, dict[str, Any]]) -> dict[str, Any]:
         speed_m_s=p["speed_m_s"],
         gust_m_s=overrides["wind"]["gust_m_s"],
         mean_wind_m_s=overrides["wind"]["mean_m_s"],
+        time_limit_s=overrides["time_limit_s"],
     )
     return row
+
+
+NEAR_LIMIT_FRAC = 0.8  # summarise: a landing after this much of its time limit is listed as late
 
 
 def speed_band(speed: float) -> str:
@@ -196,6 +200,25 @@ def summarise(rows: list[dict[str, Any]], command: str = "") -> str:
                 *np.percentile(tl, [50, 90]), tl.max()
             ),
         ]
+        seen = [r for r in landed if r.get("t_first_detection_s") is not None]
+        if seen:
+            chase = np.array([r["t_touchdown_s"] - r["t_first_detection_s"] for r in seen])
+            lines.append("From the first detection to touchdown (s): median {:.1f}, p90 {:.1f}, max {:.1f}.".format(
+                *np.percentile(chase, [50, 90]), chase.max()
+            ))
+        late = [r for r in landed if r.get("time_limit_s") and r["t_touchdown_s"] > NEAR_LIMIT_FRAC * r["time_limit_s"]]
+        if late:
+            # a landing in the last part of its time limit is a near failure the rate does not show
+            lines += [
+                "", f"## Landed late (touchdown after {NEAR_LIMIT_FRAC:.0%} of the time limit)", "",
+                "| run | seed | path | speed | first detection s | touchdown s | time limit s |",
+                "| --- | --- | --- | --- | --- | --- | --- |",
+            ]
+            for r in late:
+                first = "-" if r.get("t_first_detection_s") is None else f"{r['t_first_detection_s']:.1f}"
+                late_row = (r["index"], r["seed"], r["path"], f"{r['speed_m_s']:.2f}", first,
+                            f"{r['t_touchdown_s']:.1f}", f"{r['time_limit_s']:.0f}")
+                lines.append("| " + " | ".join(str(c) for c in late_row) + " |")
     failures = [r for r in rows if r["outcome"] != "landed_on_platform"]
     if failures:
         lines += ["", "## Failures", "", "| run | seed | path | speed | outcome | reason |"]

@@ -53,3 +53,23 @@ def test_the_summary_counts_outcomes_and_explains_failures() -> None:
     text = summarise(rows, "deckland campaign -n 2")
     assert "1 of 2 runs landed on the platform (50.0%)" in text
     assert "time limit in state exploration" in text and "| straight | 5-6 | 1 | 0 | 0% |" in text
+
+
+def test_the_summary_gives_the_chase_time_and_lists_late_landings() -> None:
+    rows = [
+        {"index": 0, "seed": 1, "path": "figure8", "speed_m_s": 5.6, "outcome": "landed_on_platform",
+         "touchdown_offset_m": 0.08, "t_first_detection_s": 9.2, "t_touchdown_s": 179.4, "time_limit_s": 180.0,
+         "reason": ""},
+        {"index": 1, "seed": 2, "path": "circle", "speed_m_s": 2.0, "outcome": "landed_on_platform",
+         "touchdown_offset_m": 0.1, "t_first_detection_s": 10.0, "t_touchdown_s": 30.0, "time_limit_s": 180.0,
+         "reason": ""},
+        # a row of an older campaign, without the time limit: counted, never listed as late
+        {"index": 2, "seed": 3, "path": "circle", "speed_m_s": 2.0, "outcome": "landed_on_platform",
+         "touchdown_offset_m": 0.1, "t_first_detection_s": 10.0, "t_touchdown_s": 170.0, "reason": ""},
+    ]
+    text = summarise(rows)
+    assert "From the first detection to touchdown (s): median 160.0, p90 " in text and "max 170.2." in text
+    late = text.split("## Landed late (touchdown after 80% of the time limit)")[1]
+    assert "| 0 | 1 | figure8 | 5.60 | 9.2 | 179.4 | 180 |" in late
+    assert "\n| 1 |" not in late and "\n| 2 |" not in late
+    assert "Landed late" not in summarise(rows[1:])
