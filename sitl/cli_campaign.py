@@ -172,6 +172,11 @@ def _provenance() -> str:
     )
 
 
+def _md_row(*cells: Any) -> str:
+    """One row of a markdown table."""
+    return "| " + " | ".join(str(c) for c in cells) + " |"
+
+
 def summarise(rows: list[dict[str, Any]], command: str = "") -> str:
     lines = ["# Campaign summary", "", _provenance() + (f" Command: `{command}`." if command else ""), ""]
     n = len(rows)
@@ -216,16 +221,15 @@ def summarise(rows: list[dict[str, Any]], command: str = "") -> str:
             ]
             for r in late:
                 first = "-" if r.get("t_first_detection_s") is None else f"{r['t_first_detection_s']:.1f}"
-                late_row = (r["index"], r["seed"], r["path"], f"{r['speed_m_s']:.2f}", first,
-                            f"{r['t_touchdown_s']:.1f}", f"{r['time_limit_s']:.0f}")
-                lines.append("| " + " | ".join(str(c) for c in late_row) + " |")
+                lines.append(_md_row(r["index"], r["seed"], r["path"], f"{r['speed_m_s']:.2f}", first,
+                                     f"{r['t_touchdown_s']:.1f}", f"{r['time_limit_s']:.0f}"))
     failures = [r for r in rows if r["outcome"] != "landed_on_platform"]
     if failures:
         lines += ["", "## Failures", "", "| run | seed | path | speed | outcome | reason |"]
         lines.append("| --- | --- | --- | --- | --- | --- |")
         for r in failures:
-            row = (r["index"], r["seed"], r["path"], f"{r['speed_m_s']:.2f}", r["outcome"], r.get("reason", ""))
-            lines.append("| " + " | ".join(str(c) for c in row) + " |")
+            lines.append(_md_row(r["index"], r["seed"], r["path"], f"{r['speed_m_s']:.2f}", r["outcome"],
+                                 r.get("reason", "")))
     return "\n".join(lines) + "\n"
 
 
