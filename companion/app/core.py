@@ -69,7 +69,6 @@ from companion.planning.feasibility import Plane
 from companion.planning.search import CandidateSearch, offset_target
 from companion.planning.search import Target as PlanTarget
 from companion.planning.trajectory import Trajectory
-from companion.planning.visibility import CameraView, ViewTarget
 from companion.vision.pose import camera_pose_cov, to_world
 from px4_bridge.commands import CommandTicket
 from px4_bridge.link import AutopilotLink
@@ -147,8 +146,6 @@ class CompanionCore:
         fx_px: float = 420.0,
         start_requested: bool = True,
         wall_unix_s: float | None = None,
-        image_height_px: int = 480,
-        fy_px: float | None = None,
     ) -> None:
         self.cfg = cfg
         self.area_m = area_m
@@ -176,10 +173,6 @@ class CompanionCore:
         self.poses = PoseHistory(span_s=2.0)
         self.r_body_cam = np.asarray(cfg.camera.r_body_cam, float).reshape(3, 3)
         self.t_body_cam_m = np.asarray(cfg.camera.t_body_cam_m, float)
-        self.camera_view = CameraView.from_intrinsics(
-            self.r_body_cam, image_width_px, image_height_px, fx_px, fx_px if fy_px is None else fy_px,
-            cfg.planning.view_margin,
-        )
         self.command: MissionCommand | None = None
         self.reference: Reference | None = None
         self.last_detection_t_s = math.nan
@@ -518,25 +511,22 @@ class CompanionCore:
             # thrust bound: a hard intercept tilts the camera off the platform
             weight = self.cfg.planning.unsure_time_weight
             limits = self._unsure_limits
-            view = self._view_target(predictor, t_s, yaw)
             result = self.planner.plan(
-                t_s, p0, v0, a0, goal, floor, GRAVITY_NED, yaw, durations, weight, limits=limits, view=view
+                t_s, p0, v0, a0, goal, floor, GRAVITY_NED, yaw, durations, weight, limits=limits
             )
             if result.best is None:  # nothing feasible that soon: look over the whole horizon
                 result = self.planner.plan(
-                    t_s, p0, v0, a0, goal, floor, GRAVITY_NED, yaw, time_weight=weight, limits=limits, view=view
+                    t_s, p0, v0, a0, goal, floor, GRAVITY_NED, yaw, time_weight=weight, limits=limits
                 )
                 if result.best is None:  # nor gently: whatever is feasible
-                    result = self.planner.plan(
-                        t_s, p0, v0, a0, goal, floor, GRAVITY_NED, yaw, time_weight=weight, view=view
-                    )
+                    result = self.planner.plan(t_s, p0, v0, a0, goal, floor, GRAVITY_NED, yaw, time_weight=weight)
                 if result.best is None:
                     # too far behind for any intercept within the horizon: a longer chase, rather than
                     # flying on along the previous plan (an exploration leg) away from the platform
                     hmax = self.cfg.planning.horizon_max_s
                     chase = self.planner.durations_s(self.cfg.planning.n_candidates, (hmax, 3.0 * hmax))
                     result = self.planner.plan(
-                        t_s, p0, v0, a0, goal, floor, GRAVITY_NED, yaw, chase, time_weight=weight, view=view
+                        t_s, p0, v0, a0, goal, floor, GRAVITY_NED, yaw, chase, time_weight=weight
                     )
         else:
             return
@@ -633,24 +623,6 @@ class CompanionCore:
             return p_est + v_est * dt, np.broadcast_to(v_est, (k, 3)).copy(), np.zeros((k, 3))
 
         return height, durations, straight
-
-    def _view_target(
-        self,
-        predictor: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]],
-        t_s: float,
-        yaw_rad: float,
-    ) -> ViewTarget | None:
-        """The platform's predicted deck positions over the next ``view_horizon_s`` for the planner's
-        view test (planning/visibility.py); None with ``planning.view_aware`` off."""
-        pc = self.cfg.planning
-        if not pc.view_aware:
-            return None
-        times = pc.view_horizon_s * np.arange(1, pc.view_samples + 1) / pc.view_samples
-        p, _, _ = predictor(t_s + times)
-        p = np.asarray(p, float)
-        if not np.isfinite(p).all():
-            return None
-        return ViewTarget(times, p, yaw_rad, self.camera_view)
 
     def _yaw_hold(self, state: VehicleState) -> float:
         """The heading kept while tracking and landing: the one the vehicle had when tracking began

@@ -32,13 +32,6 @@ class PlanningConfig:
     # straight-line one before (a turn rate fitted to a few detections predicts worse than none)
     unsure_turn_std_rad_s: float = bounded(0.2, 0.0, 10.0, "rad/s")
     floor_clearance_m: float = bounded(0.5, 0.0, 20.0, "m")  # above the deck until landing
-    # tracking before the lock: of the feasible intercepts, the cheapest of those that keep the
-    # platform in the camera's view at the most of ``view_samples`` instants over ``view_horizon_s``
-    # (planning/visibility.py; the image's half-angles shrunk by ``view_margin``); false: cost alone
-    view_aware: bool = True
-    view_horizon_s: float = bounded(1.0, 0.05, 10.0, "s")
-    view_samples: int = bounded(5, 1, 50)
-    view_margin: float = bounded(0.85, 0.05, 1.0)
     # a waypoint leg (takeoff, exploration, hold) is re-planned this often, not every planning cycle:
     # its plan starts from the running reference and reaches four seconds ahead, so one made a few
     # cycles ago still leads the way (0.06 s: every third cycle at 50 Hz); 0 re-plans every cycle

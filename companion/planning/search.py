@@ -30,7 +30,6 @@ from companion.planning.feasibility import (
 )
 from companion.planning.primitive import PlanningInputError, PrimitiveBatch, solve
 from companion.planning.trajectory import Trajectory
-from companion.planning.visibility import ViewTarget, view_misses
 
 # target(times_s (n,)) -> (p (n, 3), v (n, 3) or None = free, a (n, 3) or None = free)
 Target = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray | None, np.ndarray | None]]
@@ -191,15 +190,12 @@ class CandidateSearch:
         durations_s: np.ndarray | None = None,
         time_weight: float | None = None,
         limits: InputLimits | None = None,
-        view: ViewTarget | None = None,
     ) -> SearchResult:
         """One planning cycle from the state at ``t_s`` towards ``target``.
 
         ``time_weight`` overrides ``cfg.time_weight`` for this cycle (see ``cheapest_feasible``);
         ``limits`` overrides the configured input limits (a tighter thrust bound keeps the tilt, and
-        so the camera's view, in bounds); with ``view`` the cheapest is taken among the feasible
-        candidates that have the target out of the camera's view at the fewest of its sample instants
-        (companion/planning/visibility.py).
+        so the camera's view, in bounds).
 
         ``p0`` (m), ``v0`` (m/s), ``a0`` (m/s^2): the start state, world NED (usually the running
         reference at ``t_s``); ``target(times_s)`` gives the end states at the absolute times
@@ -213,8 +209,7 @@ class CandidateSearch:
             t_s, p0, v0, a0, durations, end_p, end_v, end_a, self.limits if limits is None else limits, floor,
             gravity,
         )
-        weight = self.cfg.time_weight if time_weight is None else time_weight
-        return self._select(batch, yaw_rad, weight, view, gravity)
+        return self._select(batch, yaw_rad, self.cfg.time_weight if time_weight is None else time_weight)
 
     def plan_to_waypoint(
         self,
@@ -242,25 +237,13 @@ class CandidateSearch:
 
         return self.plan(t_s, p0, v0, a0, fixed, floor, gravity, yaw_rad, durations_s)
 
-    def _select(
-        self,
-        batch: CandidateBatch,
-        yaw_rad: float,
-        time_weight: float,
-        view: ViewTarget | None = None,
-        gravity: np.ndarray = GRAVITY_NED,
-    ) -> SearchResult:
+    def _select(self, batch: CandidateBatch, yaw_rad: float, time_weight: float) -> SearchResult:
         reasons = batch.reasons()
         # batch.cheapest_feasible(time_weight) and the count, from one feasibility mask
         ok = (batch.input_code == _FEASIBLE) & batch.position_ok
         best_i: int | None = None
         n_feasible = int(np.count_nonzero(ok))
         if n_feasible:
-            if view is not None:  # of the feasible ones, those that lose the target least often
-                idx = np.flatnonzero(ok)
-                misses = view_misses(batch.primitives.take(idx), view, gravity)
-                ok = ok.copy()
-                ok[idx[misses > misses.min()]] = False
             cost = batch.primitives.cost + time_weight * batch.primitives.duration_s
             best_i = int(np.argmin(np.where(ok, cost, np.inf)))
         if best_i is None:
