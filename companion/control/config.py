@@ -27,10 +27,6 @@ class ControlConfig:
     kd_z: float = bounded(5.0, 0.0, 50.0, "1/s")
     k_att_rp: float = bounded(10.0, 0.0, 100.0, "1/s")  # attitude error to body rate, roll/pitch
     k_att_yaw: float = bounded(3.0, 0.0, 100.0, "1/s")
-    # the roll/pitch angular deceleration the tilt feedback plans to stop with: beyond the error
-    # tilt_accel_rad_s2 / k_att_rp^2 (11.5 deg) the feedback is sqrt-shaped (controller._sqrt_shaped)
-    # so that a large attitude change ends without overshoot; 0: linear all the way
-    tilt_accel_rad_s2: float = bounded(20.0, 0.0, 1000.0, "rad/s^2")
     max_pos_error_m: float = bounded(1.0, 0.05, 20.0, "m")  # error clipping, horizontal, per axis
     max_vel_error_m_s: float = bounded(2.0, 0.05, 20.0, "m/s")
     max_pos_error_z_m: float = bounded(0.5, 0.05, 20.0, "m")  # error clipping, vertical

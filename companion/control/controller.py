@@ -160,23 +160,6 @@ def _tilt_rates(q_est: Vec4, q_des: Vec4, k_rp: float, k_yaw: float) -> Vec:
     return 2.0 * k_rp * rp_x, 2.0 * k_rp * rp_y, 2.0 * k_yaw * yaw_z
 
 
-def _sqrt_shaped(w: Vec, k_rp: float, accel_rad_s2: float, linear_rad: float) -> Vec:
-    """The roll/pitch feedback of a large tilt error shaped like ArduPilot's sqrt controller: within
-    ``linear_rad`` it is ``k_rp`` times the error (unchanged), beyond it the rate from which the
-    vehicle can still stop at the desired attitude decelerating at ``accel_rad_s2``,
-    ``sqrt(2 accel (error - linear / 2))`` (continuous at the join, where both are
-    ``accel / k_rp``). A linear feedback commands the rate limit for any error above
-    max_rate / k_rp (34 degrees with the defaults) until the error is almost gone, and an airframe
-    that cannot stop that spin in the last few degrees overshoots: in a campaign trial a 45 degree
-    change of the desired thrust direction a metre above the deck (a figure-8's turn reversing)
-    rolled the vehicle to 48 degrees past a desired 35 and dropped it onto the deck at 1.2 m/s."""
-    error = math.hypot(w[0], w[1]) / k_rp
-    if error <= linear_rad:
-        return w
-    scale = math.sqrt(2.0 * accel_rad_s2 * (error - 0.5 * linear_rad)) / (k_rp * error)
-    return w[0] * scale, w[1] * scale, w[2]
-
-
 def tilt_prioritised_rates(q_est: np.ndarray, q_des: np.ndarray, k_rp: float, k_yaw: float) -> np.ndarray:
     """Feedback body rates (FRD, rad/s) from the attitude error, tilt separated from yaw.
 
@@ -269,8 +252,6 @@ class PositionController:
     def __init__(self, cfg: ControlConfig) -> None:
         self.cfg = cfg
         self._max_tilt_rad = math.radians(cfg.max_tilt_deg)
-        # the tilt error up to which the feedback is linear (k_att_rp * error), sqrt-shaped beyond it
-        self._tilt_linear_rad = cfg.tilt_accel_rad_s2 / cfg.k_att_rp**2 if cfg.k_att_rp > 0.0 else 0.0
         self._kp = np.array([cfg.kp_xy, cfg.kp_xy, cfg.kp_z])
         self._kd = np.array([cfg.kd_xy, cfg.kd_xy, cfg.kd_z])
         self._kp_list, self._kd_list = self._kp.tolist(), self._kd.tolist()
@@ -338,8 +319,6 @@ class PositionController:
 
         q_des = _rot_to_quat((xd[0], yd[0], zd[0], xd[1], yd[1], zd[1], xd[2], yd[2], zd[2]))
         w_fb = _tilt_rates(q_est, q_des, cfg.k_att_rp, cfg.k_att_yaw)
-        if self._tilt_linear_rad > 0.0:
-            w_fb = _sqrt_shaped(w_fb, cfg.k_att_rp, cfg.tilt_accel_rad_s2, self._tilt_linear_rad)
         rates = _saturate_rates(
             (w_ff[0] + w_fb[0], w_ff[1] + w_fb[1], w_ff[2] + w_fb[2]), cfg.max_rate_rp_rad_s, cfg.max_rate_yaw_rad_s
         )
