@@ -744,7 +744,11 @@ class CompanionCore:
             else:
                 ref = self._reference_source(t_s)
                 self.reference = ref
-                out = self.controller.update(state, ref, self.hover.hover_thrust, self._flare_tilt_rad(t_s, state))
+                slew = self.cfg.control.landing_tilt_slew_rad_s
+                landing = cmd.state is MissionState.LANDING and slew > 0.0
+                out = self.controller.update(
+                    state, ref, self.hover.hover_thrust, self._flare_tilt_rad(t_s, state), slew if landing else None
+                )
                 # the hover-thrust filter learns only from unsaturated, moderately tilted flight: at
                 # the thrust limit the commanded thrust is not what the vehicle produces
                 in_air = self.status.landed_state is LandedState.IN_AIR

@@ -32,6 +32,10 @@ class ControlConfig:
     max_pos_error_z_m: float = bounded(0.5, 0.05, 20.0, "m")  # error clipping, vertical
     max_vel_error_z_m_s: float = bounded(1.0, 0.05, 20.0, "m/s")
     max_tilt_deg: float = bounded(50.0, 5.0, 85.0, "deg")
+    # landing: the desired thrust direction turns at most this fast (a step of the platform's
+    # prediction, a figure-8's turn reversal taken in the last metre, otherwise asks for a new tilt
+    # at once and the attitude loop overshoots it); 0: no limit
+    landing_tilt_slew_rad_s: float = bounded(2.5, 0.0, 100.0, "rad/s")
     min_thrust_m_s2: float = bounded(2.0, 0.0, 20.0, "m/s^2")
     max_thrust_m_s2: float = bounded(17.0, 1.0, 60.0, "m/s^2")  # 1.85 g less margin
     max_rate_rp_rad_s: float = bounded(6.0, 0.1, 30.0, "rad/s")  # norm of the roll/pitch rate

@@ -160,6 +160,26 @@ def _tilt_rates(q_est: Vec4, q_des: Vec4, k_rp: float, k_yaw: float) -> Vec:
     return 2.0 * k_rp * rp_x, 2.0 * k_rp * rp_y, 2.0 * k_yaw * yaw_z
 
 
+_SLEW_GAP_S = 0.1  # desired thrust vectors further apart than this are not slew-limited
+
+
+def _slewed(prev: Vec, t: Vec, max_angle_rad: float) -> Vec:
+    """``t`` with its direction turned from ``prev``'s by at most ``max_angle_rad`` (its magnitude
+    kept): the desired thrust direction rotates towards a step instead of jumping to it."""
+    np_, nt = _norm3(prev), _norm3(t)
+    if np_ < _ALMOST_ZERO_THRUST_M_S2 or nt < _ALMOST_ZERO_THRUST_M_S2:
+        return t
+    u = (prev[0] / np_, prev[1] / np_, prev[2] / np_)
+    w = (t[0] / nt, t[1] / nt, t[2] / nt)
+    c = min(1.0, max(-1.0, u[0] * w[0] + u[1] * w[1] + u[2] * w[2]))
+    angle = math.acos(c)
+    if angle <= max_angle_rad or angle > math.pi - 1e-6:
+        return t
+    s_full = math.sin(angle)
+    a, b = math.sin(angle - max_angle_rad) / s_full, math.sin(max_angle_rad) / s_full
+    return (nt * (a * u[0] + b * w[0]), nt * (a * u[1] + b * w[1]), nt * (a * u[2] + b * w[2]))
+
+
 def tilt_prioritised_rates(q_est: np.ndarray, q_des: np.ndarray, k_rp: float, k_yaw: float) -> np.ndarray:
     """Feedback body rates (FRD, rad/s) from the attitude error, tilt separated from yaw.
 
@@ -252,12 +272,18 @@ class PositionController:
     def __init__(self, cfg: ControlConfig) -> None:
         self.cfg = cfg
         self._max_tilt_rad = math.radians(cfg.max_tilt_deg)
+        self._t_des_prev: tuple[float, Vec] | None = None  # the last desired thrust vector and its time
         self._kp = np.array([cfg.kp_xy, cfg.kp_xy, cfg.kp_z])
         self._kd = np.array([cfg.kd_xy, cfg.kd_xy, cfg.kd_z])
         self._kp_list, self._kd_list = self._kp.tolist(), self._kd.tolist()
 
     def update(
-        self, state: VehicleState, ref: Reference, hover_thrust: float | None = None, max_tilt_rad: float | None = None
+        self,
+        state: VehicleState,
+        ref: Reference,
+        hover_thrust: float | None = None,
+        max_tilt_rad: float | None = None,
+        max_slew_rad_s: float | None = None,
     ) -> ControlOutput:
         """One control step for ``ref.t_s``.
 
@@ -296,6 +322,10 @@ class PositionController:
             cfg.min_thrust_m_s2, cfg.max_thrust_m_s2,
             self._max_tilt_rad if max_tilt_rad is None else min(self._max_tilt_rad, max_tilt_rad),
         )
+        prev, self._t_des_prev = self._t_des_prev, (ref.t_s, t_des)
+        if max_slew_rad_s is not None and prev is not None and 0.0 < ref.t_s - prev[0] <= _SLEW_GAP_S:
+            t_des = _slewed(prev[1], t_des, max_slew_rad_s * (ref.t_s - prev[0]))
+            self._t_des_prev = (ref.t_s, t_des)
         xd, yd, zd = _attitude(t_des, yaw, r_est)
         # thrust on the axis the vehicle has now, so a tilt error does not push sideways at full thrust;
         # but never less than what holds the desired vertical thrust at the tilt it has now: rolling
