@@ -25,13 +25,20 @@ class IdealQuadrotor:
     rate_lag_s: float = 0.03
     t_s: float = 0.0
     accel_m_s2: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    # the body rates change at most this fast (rad/s^2, the motors' torque); None: only the lag
+    max_angular_accel_rad_s2: float | None = None
 
     def step(self, dt_s: float, rates_cmd_rad_s: np.ndarray, thrust_norm: float, substeps: int = 4) -> None:
         h = dt_s / substeps
         u = min(max(thrust_norm, 0.0), 1.0)
         f = GRAVITY_M_S2 * THRUST_TO_WEIGHT * u
         for _ in range(substeps):
-            self.rates_rad_s = self.rates_rad_s + (rates_cmd_rad_s - self.rates_rad_s) * (h / self.rate_lag_s)
+            change = (rates_cmd_rad_s - self.rates_rad_s) * (h / self.rate_lag_s)
+            if self.max_angular_accel_rad_s2 is not None:
+                n = float(np.linalg.norm(change))
+                if n > self.max_angular_accel_rad_s2 * h:
+                    change = change * (self.max_angular_accel_rad_s2 * h / n)
+            self.rates_rad_s = self.rates_rad_s + change
             acc = GRAVITY_NED + quat_to_rot(self.q_wxyz) @ np.array([0.0, 0.0, -f])
             self.p_m = self.p_m + self.v_m_s * h + 0.5 * acc * h * h
             self.v_m_s = self.v_m_s + acc * h

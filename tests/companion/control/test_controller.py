@@ -241,3 +241,43 @@ def test_hover_thrust_adapts_from_0_4_in_flight_and_keeps_the_hover() -> None:
     assert abs(at[2.0] - TRUE_HOVER_THRUST) < 0.003  # measured 0.5395 at 2 s (true 0.5405)
     assert abs(at[3.0] - TRUE_HOVER_THRUST) < 0.001
     assert h[h[:, 0] > 5.0, 2].max() < 0.01  # and the hover error is gone without an integrator
+
+
+def test_slewed_turns_a_thrust_direction_by_at_most_the_angle_and_keeps_its_magnitude() -> None:
+    from companion.control.controller import _slewed
+
+    prev = (0.0, 0.0, -9.81)
+    t = (9.81 * math.sin(math.radians(40.0)), 0.0, -9.81 * math.cos(math.radians(40.0)))
+    out = _slewed(prev, t, math.radians(10.0))
+    assert math.hypot(*out) == pytest.approx(math.hypot(*t))
+    tilt = math.degrees(math.atan2(out[0], -out[2]))
+    assert tilt == pytest.approx(10.0) and out[1] == pytest.approx(0.0)
+    assert _slewed(prev, t, math.radians(45.0)) == t  # within the angle: unchanged
+    assert _slewed((0.0, 0.0, 0.0), t, 0.01) == t  # no direction to turn from
+
+
+def _landing_step(slew_rad_s: float | None) -> tuple[float, float]:
+    """Hover level, then a step of the feed-forward acceleration to a 35 deg tilt: (peak tilt deg,
+    largest tilt change between two 10 ms steps in deg) with the desired direction slew-limited."""
+    quad = IdealQuadrotor(p_m=np.array([0.0, 0.0, -1.0]), rate_lag_s=0.05, max_angular_accel_rad_s2=15.0)
+    cfg = replace(ControlConfig(), kp_xy=0.0, kd_xy=0.0, kp_z=0.0, kd_z=0.0)
+    ctl = PositionController(cfg)
+    a = GRAVITY_M_S2 * math.tan(math.radians(35.0))
+    tilts = []
+    for k in range(150):
+        acc = np.array([a, 0.0, 0.0]) if k >= 20 else Z3
+        ref = Reference(k * DT_S, np.array([0.0, 0.0, -1.0]), Z3, acc, Z3, 0.0)
+        out = ctl.update(quad.state(), ref, TRUE_HOVER_THRUST, None, slew_rad_s)
+        quad.step(DT_S, out.rates_rad_s, out.thrust_norm)
+        tilts.append(math.degrees(tilt_rad(quad.q_wxyz)))
+    return max(tilts), float(np.max(np.abs(np.diff(tilts))))
+
+
+def test_a_slew_limited_step_of_the_desired_tilt_overshoots_less() -> None:
+    # an airframe slower than the attitude loop (15 rad/s^2, 50 ms of rate lag), as in the landing
+    # where a figure-8's reversal stepped the desired tilt by 45 degrees a metre above the deck
+    peak_step, fastest_step = _landing_step(None)
+    peak_slew, fastest_slew = _landing_step(ControlConfig().landing_tilt_slew_rad_s)
+    assert peak_step > 37.5  # measured 38.0 deg, 3.0 past the desired 35
+    assert peak_slew < peak_step - 1.0  # measured 36.5
+    assert fastest_slew < 0.9 * fastest_step  # measured 1.48 against 1.69 deg per 10 ms
