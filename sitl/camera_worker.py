@@ -17,6 +17,8 @@ same detections either way. ``result`` blocks until the oldest outstanding detec
 from __future__ import annotations
 
 import multiprocessing
+import os
+import time
 from collections import deque
 from collections.abc import Callable
 from multiprocessing.connection import Connection
@@ -60,6 +62,26 @@ def _unpack_states(truth: Any, platform: Any) -> tuple[Any, Any]:
     return truth, platform
 
 
+# How long a side polls its pipe before it blocks on it. A blocked process waits for the kernel to
+# wake it, and an idle virtual CPU wakes slowly (tens of microseconds, on every frame): the main
+# process waits for a result due a millisecond or so of wall time after the frame was sent, the
+# child for the next frame, a few milliseconds away. The poll yields the core to anything runnable,
+# so a busy machine loses little to it. The same jobs and results either way.
+RESULT_SPIN_S = 0.005
+JOB_SPIN_S = 0.010
+
+
+def _spin_until_readable(conn: Connection, limit_s: float) -> None:
+    """Poll ``conn`` until it has data or ``limit_s`` has passed (the caller's recv then blocks)."""
+    if limit_s <= 0.0 or conn.poll():
+        return
+    deadline = time.perf_counter() + limit_s
+    while not conn.poll():
+        if time.perf_counter() > deadline:
+            return
+        os.sched_yield()
+
+
 def available() -> bool:
     """Whether this platform can fork (the worker needs the parent's objects without pickling), and
     this process may have children (a campaign's pool workers are daemonic and may not)."""
@@ -77,6 +99,7 @@ def _serve(conn: Connection, factory: Factory) -> None:
         conn.send(("error", f"camera worker set-up failed: {exc!r}"))
         return
     while True:
+        _spin_until_readable(conn, JOB_SPIN_S)
         job = conn.recv()
         if job is None:
             return
@@ -128,6 +151,7 @@ class CameraWorker:
         if not self._outstanding:
             raise RuntimeError("no detection outstanding")
         self._outstanding.popleft()
+        _spin_until_readable(self._conn, RESULT_SPIN_S)
         try:
             status, payload = self._conn.recv()
         except EOFError as exc:

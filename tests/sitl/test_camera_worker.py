@@ -108,3 +108,25 @@ def test_lost_frames_are_skipped_not_rendered() -> None:
         assert worker.result() == ["render a", "skip b", "render c"]
     finally:
         worker.close()
+
+
+def test_spin_returns_when_readable_or_at_its_limit() -> None:
+    import multiprocessing
+    import time
+
+    from sitl.camera_worker import _spin_until_readable
+
+    a, b = multiprocessing.Pipe()
+    try:
+        t0 = time.perf_counter()
+        _spin_until_readable(a, 0.02)  # nothing comes: polls until the limit, then gives up
+        assert time.perf_counter() - t0 >= 0.02
+        assert not a.poll()
+        b.send("x")
+        _spin_until_readable(a, 10.0)  # readable: back at once (a 10 s limit would hang the test)
+        assert a.recv() == "x"
+        _spin_until_readable(a, 0.0)  # no spinning asked for: nothing happens
+        assert not a.poll()
+    finally:
+        a.close()
+        b.close()
