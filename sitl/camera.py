@@ -4,7 +4,14 @@ Every surface is a plane, so a frame is a few perspective warps (OpenCV), no per
 the ground (z = 0, a textured surface generated once from the seed, with the decoys painted on it:
 white squares, disks, road markings) and the pad on the platform's deck (z = -deck height), over the
 dark silhouette of the vehicle's body. Textures are mip-mapped, and the level whose texel matches the
-pixel footprint is warped, so that small far-away patterns do not alias. Then, in float32: motion blur
+pixel footprint is warped, so that small far-away patterns do not alias. Two settings trade
+fidelity for speed, both off by default (benchmarks/lockstep.md has what each gives): ``ground_scale``
+below 1 warps the ground at that fraction of the resolution and upsamples it (the platform and the
+pad stay at full resolution); ``fast_warp`` takes OpenCV's vectorised constant-border paths (a
+ground warp whose every pixel samples inside its texture, the pad through a mask) and saturates
+the noisy frame straight to uint8: every pixel within two gray levels of the exact path (nearly
+all within one) but along the pad's one-pixel edge. Then, in
+float32: motion blur
 (a line kernel along the image motion of the tag during the exposure), exposure gain, vignetting and
 sensor noise (drawn from a buffer made once). With distortion in the calibration the ideal pinhole
 image is rendered on a larger canvas and remapped through precomputed maps.
@@ -25,7 +32,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from companion.geometry import quat_from_rotvec, quat_mul, quat_to_rot
+from companion.geometry import quat_mul_floats, quat_to_rot
 from companion.messages import Frame
 from companion.vision.calibration import CameraCalibration
 from companion.vision.tag import TagGeometry
@@ -51,6 +58,54 @@ GROUND_MARGIN_M = 25.0  # ground texture beyond the mission area on each side
 # stalled the machine
 GROUND_MAX_SIDE_M = 150.0
 GROUND_CACHE_SIZE = 2  # ground textures kept for the next renderer (~26 MB each at the default area)
+
+
+def _rotvec_quat(x: float, y: float, z: float) -> tuple[float, float, float, float]:
+    """geometry.quat_from_rotvec in floats."""
+    angle = math.sqrt(x * x + y * y + z * z)
+    if angle < 1e-12:
+        w, x, y, z = 1.0, 0.5 * x, 0.5 * y, 0.5 * z
+        n = math.sqrt(w * w + x * x + y * y + z * z)
+        return w / n, x / n, y / n, z / n
+    s = math.sin(0.5 * angle) / angle
+    return math.cos(0.5 * angle), x * s, y * s, z * s
+
+
+def _rot_floats(w: float, x: float, y: float, z: float) -> list[list[float]]:
+    """geometry.quat_to_rot in floats."""
+    return [
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ]
+
+
+def _border_for(h_src_to_dst: np.ndarray, size: tuple[int, int], src_shape: tuple[int, ...]) -> int:
+    """The border mode of a warp whose outside mirrors the source (BORDER_REFLECT): when every
+    output pixel samples inside the source the border is never read, and OpenCV's constant-border
+    warp (OpenCV 5's vectorised path; its rounding differs by at most one gray level) is used."""
+    (a, b, c), (d, e, f), (g, k, m) = h_src_to_dst.tolist()
+    # the adjugate maps output pixels back to the source (the inverse up to a scale; the sign of
+    # the scale is the determinant's, so that the depths below keep theirs)
+    inv = ((e * m - f * k, c * k - b * m, b * f - c * e),
+           (f * g - d * m, a * m - c * g, c * d - a * f),
+           (d * k - e * g, b * g - a * k, a * e - b * d))  # fmt: skip
+    det = a * inv[0][0] + b * inv[1][0] + c * inv[2][0]
+    if not math.isfinite(det) or det == 0.0:
+        return cv2.BORDER_REFLECT
+    rows, cols = src_shape[0], src_shape[1]
+    w, h = size
+    for x, y in ((0.0, 0.0), (w - 1.0, 0.0), (w - 1.0, h - 1.0), (0.0, h - 1.0)):
+        z = (inv[2][0] * x + inv[2][1] * y + inv[2][2]) / det
+        if z <= 1e-12:  # the horizon is in view: the source's preimage is not bounded
+            return cv2.BORDER_REFLECT
+        u = (inv[0][0] * x + inv[0][1] * y + inv[0][2]) / det / z
+        v = (inv[1][0] * x + inv[1][1] * y + inv[1][2]) / det / z
+        # the output rectangle's preimage is the convex quadrilateral of its corners; bilinear
+        # sampling reads the texel after each coordinate, so one texel of margin on the far sides
+        if not (0.0 <= u <= cols - 2.0 and 0.0 <= v <= rows - 2.0):
+            return cv2.BORDER_REFLECT
+    return cv2.BORDER_CONSTANT
 
 
 @dataclass(frozen=True, slots=True)
@@ -233,6 +288,7 @@ class CameraRenderer:
         self.body_size_m = body_size_m
         self.width, self.height = calib.width, calib.height
         self._canvas_setup()
+        self._k_rows = self.k_ideal.tolist()
         pad = (
             apriltag_texture(geometry, apriltag_id)
             if render_cfg.pad_texture == "apriltag"
@@ -268,6 +324,8 @@ class CameraRenderer:
         self.decoys = list(made[1])
         n = self.canvas_w * self.canvas_h
         self._noise = (rng.standard_normal(n + 8192) * render_cfg.noise_std).astype(np.float32)
+        if render_cfg.fast_warp:
+            self._noise -= np.float32(0.5)  # see render
         yy, xx = np.mgrid[0 : self.height, 0 : self.width].astype(np.float32)
         r2 = ((xx - calib.k[0, 2]) / (0.5 * self.width)) ** 2 + ((yy - calib.k[1, 2]) / (0.5 * self.width)) ** 2
         r2_corner = ((0.5 * self.width) ** 2 + (0.5 * self.height) ** 2) / (0.5 * self.width) ** 2
@@ -364,6 +422,16 @@ class CameraRenderer:
         uv = (p_c @ self.k_ideal.T)[:, :2] / np.where(np.abs(z) < 1e-9, 1e-9, z)[:, None]
         return uv, z
 
+    def _pixel(self, r_wc: list[list[float]], c_w: list[float], p_w: list[float]) -> tuple[float, float, float]:
+        """``project`` of one point, in floats: (u, v, depth)."""
+        dx, dy, dz = p_w[0] - c_w[0], p_w[1] - c_w[1], p_w[2] - c_w[2]
+        xc = dx * r_wc[0][0] + dy * r_wc[1][0] + dz * r_wc[2][0]
+        yc = dx * r_wc[0][1] + dy * r_wc[1][1] + dz * r_wc[2][1]
+        zc = dx * r_wc[0][2] + dy * r_wc[1][2] + dz * r_wc[2][2]
+        (k00, k01, k02), (k10, k11, k12), _ = self._k_rows
+        zz = 1e-9 if abs(zc) < 1e-9 else zc
+        return (k00 * xc + k01 * yc + k02 * zc) / zz, (k10 * xc + k11 * yc + k12 * zc) / zz, zc
+
     def _plane_h(self, r_wc: np.ndarray, c_w: np.ndarray, z0: float) -> np.ndarray:
         """Homography from world plane (x, y) at height z0 (NED) to canvas pixels."""
         m = np.array([[1.0, 0.0, -c_w[0]], [0.0, 1.0, -c_w[1]], [0.0, 0.0, z0 - c_w[2]]])
@@ -393,26 +461,55 @@ class CameraRenderer:
         footprint = height_m / axis_cos / self.k_ideal[0, 0]
         size = (self.canvas_w, self.canvas_h)
 
-        tex, texel = self._level(self._ground_levels, GROUND_RES_M, footprint)
-        x0, y0 = self._ground_origin
-        a_g = np.array([[0.0, texel, x0], [texel, 0.0, y0], [0.0, 0.0, 1.0]])
-        img = cv2.warpPerspective(
-            tex, self._plane_h(r_wc, c_w, 0.0) @ a_g, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT
-        )
+        img = self._ground(r_wc, c_w, footprint, size)
         if platform is not None:
             self._draw_platform(img, r_wc, c_w, platform)
-        work = img.astype(np.float32)
+        fast = self.cfg.fast_warp
+        # fast: three passes over the frame, the blur (float32 out), gain and vignetting (float32
+        # out), noise with the conversion to uint8 (saturated: the noise buffer then carries the
+        # -0.5 that makes OpenCV's rounding the truncation of the exact path's clip-and-cast)
+        work: np.ndarray = img if fast else img.astype(np.float32)
         if self.cfg.motion_blur and self.cfg.exposure_s > 0.0:
             work = self._blur(work, truth, platform, r_wc, c_w)
         if self._maps is not None:
-            work = np.asarray(cv2.remap(work, self._maps[0], self._maps[1], cv2.INTER_LINEAR), np.float32)
+            work = np.asarray(cv2.remap(work.astype(np.float32), self._maps[0], self._maps[1], cv2.INTER_LINEAR),
+                              np.float32)
         g = float(np.exp(self.rng.normal(0.0, self.cfg.exposure_jitter))) if gain is None else gain
-        cv2.multiply(work, self._vignette, dst=work, scale=g)
         n = self.width * self.height
+        if fast:
+            work = cv2.multiply(work, self._vignette, dtype=cv2.CV_32F, scale=g)
+            off = int(self.rng.integers(0, self._noise.size - n))
+            return cv2.add(work, self._noise[off : off + n].reshape(self.height, self.width), dtype=cv2.CV_8U)
+        cv2.multiply(work, self._vignette, dst=work, scale=g)
         off = int(self.rng.integers(0, self._noise.size - n))
         cv2.add(work, self._noise[off : off + n].reshape(self.height, self.width), dst=work)
         np.clip(work, 0.0, 255.0, out=work)
         return work.astype(np.uint8)
+
+    def _ground(self, r_wc: np.ndarray, c_w: np.ndarray, footprint_m: float, size: tuple[int, int]) -> np.ndarray:
+        """The ground seen from the camera: a warp of the texture level that matches the pixel
+        footprint, at ``cfg.ground_scale`` of the canvas and upsampled to it (with ``fast_warp``
+        through OpenCV's constant-border path where the texture covers the whole view)."""
+        scale = self.cfg.ground_scale
+        out = size
+        s_mat = None
+        if scale < 1.0:
+            out = (max(2, round(size[0] * scale)), max(2, round(size[1] * scale)))
+            sx, sy = out[0] / size[0], out[1] / size[1]
+            # canvas pixel X -> small pixel (X + 0.5) s - 0.5: the centres cv2.resize aligns
+            s_mat = np.array([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5], [0.0, 0.0, 1.0]])
+            footprint_m /= min(sx, sy)
+        tex, texel = self._level(self._ground_levels, GROUND_RES_M, footprint_m)
+        x0, y0 = self._ground_origin
+        a_g = np.array([[0.0, texel, x0], [texel, 0.0, y0], [0.0, 0.0, 1.0]])
+        h_tex = self._plane_h(r_wc, c_w, 0.0) @ a_g
+        if s_mat is not None:
+            h_tex = s_mat @ h_tex
+        border = _border_for(h_tex, out, tex.shape) if self.cfg.fast_warp else cv2.BORDER_REFLECT
+        img = cv2.warpPerspective(tex, h_tex, out, flags=cv2.INTER_LINEAR, borderMode=border)
+        if s_mat is not None:
+            img = cv2.resize(img, size, interpolation=cv2.INTER_LINEAR)
+        return img
 
     def skip(self, truth: VehicleTruth, platform: PlatformTruth | None, t_s: float, gain: float | None = None) -> None:
         """Make the random draws of ``render`` without the image: for a frame nobody will see (a
@@ -465,12 +562,25 @@ class CameraRenderer:
         p_to_w = np.array([[c, -s, platform.p_m[0]], [s, c, platform.p_m[1]], [0.0, 0.0, 1.0]])
         shift = np.array([[1.0, 0.0, -lo[0]], [0.0, 1.0, -lo[1]], [0.0, 0.0, 1.0]])
         h = shift @ self._plane_h(r_wc, c_w, platform.p_m[2]) @ p_to_w @ a_p
-        roi = img[lo[1] : hi[1], lo[0] : hi[0]].copy()
-        cv2.warpPerspective(
-            tex, h, (hi[0] - lo[0], hi[1] - lo[1]), dst=roi, flags=cv2.INTER_LINEAR,
-            borderMode=cv2.BORDER_TRANSPARENT,
-        )  # fmt: skip
-        img[lo[1] : hi[1], lo[0] : hi[0]] = roi
+        roi_size = (int(hi[0] - lo[0]), int(hi[1] - lo[1]))
+        if not self.cfg.fast_warp:
+            roi = img[lo[1] : hi[1], lo[0] : hi[0]].copy()
+            cv2.warpPerspective(tex, h, roi_size, dst=roi, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_TRANSPARENT)
+            img[lo[1] : hi[1], lo[0] : hi[0]] = roi
+            return
+        # fast: the pad over what is there from a constant-border warp (OpenCV's vectorised path; a
+        # transparent-border warp takes twice as long) copied through the mask of the pixels whose
+        # centres fall inside the texture's square, the pixels a transparent border would write
+        # the border value is the pad's own edge texel: the edge pixels blend with it, not with black
+        pad_img = cv2.warpPerspective(tex, h, roi_size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                                      borderValue=int(tex[0, 0]))
+        e = n - 1.0
+        square = np.array([[0.0, e, e, 0.0], [0.0, 0.0, e, e], [1.0, 1.0, 1.0, 1.0]])
+        q = h @ square
+        mask = np.zeros((roi_size[1], roi_size[0]), np.uint8)
+        quad = np.round((q[:2] / q[2]).T * 16.0).astype(np.int32)
+        cv2.fillConvexPoly(mask, quad, 255, cv2.LINE_8, 4)
+        cv2.copyTo(pad_img, mask, img[lo[1] : hi[1], lo[0] : hi[0]])
 
     def _blur(
         self,
@@ -481,23 +591,32 @@ class CameraRenderer:
         c_w: np.ndarray,
     ) -> np.ndarray:
         """Linear motion blur along the image motion of the tag centre (or of the ground point on the
-        optical axis when no platform is in view) over the exposure: one kernel for the frame."""
+        optical axis when no platform is in view) over the exposure: one kernel for the frame.
+        ``work`` (uint8 or float32) comes back float32 when blurred, unchanged when the motion is
+        under a pixel."""
+        # in floats (a few points and one rotation per frame: numpy's per-call cost dominated)
         dt = self.cfg.exposure_s
-        q2 = quat_mul(truth.q_wxyz, quat_from_rotvec(truth.rates_rad_s * dt))
-        r_wb2 = quat_to_rot(q2)
-        r_wc2, c_w2 = r_wb2 @ self.r_bc, truth.p_m + truth.v_m_s * dt + r_wb2 @ self.t_bc
-        target = None
+        qw, qx, qy, qz = quat_mul_floats(truth.q_wxyz.tolist(), _rotvec_quat(*(truth.rates_rad_s * dt).tolist()))
+        r_wb2 = _rot_floats(qw, qx, qy, qz)
+        r_bc, t_bc = self.r_bc.tolist(), self.t_bc.tolist()
+        r_wc2 = [[sum(r_wb2[i][m] * r_bc[m][j] for m in range(3)) for j in range(3)] for i in range(3)]
+        p, v = truth.p_m.tolist(), truth.v_m_s.tolist()
+        c_w2 = [p[i] + v[i] * dt + sum(r_wb2[i][m] * t_bc[m] for m in range(3)) for i in range(3)]
+        rc, cw = r_wc.tolist(), c_w.tolist()
+        target = target2 = None
         if platform is not None:
-            uv, z = self.project(r_wc, c_w, platform.p_m[None, :])
-            if z[0] > 0.1 and 0 <= uv[0, 0] < self.canvas_w and 0 <= uv[0, 1] < self.canvas_h:
-                target, target2 = platform.p_m, platform.p_m + platform.v_m_s * dt
-        if target is None:
-            axis = r_wc[:, 2]
-            lam = -c_w[2] / axis[2] if axis[2] > 1e-3 else 10.0
-            target = target2 = c_w + lam * axis
-        uv1, _ = self.project(r_wc, c_w, np.asarray(target)[None, :])
-        uv2, _ = self.project(r_wc2, c_w2, np.asarray(target2)[None, :])
-        d = uv2[0] - uv1[0]
+            pp = platform.p_m.tolist()
+            u0, v0, z0 = self._pixel(rc, cw, pp)
+            if z0 > 0.1 and 0 <= u0 < self.canvas_w and 0 <= v0 < self.canvas_h:
+                pv = platform.v_m_s.tolist()
+                target, target2 = pp, [pp[i] + pv[i] * dt for i in range(3)]
+        if target is None or target2 is None:
+            axis = [rc[0][2], rc[1][2], rc[2][2]]
+            lam = -cw[2] / axis[2] if axis[2] > 1e-3 else 10.0
+            target = target2 = [cw[i] + lam * axis[i] for i in range(3)]
+        u1, v1, _ = self._pixel(rc, cw, target)
+        u2, v2, _ = self._pixel(r_wc2, c_w2, target2)
+        d = np.array([u2 - u1, v2 - v1])
         length = float(np.hypot(d[0], d[1]))
         if not math.isfinite(length) or length < 1.0:
             return work
@@ -510,4 +629,5 @@ class CameraRenderer:
         p2 = (int(round((cc + u[0]) * 16)), int(round((cc + u[1]) * 16)))
         cv2.line(kernel, p1, p2, 1.0, 1, cv2.LINE_AA, 4)
         kernel /= kernel.sum()
-        return cv2.filter2D(work, -1, kernel, borderType=cv2.BORDER_REFLECT)
+        # float32 in: OpenCV's uint8-to-float32 filter has no vectorised path (15x slower)
+        return cv2.filter2D(work.astype(np.float32, copy=False), -1, kernel, borderType=cv2.BORDER_REFLECT)

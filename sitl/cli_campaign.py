@@ -122,14 +122,17 @@ def clear_of_path(start_xy_m: tuple[float, float], platform: dict[str, Any], tim
     return [float(v) for v in p]
 
 
-def _run_one(args: tuple[int, dict[str, Any]]) -> dict[str, Any]:
-    index, overrides = args
+def _run_one(args: tuple[int, dict[str, Any]] | tuple[int, dict[str, Any], str | None]) -> dict[str, Any]:
+    """One run: (index, scenario overrides[, emulator config file merged over the defaults])."""
+    index, overrides = args[0], args[1]
+    sitl_config = args[2] if len(args) > 2 else None
+    from sitl.config import load_sitl_config
     from sitl.mission_sim import run_mission
     from sitl.scenario import load_scenario
 
     scenario = load_scenario("default", overrides=overrides)
     try:
-        result = run_mission(scenario)
+        result = run_mission(scenario, sitl_cfg=load_sitl_config(sitl_config) if sitl_config else None)
         row = result.contract()
         row["reason"] = result.reason
     except Exception as exc:  # a crash of the software is an outcome to report, not to hide
@@ -259,6 +262,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--frame-loss", type=float, default=0.2)
     parser.add_argument("--gust", type=float, default=3.0, help="largest gust, m/s")
     parser.add_argument("--json", action="store_true", help="one JSON line per run on stdout")
+    parser.add_argument("--sitl-config", type=Path, default=None,
+                        help="emulator config merged over the defaults in every run (e.g. the render's speed settings)")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -279,13 +284,19 @@ def main(args: argparse.Namespace) -> int:
         gust_max_m_s=args.gust,
     )
     scenarios = draw_scenarios(spec)
+    sitl_config = None
+    if args.sitl_config is not None:
+        from sitl.config import load_sitl_config
+
+        load_sitl_config(args.sitl_config)  # a bad file stops here, named, not in every worker
+        sitl_config = str(args.sitl_config)
     args.out.mkdir(parents=True, exist_ok=True)
     start = wall_time()
     rows: list[dict[str, Any]] = []
     ctx = multiprocessing.get_context("fork" if sys.platform.startswith("linux") else "spawn")
     command = "deckland campaign " + " ".join(sys.argv[2:])
     with ctx.Pool(processes=max(1, args.jobs)) as pool:
-        for row in pool.imap_unordered(_run_one, list(enumerate(scenarios))):
+        for row in pool.imap_unordered(_run_one, [(i, sc, sitl_config) for i, sc in enumerate(scenarios)]):
             rows.append(row)
             done = len(rows)
             ok = sum(1 for r in rows if r["outcome"] == "landed_on_platform")

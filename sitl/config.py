@@ -97,6 +97,13 @@ class RenderConfig:
     decoys: int = bounded(40, 0, 1000)
     latency_s: float = bounded(0.01, 0.0, 1.0, "s")  # capture to delivery
     pad_texture: str = "tag"  # tag | apriltag
+    # speed against fidelity (sitl/camera.py; both change the frames, so a seeded run differs; what
+    # they give: benchmarks/lockstep.md, config/sitl_fast_render.yaml): the ground warped at this
+    # fraction of the resolution and upsampled, the platform, pad and tag drawn at full resolution
+    ground_scale: float = bounded(1.0, 0.25, 1.0)
+    # OpenCV's vectorised constant-border warps and a saturating uint8 conversion: every pixel
+    # within two gray levels of the exact path but along the pad's edge
+    fast_warp: bool = False
 
 
 @dataclass(frozen=True)

@@ -81,9 +81,21 @@ def _default() -> tuple[float, str]:
     return result.sim_time_s, result.outcome
 
 
+def _default_fast_render() -> tuple[float, str]:
+    from companion.config.companion import default_config_path
+    from sitl.config import load_sitl_config
+    from sitl.mission_sim import run_mission
+    from sitl.scenario import load_scenario
+
+    sitl_cfg = load_sitl_config(default_config_path("sitl_fast_render.yaml"))
+    result = run_mission(load_scenario("default"), sitl_cfg=sitl_cfg)
+    return result.sim_time_s, result.outcome
+
+
 RUNS: dict[str, tuple[str, Callable[[], tuple[float, str]]]] = {
     "fly": ("`deckland fly` check flight (no camera)", _fly),
     "default": ("`deckland sim --scenario default` (camera)", _default),
+    "fast_render": ("the same with `--sitl-config config/sitl_fast_render.yaml`", _default_fast_render),
 }
 
 

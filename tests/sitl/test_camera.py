@@ -140,3 +140,84 @@ def test_a_very_large_mission_area_gets_a_capped_ground_texture() -> None:
     assert camera_module._capped((-455.0, 455.0)) == (-75.0, 75.0)
     assert camera_module._capped((-40.0, 40.0)) == (-40.0, 40.0)  # the usual areas: unchanged
     assert camera_module._capped((100.0, 400.0)) == (175.0, 325.0)  # round the area's centre
+
+
+def test_constant_border_only_where_the_warp_stays_inside_the_texture():
+    size, shape = (752, 480), (4400, 4400)
+    inside = np.array([[0.5, 0.0, -400.0], [0.0, 0.5, -500.0], [0.0, 0.0, 1.0]])  # texture -> image
+    assert camera._border_for(inside, size, shape) == cv2.BORDER_CONSTANT
+    off_edge = np.array([[0.5, 0.0, 100.0], [0.0, 0.5, 0.0], [0.0, 0.0, 1.0]])  # image x < 100 is left of it
+    assert camera._border_for(off_edge, size, shape) == cv2.BORDER_REFLECT
+    horizon = inside.copy()
+    horizon[2, :2] = [-0.002, 0.0]  # the plane's vanishing line crosses the image
+    assert camera._border_for(horizon, size, shape) == cv2.BORDER_REFLECT
+    assert camera._border_for(np.zeros((3, 3)), size, shape) == cv2.BORDER_REFLECT
+
+
+def test_the_constant_border_warp_matches_the_reflecting_one_inside():
+    tex = cv2.GaussianBlur((np.random.default_rng(2).random((900, 900)) * 255).astype(np.uint8), (0, 0), 1.5)
+    h = np.array([[0.9, 0.2, -150.0], [-0.15, 1.1, -120.0], [1e-5, -2e-5, 1.0]])
+    assert camera._border_for(h, (400, 300), tex.shape) == cv2.BORDER_CONSTANT
+    fast = cv2.warpPerspective(tex, h, (400, 300), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+    ref = cv2.warpPerspective(tex, h, (400, 300), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    assert np.abs(fast.astype(int) - ref.astype(int)).max() <= 1
+
+
+def test_half_resolution_ground_keeps_the_pad_and_the_ground_statistics():
+    kw = dict(seed=5, decoys=5, noise_std=0.0, exposure_jitter=0.0, motion_blur=False, fast_warp=True)
+    full, half = make_renderer(ground_scale=1.0, **kw), make_renderer(ground_scale=0.5, **kw)
+    truth, plat = make_truth([0.3, -0.2, -4.0], (0.05, -0.03, 0.4)), make_platform((0.0, 0.0), heading=0.3)
+    a, b = full.render(truth, plat, 0.0).astype(float), half.render(truth, plat, 0.0).astype(float)
+    assert b.shape == (480, 752)
+    # the pad and tag are drawn at full resolution over either ground: the same pixels there
+    corners, _ = full.project(*full.camera_pose(truth), full.pad_corners_w(plat, 0.35))
+    lo, hi = corners.min(axis=0).astype(int), corners.max(axis=0).astype(int)
+    np.testing.assert_array_equal(a[lo[1] : hi[1], lo[0] : hi[0]], b[lo[1] : hi[1], lo[0] : hi[0]])
+    # the ground: the same picture, smoother (half its detail), not shifted
+    assert abs(a.mean() - b.mean()) < 1.0
+    assert np.abs(np.diff(b, axis=1)).mean() < np.abs(np.diff(a, axis=1)).mean()
+    sa, sb = cv2.GaussianBlur(a, (0, 0), 3.0), cv2.GaussianBlur(b, (0, 0), 3.0)
+    assert np.abs(sa - sb).mean() < 2.0
+
+
+def test_the_pad_edge_has_no_dark_fringe():
+    """The pad is composited from a constant-border warp: its edge pixels blend with the pad's own
+    gray, not with black (a fringe the detector could take for an edge)."""
+    r = make_renderer(seed=5, decoys=0, noise_std=0.0, vignetting=0.0, exposure_jitter=0.0, motion_blur=False,
+                      fast_warp=True)
+    plat = make_platform((0.0, 0.0), heading=0.35)
+    img = r.render(make_truth([0.0, 0.0, -2.5]), plat, 0.0)
+    pad_gray = int(round(camera.PAD * camera.FULL_SCALE))
+    body_gray = int(round(camera.BODY * camera.FULL_SCALE))
+    corners, _ = r.project(*r.camera_pose(make_truth([0.0, 0.0, -2.5])), r.pad_corners_w(plat, 0.5 * r.geometry.pad_m))
+    ring = np.zeros(img.shape, np.uint8)
+    cv2.polylines(ring, [np.round(corners).astype(np.int32)], True, 255, 3)
+    edge = img[ring > 0]
+    assert edge.min() >= min(pad_gray, body_gray) - 2
+
+
+def test_fast_warp_frames_are_within_two_gray_levels_of_the_exact_ones():
+    """fast_warp changes how the frame is computed, not what it shows: the same draws, and every
+    pixel within two gray levels of the exact frame (one from the warp's rounding, one from the
+    conversion; nearly all within one) but along the pad's edge, a line a pixel or two wide (there
+    the mask and the transparent border decide the half-covered pixels differently)."""
+    kw = dict(seed=5, decoys=5)
+    exact, fast = make_renderer(**kw), make_renderer(fast_warp=True, **kw)
+    for truth, plat in (
+        (make_truth([0.5, 0.2, -3.0], (0.05, 0.0, 0.2)), make_platform()),
+        (make_truth([1.0, -2.0, -8.0], (0.1, -0.05, 0.3), v=(3.0, 1.0, 0.0)), make_platform((2.0, -1.0), 0.7)),
+        (make_truth([0.0, 0.0, -1.5]), make_platform((0.2, 0.1), 1.1)),
+    ):
+        a, b = exact.render(truth, plat, 0.0).astype(int), fast.render(truth, plat, 0.0).astype(int)
+        assert exact.rng.bit_generator.state == fast.rng.bit_generator.state
+        corners, _ = exact.project(*exact.camera_pose(truth), exact.pad_corners_w(plat, 0.5 * exact.geometry.pad_m))
+        edge = np.zeros(a.shape, np.uint8)
+        cv2.polylines(edge, [np.round(corners).astype(np.int32)], True, 255, 7)  # the blur spreads it
+        off_edge = np.abs(a - b)[edge == 0]
+        assert off_edge.max() <= 2 and np.mean(off_edge > 1) < 1e-4
+        assert np.mean(a != b) < 0.05
+
+
+def test_default_render_settings_are_the_exact_path():
+    cfg = RenderConfig()
+    assert cfg.ground_scale == 1.0 and cfg.fast_warp is False

@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
+import pytest
 
 from sitl.cli_campaign import START_CLEARANCE_M, CampaignSpec, clear_of_path, draw_scenarios, summarise
 from sitl.platform import PlatformPath, SpeedProfile
@@ -73,3 +77,38 @@ def test_the_summary_gives_the_chase_time_and_lists_late_landings() -> None:
     assert "| 0 | 1 | figure8 | 5.60 | 9.2 | 179.4 | 180 |" in late
     assert "\n| 1 |" not in late and "\n| 2 |" not in late
     assert "Landed late" not in summarise(rows[1:])
+
+
+def test_a_bad_sitl_config_stops_the_campaign_before_any_run(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("render:\n  ground_scale: 3.0\n")
+    proc = subprocess.run(
+        [sys.executable, "-m", "companion.cli", "campaign", "-n", "1", "--sitl-config", str(bad),
+         "--out", str(tmp_path / "out")],
+        capture_output=True, text=True, timeout=60,
+    )
+    assert proc.returncode == 2
+    assert "render.ground_scale" in proc.stderr and "bad.yaml" in proc.stderr
+    assert not (tmp_path / "out" / "runs.json").exists()
+
+
+def test_a_run_takes_the_sitl_config_it_is_given(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    """_run_one hands the file's settings to the mission (here: a render setting the run reports back)."""
+    import sitl.mission_sim as mission_sim
+    from sitl.cli_campaign import _run_one
+
+    cfg_file = tmp_path / "fast.yaml"
+    cfg_file.write_text("render:\n  ground_scale: 0.5\n  fast_warp: true\n")
+    seen = []
+
+    def fake_run_mission(scenario, sitl_cfg=None, **kw):  # type: ignore[no-untyped-def]
+        seen.append(sitl_cfg)
+        raise RuntimeError("stop here")
+
+    monkeypatch.setattr(mission_sim, "run_mission", fake_run_mission)
+    overrides = draw_scenarios(CampaignSpec(runs=1, seed=3))[0]
+    row = _run_one((0, overrides, str(cfg_file)))
+    assert row["outcome"] == "error" and "stop here" in row["reason"]
+    assert seen[0].render.ground_scale == 0.5 and seen[0].render.fast_warp is True
+    _run_one((0, overrides))
+    assert seen[1] is None  # no file: the defaults
