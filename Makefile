@@ -3,7 +3,12 @@
 #   make test   lint, type check and the test suite
 # Each creates .venv from setup.py when it is missing or older than setup.py.
 
-PYTHON ?= python3
+# The interpreter .venv is made from: the distribution's /usr/bin/python3 when it is 3.10 or newer
+# (Debian builds it with PGO and LTO: the lockstep runs ~5% faster on it than on a pyenv build made
+# without --enable-optimizations, benchmarks/lockstep.md), else the python3 on PATH; a python3
+# that cannot make a venv (Debian without python3-venv) falls back to the one on PATH.
+# `make PYTHON=... sim` chooses another.
+PYTHON ?= $(shell /usr/bin/python3 -c 'import sys; sys.exit(sys.version_info < (3, 10))' 2>/dev/null && echo /usr/bin/python3 || echo python3)
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
@@ -11,7 +16,7 @@ STAMP := $(VENV)/.installed
 .PHONY: sim test lint bench clean
 
 $(STAMP): setup.py
-	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV) || { rm -rf $(VENV); python3 -m venv $(VENV); }
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[sim,dev]'
 	touch $(STAMP)
