@@ -4,9 +4,10 @@
 # Each creates .venv from setup.py when it is missing or older than setup.py.
 
 # The interpreter .venv is made from: the distribution's /usr/bin/python3 when it is 3.10 or newer
-# (Debian builds it with PGO and LTO: the lockstep runs ~5% faster on it than on a pyenv build made
-# without --enable-optimizations, benchmarks/lockstep.md), else the python3 on PATH; a python3
-# that cannot make a venv (Debian without python3-venv) falls back to the one on PATH.
+# (a distribution builds it optimised; a pyenv build is configured without --enable-optimizations
+# unless asked, and the lockstep ran slower on one: benchmarks/lockstep.md has both), else the
+# python3 on PATH; a python3 that cannot make a venv (Debian without python3-venv) falls back to
+# the one on PATH.
 # `make PYTHON=... sim` chooses another.
 PYTHON ?= $(shell /usr/bin/python3 -c 'import sys; sys.exit(sys.version_info < (3, 10))' 2>/dev/null && echo /usr/bin/python3 || echo python3)
 VENV := .venv

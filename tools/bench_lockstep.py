@@ -129,7 +129,7 @@ def main(argv: list[str] | None = None) -> None:
         f"sessions; {datetime.datetime.now(datetime.UTC).strftime('%Y-%m-%d %H:%M UTC')}; "
         f"at {commit or 'an unknown commit'}; "
         f"`.venv/bin/python -m tools.bench_lockstep`; machine reference workload "
-        f"(tools/machine.py, lower is faster) {ref:.3f} s.",
+        f"(tools/machine.py, lower is faster) {ref:.3f} s; {_interpreter()}.",
         "",
         f"Best of {args.repeat} by wall time (construction included: the first run in a fresh process "
         "also loads or makes the rendered ground, sitl/ground_cache.py). CPU is the main process only "
@@ -157,6 +157,13 @@ def main(argv: list[str] | None = None) -> None:
         out = Path("benchmarks/lockstep.md")
         out.parent.mkdir(exist_ok=True)
         out.write_text(text + _earlier(out.read_text() if out.exists() else ""))
+
+
+def _interpreter() -> str:
+    """Which Python ran it (builds of one version differ in speed: the Makefile's choice)."""
+    import sys
+
+    return f"Python {platform.python_version()} from {sys.base_prefix}"
 
 
 def _earlier(previous: str) -> str:
