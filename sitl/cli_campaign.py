@@ -122,17 +122,27 @@ def clear_of_path(start_xy_m: tuple[float, float], platform: dict[str, Any], tim
     return [float(v) for v in p]
 
 
-def _run_one(args: tuple[int, dict[str, Any]] | tuple[int, dict[str, Any], str | None]) -> dict[str, Any]:
-    """One run: (index, scenario overrides[, emulator config file merged over the defaults])."""
+RunArgs = tuple[int, dict[str, Any]] | tuple[int, dict[str, Any], str | None, str | None]
+
+
+def _run_one(args: RunArgs) -> dict[str, Any]:
+    """One run: (index, scenario overrides[, emulator config file, companion config file], each
+    merged over the defaults; None: the defaults)."""
     index, overrides = args[0], args[1]
     sitl_config = args[2] if len(args) > 2 else None
+    companion_config = args[3] if len(args) > 3 else None
+    from companion.config.companion import load_companion_config
     from sitl.config import load_sitl_config
     from sitl.mission_sim import run_mission
     from sitl.scenario import load_scenario
 
     scenario = load_scenario("default", overrides=overrides)
     try:
-        result = run_mission(scenario, sitl_cfg=load_sitl_config(sitl_config) if sitl_config else None)
+        result = run_mission(
+            scenario,
+            sitl_cfg=load_sitl_config(sitl_config) if sitl_config else None,
+            cfg=load_companion_config(companion_config) if companion_config else None,
+        )
         row = result.contract()
         row["reason"] = result.reason
     except Exception as exc:  # a crash of the software is an outcome to report, not to hide
@@ -264,6 +274,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="one JSON line per run on stdout")
     parser.add_argument("--sitl-config", type=Path, default=None,
                         help="emulator config merged over the defaults in every run (e.g. the render's speed settings)")
+    parser.add_argument("--config", type=Path, default=None,
+                        help="companion config merged over the defaults in every run")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -284,19 +296,26 @@ def main(args: argparse.Namespace) -> int:
         gust_max_m_s=args.gust,
     )
     scenarios = draw_scenarios(spec)
-    sitl_config = None
+    sitl_config = companion_config = None
+    # a bad file stops the campaign here, named, not in every run
     if args.sitl_config is not None:
         from sitl.config import load_sitl_config
 
-        load_sitl_config(args.sitl_config)  # a bad file stops here, named, not in every worker
+        load_sitl_config(args.sitl_config)
         sitl_config = str(args.sitl_config)
+    if args.config is not None:
+        from companion.config.companion import load_companion_config
+
+        load_companion_config(args.config)
+        companion_config = str(args.config)
     args.out.mkdir(parents=True, exist_ok=True)
     start = wall_time()
     rows: list[dict[str, Any]] = []
     ctx = multiprocessing.get_context("fork" if sys.platform.startswith("linux") else "spawn")
     command = "deckland campaign " + " ".join(sys.argv[2:])
     with ctx.Pool(processes=max(1, args.jobs)) as pool:
-        for row in pool.imap_unordered(_run_one, [(i, sc, sitl_config) for i, sc in enumerate(scenarios)]):
+        jobs = [(i, sc, sitl_config, companion_config) for i, sc in enumerate(scenarios)]
+        for row in pool.imap_unordered(_run_one, jobs):
             rows.append(row)
             done = len(rows)
             ok = sum(1 for r in rows if r["outcome"] == "landed_on_platform")

@@ -99,16 +99,20 @@ def test_a_run_takes_the_sitl_config_it_is_given(monkeypatch: pytest.MonkeyPatch
 
     cfg_file = tmp_path / "fast.yaml"
     cfg_file.write_text("render:\n  ground_scale: 0.5\n  fast_warp: true\n")
+    companion_file = tmp_path / "companion.yaml"
+    companion_file.write_text("mission:\n  landing_window: false\n")
     seen = []
 
-    def fake_run_mission(scenario, sitl_cfg=None, **kw):  # type: ignore[no-untyped-def]
-        seen.append(sitl_cfg)
+    def fake_run_mission(scenario, sitl_cfg=None, cfg=None, **kw):  # type: ignore[no-untyped-def]
+        seen.append((sitl_cfg, cfg))
         raise RuntimeError("stop here")
 
     monkeypatch.setattr(mission_sim, "run_mission", fake_run_mission)
     overrides = draw_scenarios(CampaignSpec(runs=1, seed=3))[0]
-    row = _run_one((0, overrides, str(cfg_file)))
+    row = _run_one((0, overrides, str(cfg_file), str(companion_file)))
     assert row["outcome"] == "error" and "stop here" in row["reason"]
-    assert seen[0].render.ground_scale == 0.5 and seen[0].render.fast_warp is True
+    sitl_cfg, cfg = seen[0]
+    assert sitl_cfg.render.ground_scale == 0.5 and sitl_cfg.render.fast_warp is True
+    assert cfg.mission.landing_window is False
     _run_one((0, overrides))
-    assert seen[1] is None  # no file: the defaults
+    assert seen[1] == (None, None)  # no files: the defaults
