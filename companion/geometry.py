@@ -59,6 +59,30 @@ def quat_mul_floats(
     )
 
 
+def quat_from_rotvec_floats(tx: float, ty: float, tz: float) -> tuple[float, float, float, float]:
+    """``quat_from_rotvec((tx, ty, tz))`` as floats (w, x, y, z), its expressions, for the per-sample
+    filter step and the renderer."""
+    angle = math.sqrt(tx * tx + ty * ty + tz * tz)
+    if angle < 1e-12:
+        dw, dx, dy, dz = 1.0, 0.5 * tx, 0.5 * ty, 0.5 * tz
+        n = math.sqrt(dw * dw + dx * dx + dy * dy + dz * dz)
+        return dw / n, dx / n, dy / n, dz / n
+    sh = math.sin(0.5 * angle)
+    return math.cos(0.5 * angle), tx / angle * sh, ty / angle * sh, tz / angle * sh
+
+
+def quat_to_rot_floats(
+    q: Sequence[float],
+) -> tuple[float, float, float, float, float, float, float, float, float]:
+    """``quat_to_rot(q)`` row by row as 9 floats, its expressions."""
+    w, x, y, z = q
+    return (
+        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+    )  # fmt: skip
+
+
 def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product a * b."""
     return np.array(quat_mul_floats(a, b))

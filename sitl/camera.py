@@ -10,10 +10,9 @@ below 1 warps the ground at that fraction of the resolution and upsamples it (th
 pad stay at full resolution); ``fast_warp`` takes OpenCV's vectorised constant-border paths (a
 ground warp whose every pixel samples inside its texture, the pad through a mask) and saturates
 the noisy frame straight to uint8: every pixel within two gray levels of the exact path (nearly
-all within one) but along the pad's one-pixel edge. Then, in
-float32: motion blur
-(a line kernel along the image motion of the tag during the exposure), exposure gain, vignetting and
-sensor noise (drawn from a buffer made once). With distortion in the calibration the ideal pinhole
+all within one) but along the pad's one-pixel edge. Then, in float32: motion blur (a line kernel
+along the image motion of the tag during the exposure), exposure gain, vignetting and sensor noise
+(drawn from a buffer made once). With distortion in the calibration the ideal pinhole
 image is rendered on a larger canvas and remapped through precomputed maps.
 
 Frames: camera optical (x right, y down, z along the axis); world NED; {P} = the platform frame of
@@ -32,7 +31,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from companion.geometry import quat_mul_floats, quat_to_rot
+from companion.geometry import quat_from_rotvec_floats, quat_mul_floats, quat_to_rot, quat_to_rot_floats
 from companion.messages import Frame
 from companion.vision.calibration import CameraCalibration
 from companion.vision.tag import TagGeometry
@@ -58,26 +57,6 @@ GROUND_MARGIN_M = 25.0  # ground texture beyond the mission area on each side
 # stalled the machine
 GROUND_MAX_SIDE_M = 150.0
 GROUND_CACHE_SIZE = 2  # ground textures kept for the next renderer (~26 MB each at the default area)
-
-
-def _rotvec_quat(x: float, y: float, z: float) -> tuple[float, float, float, float]:
-    """geometry.quat_from_rotvec in floats."""
-    angle = math.sqrt(x * x + y * y + z * z)
-    if angle < 1e-12:
-        w, x, y, z = 1.0, 0.5 * x, 0.5 * y, 0.5 * z
-        n = math.sqrt(w * w + x * x + y * y + z * z)
-        return w / n, x / n, y / n, z / n
-    s = math.sin(0.5 * angle) / angle
-    return math.cos(0.5 * angle), x * s, y * s, z * s
-
-
-def _rot_floats(w: float, x: float, y: float, z: float) -> list[list[float]]:
-    """geometry.quat_to_rot in floats."""
-    return [
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ]
 
 
 def _border_for(h_src_to_dst: np.ndarray, size: tuple[int, int], src_shape: tuple[int, ...]) -> int:
@@ -570,8 +549,8 @@ class CameraRenderer:
             return
         # fast: the pad over what is there from a constant-border warp (OpenCV's vectorised path; a
         # transparent-border warp takes twice as long) copied through the mask of the pixels whose
-        # centres fall inside the texture's square, the pixels a transparent border would write
-        # the border value is the pad's own edge texel: the edge pixels blend with it, not with black
+        # centres fall inside the texture's square, the pixels a transparent border would write;
+        # the border value is the pad's own edge texel, so the edge pixels blend with it, not black
         pad_img = cv2.warpPerspective(tex, h, roi_size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                                       borderValue=int(tex[0, 0]))
         e = n - 1.0
@@ -596,8 +575,9 @@ class CameraRenderer:
         under a pixel."""
         # in floats (a few points and one rotation per frame: numpy's per-call cost dominated)
         dt = self.cfg.exposure_s
-        qw, qx, qy, qz = quat_mul_floats(truth.q_wxyz.tolist(), _rotvec_quat(*(truth.rates_rad_s * dt).tolist()))
-        r_wb2 = _rot_floats(qw, qx, qy, qz)
+        q2 = quat_mul_floats(truth.q_wxyz.tolist(), quat_from_rotvec_floats(*(truth.rates_rad_s * dt).tolist()))
+        r = quat_to_rot_floats(q2)
+        r_wb2 = [r[0:3], r[3:6], r[6:9]]
         r_bc, t_bc = self.r_bc.tolist(), self.t_bc.tolist()
         r_wc2 = [[sum(r_wb2[i][m] * r_bc[m][j] for m in range(3)) for j in range(3)] for i in range(3)]
         p, v = truth.p_m.tolist(), truth.v_m_s.tolist()

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import functools
 import os
 import platform
 import re
@@ -73,21 +74,14 @@ def _fly() -> tuple[float, str]:
     return report.sim_time_s, "passed" if report.passed() else "failed"
 
 
-def _default() -> tuple[float, str]:
-    from sitl.mission_sim import run_mission
-    from sitl.scenario import load_scenario
-
-    result = run_mission(load_scenario("default"))
-    return result.sim_time_s, result.outcome
-
-
-def _default_fast_render() -> tuple[float, str]:
+def _default(sitl_config: str | None = None) -> tuple[float, str]:
+    """The default landing, with an embedded emulator config (config/NAME) merged over the defaults."""
     from companion.config.companion import default_config_path
     from sitl.config import load_sitl_config
     from sitl.mission_sim import run_mission
     from sitl.scenario import load_scenario
 
-    sitl_cfg = load_sitl_config(default_config_path("sitl_fast_render.yaml"))
+    sitl_cfg = load_sitl_config(default_config_path(sitl_config)) if sitl_config else None
     result = run_mission(load_scenario("default"), sitl_cfg=sitl_cfg)
     return result.sim_time_s, result.outcome
 
@@ -95,7 +89,8 @@ def _default_fast_render() -> tuple[float, str]:
 RUNS: dict[str, tuple[str, Callable[[], tuple[float, str]]]] = {
     "fly": ("`deckland fly` check flight (no camera)", _fly),
     "default": ("`deckland sim --scenario default` (camera)", _default),
-    "fast_render": ("the same with `--sitl-config config/sitl_fast_render.yaml`", _default_fast_render),
+    "fast_render": ("the same with `--sitl-config config/sitl_fast_render.yaml`",
+                    functools.partial(_default, "sitl_fast_render.yaml")),
 }
 
 

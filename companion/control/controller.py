@@ -31,7 +31,7 @@ import numpy as np
 
 from companion.control.config import ControlConfig
 from companion.control.thrust_model import thrust_to_norm
-from companion.geometry import GRAVITY_NED, quat_mul_floats
+from companion.geometry import GRAVITY_NED, quat_mul_floats, quat_to_rot_floats
 from companion.messages import ControlOutput, Reference, VehicleState
 
 _ALMOST_ZERO = 1e-6
@@ -100,16 +100,6 @@ def _norm3(v: Vec) -> float:
     return math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
 
 
-def _rot_floats(q: Vec4) -> Rot:
-    """quat_to_rot(q) row by row, in floats (the same expressions)."""
-    w, x, y, z = q
-    return (
-        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-    )  # fmt: skip
-
-
 def _attitude(t: Vec, yaw_rad: float, r_est: Rot) -> tuple[Vec, Vec, Vec]:
     """The columns (x_b, y_b, z_b) of ``attitude_from_thrust``, in floats."""
     cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
@@ -140,7 +130,7 @@ def attitude_from_thrust(t_m_s2: np.ndarray, yaw_rad: float, q_est: np.ndarray) 
     """
     t = np.asarray(t_m_s2, dtype=float)
     q = np.asarray(q_est, dtype=float)
-    r_est = _rot_floats((float(q[0]), float(q[1]), float(q[2]), float(q[3])))
+    r_est = quat_to_rot_floats((float(q[0]), float(q[1]), float(q[2]), float(q[3])))
     x_b, y_b, z_b = _attitude((float(t[0]), float(t[1]), float(t[2])), yaw_rad, r_est)
     return np.column_stack((x_b, y_b, z_b))
 
@@ -300,7 +290,7 @@ class PositionController:
         else:
             qn = math.sqrt(qq)
             q_est = (qw / qn, qx / qn, qy / qn, qz / qn)
-        r_est = _rot_floats(q_est)
+        r_est = quat_to_rot_floats(q_est)
 
         e_p = _clipped(_difference(ref.p_m, state.p_m), cfg.max_pos_error_m, cfg.max_pos_error_z_m)
         e_v = _clipped(_difference(ref.v_m_s, state.v_m_s), cfg.max_vel_error_m_s, cfg.max_vel_error_z_m_s)

@@ -32,6 +32,7 @@ from companion.geometry import (
     quat_from_euler,
     quat_mul_floats,
 )
+from companion.geometry import quat_from_rotvec_floats as _rotvec_quat
 from companion.messages import ImuSample, RangeSample, VehicleState, VisualPose
 
 # np.dot for the matrix products: the same BLAS calls as the @ operator (the same numbers, checked
@@ -495,17 +496,6 @@ class VehicleEkf:
 
 # The quaternion step of the propagation and the prediction, in floats with companion.geometry's
 # quat_from_rotvec and quat_mul expressions (they run at the IMU, control and plan rates)
-def _rotvec_quat(tx: float, ty: float, tz: float) -> tuple[float, float, float, float]:
-    """quat_from_rotvec((tx, ty, tz)) (w, x, y, z)."""
-    angle = math.sqrt(tx * tx + ty * ty + tz * tz)
-    if angle < 1e-12:
-        dw, dx, dy, dz = 1.0, 0.5 * tx, 0.5 * ty, 0.5 * tz
-        n = math.sqrt(dw * dw + dx * dx + dy * dy + dz * dz)
-        return dw / n, dx / n, dy / n, dz / n
-    sh = math.sin(0.5 * angle)
-    return math.cos(0.5 * angle), tx / angle * sh, ty / angle * sh, tz / angle * sh
-
-
 def _mul_normalised(
     qw: float, qx: float, qy: float, qz: float, dw: float, dx: float, dy: float, dz: float
 ) -> tuple[float, float, float, float]:
