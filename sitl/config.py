@@ -96,6 +96,11 @@ class RenderConfig:
     exposure_s: float = bounded(0.004, 0.0, 0.1, "s")
     decoys: int = bounded(40, 0, 1000)
     latency_s: float = bounded(0.01, 0.0, 1.0, "s")  # capture to delivery
+    # lockstep runs only: the detection's compute on the companion after the delivery, so that a
+    # detection reaches the companion latency_s + detect_time_s after its capture (real-time runs
+    # take the real detection time). The detector takes 0.8 ms (median) here (benchmarks/vision.md);
+    # 5 ms leaves room for a slower companion; 0.012 is the paper's detector on its Odroid XU4
+    detect_time_s: float = bounded(0.005, 0.0, 1.0, "s")
     pad_texture: str = "tag"  # tag | apriltag
     # speed against fidelity (sitl/camera.py; both change the frames, so a seeded run differs; what
     # they give: benchmarks/lockstep.md, config/sitl_fast_render.yaml): the ground warped at this

@@ -67,3 +67,27 @@ def test_paper_fig9_straight_at_1_2_lands_on_the_prediction(tmp_path: Path) -> N
         "t_landing_start_s", "t_touchdown_s", "sim_time_s", "wall_time_s",
     }
     json.dumps(summary)
+
+
+@pytest.mark.parametrize(("detect_time_s", "arrival_s"), [(None, 0.015), (0.012, 0.025)])
+def test_detections_reach_the_companion_after_the_camera_and_detection_latency(
+    monkeypatch: pytest.MonkeyPatch, detect_time_s: float | None, arrival_s: float
+) -> None:
+    """A detection arrives render.latency_s + render.detect_time_s after its capture (10 + 5 ms by
+    default), at the first physics step (5 ms) at or after that: 22 ms arrive at 25 ms."""
+    from companion.app.core import CompanionCore
+    from sitl.config import load_sitl_config
+
+    seen: list[tuple[float, float]] = []
+    on_detection = CompanionCore.on_detection
+
+    def record(self: CompanionCore, det, t_s: float) -> None:  # type: ignore[no-untyped-def]
+        seen.append((det.t_s, t_s))
+        on_detection(self, det, t_s)
+
+    monkeypatch.setattr(CompanionCore, "on_detection", record)
+    sitl_cfg = load_sitl_config(overrides=None if detect_time_s is None else {"render": {"detect_time_s": detect_time_s}})
+    run = simulate(load_scenario("default", overrides={"time_limit_s": 14.0}), sitl_cfg)
+    assert run.lockstep.rates.detector_latency_s == pytest.approx(sitl_cfg.render.latency_s + sitl_cfg.render.detect_time_s)
+    assert len(seen) >= 5
+    assert all(abs((t - capture) - arrival_s) < 1e-9 for capture, t in seen)
