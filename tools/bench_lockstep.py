@@ -74,14 +74,19 @@ def _fly() -> tuple[float, str]:
     return report.sim_time_s, "passed" if report.passed() else "failed"
 
 
-def _default(sitl_config: str | None = None) -> tuple[float, str]:
-    """The default landing, with an embedded emulator config (config/NAME) merged over the defaults."""
+def _default(sitl_config: str | None = None, overrides: dict[str, object] | None = None) -> tuple[float, str]:
+    """The default landing, with an embedded emulator config (config/NAME) and ``overrides`` merged
+    over the defaults."""
     from companion.config.companion import default_config_path
     from sitl.config import load_sitl_config
     from sitl.mission_sim import run_mission
     from sitl.scenario import load_scenario
 
-    sitl_cfg = load_sitl_config(default_config_path(sitl_config)) if sitl_config else None
+    sitl_cfg = (
+        load_sitl_config(default_config_path(sitl_config) if sitl_config else None, overrides)
+        if sitl_config or overrides
+        else None
+    )
     result = run_mission(load_scenario("default"), sitl_cfg=sitl_cfg)
     return result.sim_time_s, result.outcome
 
@@ -91,6 +96,13 @@ RUNS: dict[str, tuple[str, Callable[[], tuple[float, str]]]] = {
     "default": ("`deckland sim --scenario default` (camera)", _default),
     "fast_render": ("the same with `--sitl-config config/sitl_fast_render.yaml`",
                     functools.partial(_default, "sitl_fast_render.yaml")),
+    "fast_warp": ("the same with render.fast_warp on (only)",
+                  functools.partial(_default, None, {"render": {"fast_warp": True}})),
+    "paper_detect": ("the same with `--sitl-config config/sitl_paper_detect_time.yaml` (detections 25 ms "
+                     "after capture)", functools.partial(_default, "sitl_paper_detect_time.yaml")),
+    "paper_detect_fast_warp": ("the same with `config/sitl_paper_detect_time.yaml` and render.fast_warp on",
+                               functools.partial(_default, "sitl_paper_detect_time.yaml",
+                                                 {"render": {"fast_warp": True}})),
 }
 
 
