@@ -9,8 +9,9 @@ which is checked) and described from its ground truth and its mission's transiti
 - the scenario: path, speed, radius, where the platform and the vehicle start;
 - the mission's timeline (every transition, with its reason);
 - while exploring at the exploration height: how close the platform came to the point under the
-  vehicle, and when, against the camera's footprint there (half-widths, half-diagonal): a platform
-  that never came within the footprint's half-diagonal was never in view;
+  vehicle, and when, against the camera's footprint there (level, half-widths): a platform that
+  never came within it was never in view; and with the vehicle's attitude (a tilted vehicle looks
+  aside): how near the image's border the platform's centre came and how long it was inside;
 - the first detection, the landing start, and where the vehicle and the platform were at the end.
 
 The numbers in the file are the ones this script prints.
@@ -90,7 +91,11 @@ def _explain(index: int, overrides: dict[str, Any], expected: dict[str, Any]) ->
             spans.append((tr.t_s, end))
     t_found = res.t_first_detection_s if res.t_first_detection_s is not None else math.inf
     best = (math.inf, math.nan, math.nan)  # (offset in footprint half-sizes, time, distance)
+    best_img = (math.inf, math.nan)  # (offset in image half-sizes, time): with the vehicle's attitude
     explored_s = 0.0
+    in_view_s = 0.0  # of it with the platform's centre inside the image (with the attitude)
+    k = np.asarray(calib.k, float)
+    t_body_cam = np.asarray(cfg.camera.t_body_cam_m, float).reshape(3)
     for s in run.emulator.recorder:
         if -s.p_m[2] < 0.9 * h or s.t_s >= t_found - 1.0 or not any(a <= s.t_s < b for a, b in spans):
             continue
@@ -101,6 +106,12 @@ def _explain(index: int, overrides: dict[str, Any], expected: dict[str, Any]) ->
         body = np.array([math.cos(yaw) * dx + math.sin(yaw) * dy, -math.sin(yaw) * dx + math.cos(yaw) * dy, 0.0])
         cam = r_body_cam.T @ body
         r = max(abs(float(cam[0])) / half_x, abs(float(cam[1])) / half_y)
+        r_img = _image_offset(np.asarray(q, float), np.asarray(s.p_m, float), np.asarray(s.platform_p_m, float),
+                              r_body_cam, t_body_cam, k, calib.width, calib.height)
+        if r_img < best_img[0]:
+            best_img = (r_img, s.t_s)
+        if r_img <= 1.0:
+            in_view_s += 0.02
         if r < best[0]:
             best = (r, s.t_s, math.hypot(dx, dy))
     until = "the end" if not math.isfinite(t_found) else f"1 s before the first detection ({t_found:.2f} s)"
@@ -109,11 +120,13 @@ def _explain(index: int, overrides: dict[str, Any], expected: dict[str, Any]) ->
             f"- Exploring at {h:.0f} m until {until} ({explored_s:.0f} s): the footprint reaches "
             f"{half_x:.1f} m to the image's sides and {half_y:.1f} m to its top and bottom; the platform came "
             f"nearest at {best[1]:.1f} s, {best[2]:.1f} m from under the vehicle, {best[0]:.2f} times the "
-            f"footprint's half-size along the worse axis ({'in view' if best[0] <= 1.0 else 'never in view'})."
+            f"footprint's half-size along the worse axis ({'in view' if best[0] <= 1.0 else 'never in view'}); "
+            f"with the vehicle's attitude its centre came within {best_img[0]:.2f} times the image's half-size "
+            f"(at {best_img[1]:.1f} s) and "
+            f"was inside the image for {in_view_s:.2f} s."
         )
     else:
         lines.append(f"- The vehicle did not explore at {h:.0f} m before {until}.")
-    never_in_view = best[0] > 1.0
     limit = float(overrides["time_limit_s"])
     handed = [tr for tr in history if tr.to_state.value in ("px4_hold", "px4_land", "pilot")]
     if handed:
@@ -129,16 +142,7 @@ def _explain(index: int, overrides: dict[str, Any], expected: dict[str, Any]) ->
             f"- Handed to PX4 at {t_h:.2f} s ({handed[0].reason}); in the 2 s before it the vehicle leaned up to "
             f"{tilt:.0f} deg and sank at up to {sink:.1f} m/s, {-window[-1].p_m[2]:.1f} m up."
         )
-    if handed:
-        verdict = (f"the failsafe handed the vehicle to PX4 ({handed[0].reason}): a safe end, no landing; see "
-                   "the timeline for what led to it.")
-    elif never_in_view and not math.isfinite(t_found):
-        verdict = "never in the camera's view while the vehicle explored: there was nothing to detect."
-    elif never_in_view and t_found > 0.8 * limit:
-        verdict = (f"not in the camera's view until {t_found:.1f} s, too late to land within the {limit:.0f} s "
-                   "limit; tracking and landing after it went as they should.")
-    else:
-        verdict = "seen in time: the cause is in the timeline above (tracking or landing), not in the search."
+    verdict = _verdict(handed[0].reason if handed else None, t_found, limit, in_view_s, best_img[1])
     lines.append(f"- Verdict: {verdict}")
     if res.t_landing_start_s is not None:
         lines.append(f"- The first landing started at {res.t_landing_start_s:.2f} s.")
@@ -151,6 +155,47 @@ def _explain(index: int, overrides: dict[str, Any], expected: dict[str, Any]) ->
     for line in lines:
         print(line, flush=True)
     return lines
+
+
+def _image_offset(q_wxyz: np.ndarray, p_m: np.ndarray, target_m: np.ndarray, r_body_cam: np.ndarray,
+                  t_body_cam_m: np.ndarray, k: np.ndarray, width: int, height: int) -> float:
+    """How far ``target_m`` (world NED) projects from the image centre, in image half-sizes along the
+    worse axis (1 = on the border), seen from the camera of a vehicle at ``p_m`` with attitude
+    ``q_wxyz``; inf behind the camera."""
+    from companion.geometry import quat_to_rot
+
+    r_wb = quat_to_rot(q_wxyz)
+    c_w = p_m + r_wb @ t_body_cam_m
+    x, y, z = (r_body_cam.T @ (r_wb.T @ (target_m - c_w))).tolist()
+    if z <= 1e-6:
+        return math.inf
+    u = k[0, 0] * x / z + k[0, 2]
+    v = k[1, 1] * y / z + k[1, 2]
+    return max(abs(u - 0.5 * (width - 1)) / (0.5 * width), abs(v - 0.5 * (height - 1)) / (0.5 * height))
+
+
+def _verdict(handed_reason: str | None, t_found_s: float, limit_s: float, in_view_s: float,
+             t_nearest_s: float) -> str:
+    """One line on why a run failed, from what the camera could see while the vehicle explored at
+    height before ``t_found_s`` (the first detection, inf without one): ``in_view_s`` the time the
+    platform's centre was inside the image (with the vehicle's attitude), ``t_nearest_s`` when it
+    came nearest the image's centre."""
+    if handed_reason is not None:
+        return (f"the failsafe handed the vehicle to PX4 ({handed_reason}): a safe end, no landing; see "
+                "the timeline for what led to it.")
+    glimpse = (f"inside the image for {in_view_s:.2f} s (nearest at {t_nearest_s:.1f} s) without a detection, "
+               "a pass along the image's edge or too short (frames lost, the tag cut by the border, oblique "
+               "or blurred)")
+    if not math.isfinite(t_found_s):
+        if in_view_s <= 0.0:
+            return "never inside the camera's image while the vehicle explored: there was nothing to detect."
+        return f"{glimpse}, and not in view again."
+    if t_found_s > 0.8 * limit_s:
+        late = f"too late to land within the {limit_s:.0f} s limit; tracking and landing after it went as they should."
+        if in_view_s <= 0.0:
+            return f"not in the camera's view until {t_found_s:.1f} s, {late}"
+        return f"{glimpse}, then not in view until {t_found_s:.1f} s, {late}"
+    return "seen in time: the cause is in the timeline above (tracking or landing), not in the search."
 
 
 def main(argv: list[str] | None = None) -> int:

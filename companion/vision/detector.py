@@ -48,7 +48,7 @@ from typing import Any, NamedTuple
 
 import cv2
 import numpy as np
-import numpy.ma  # noqa: F401  np.median imports it on its first call: 8 ms of the first detection
+import numpy.ma  # np.median imports it on its first call: 8 ms of the first detection
 
 from companion.messages import DetectionMethod, TagDetection
 from companion.vision import fitting as fit

@@ -86,8 +86,10 @@ def test_detections_reach_the_companion_after_the_camera_and_detection_latency(
         on_detection(self, det, t_s)
 
     monkeypatch.setattr(CompanionCore, "on_detection", record)
-    sitl_cfg = load_sitl_config(overrides=None if detect_time_s is None else {"render": {"detect_time_s": detect_time_s}})
+    overrides = None if detect_time_s is None else {"render": {"detect_time_s": detect_time_s}}
+    sitl_cfg = load_sitl_config(overrides=overrides)
     run = simulate(load_scenario("default", overrides={"time_limit_s": 14.0}), sitl_cfg)
-    assert run.lockstep.rates.detector_latency_s == pytest.approx(sitl_cfg.render.latency_s + sitl_cfg.render.detect_time_s)
+    render = sitl_cfg.render
+    assert run.lockstep.rates.detector_latency_s == pytest.approx(render.latency_s + render.detect_time_s)
     assert len(seen) >= 5
     assert all(abs((t - capture) - arrival_s) < 1e-9 for capture, t in seen)
