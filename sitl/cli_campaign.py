@@ -190,11 +190,25 @@ def _md_row(*cells: Any) -> str:
     return "| " + " | ".join(str(c) for c in cells) + " |"
 
 
+def wilson_interval(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """Wilson's score interval (95% for z = 1.96) of a success rate from k successes in n runs: a
+    rate read off 200 runs is itself uncertain by a few percent (198 of 200: 96.4% to 99.7%)."""
+    if n <= 0:
+        return 0.0, 1.0
+    p = k / n
+    z2 = z * z
+    centre = (p + z2 / (2 * n)) / (1 + z2 / n)
+    half = z * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n)) / (1 + z2 / n)
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
 def summarise(rows: list[dict[str, Any]], command: str = "") -> str:
     lines = ["# Campaign summary", "", _provenance() + (f" Command: `{command}`." if command else ""), ""]
     n = len(rows)
     landed = [r for r in rows if r["outcome"] == "landed_on_platform"]
-    lines.append(f"{len(landed)} of {n} runs landed on the platform ({100.0 * len(landed) / max(n, 1):.1f}%).")
+    lo, hi = wilson_interval(len(landed), n)
+    lines.append(f"{len(landed)} of {n} runs landed on the platform ({100.0 * len(landed) / max(n, 1):.1f}%; "
+                 f"95% interval {100.0 * lo:.1f}-{100.0 * hi:.1f}% for the rate these runs sample).")
     counts: dict[str, int] = {}
     for r in rows:
         counts[r["outcome"]] = counts.get(r["outcome"], 0) + 1

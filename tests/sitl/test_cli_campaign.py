@@ -10,7 +10,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sitl.cli_campaign import START_CLEARANCE_M, CampaignSpec, clear_of_path, draw_scenarios, summarise
+from sitl.cli_campaign import (
+    START_CLEARANCE_M,
+    CampaignSpec,
+    clear_of_path,
+    draw_scenarios,
+    summarise,
+    wilson_interval,
+)
 from sitl.platform import PlatformPath, SpeedProfile
 
 
@@ -55,7 +62,7 @@ def test_the_summary_counts_outcomes_and_explains_failures() -> None:
          "touchdown_offset_m": None, "t_touchdown_s": None, "reason": "time limit in state exploration"},
     ]
     text = summarise(rows, "deckland campaign -n 2")
-    assert "1 of 2 runs landed on the platform (50.0%)" in text
+    assert "1 of 2 runs landed on the platform (50.0%; 95% interval 9.5-90.5%" in text
     assert "time limit in state exploration" in text and "| straight | 5-6 | 1 | 0 | 0% |" in text
 
 
@@ -116,3 +123,12 @@ def test_a_run_takes_the_sitl_config_it_is_given(monkeypatch: pytest.MonkeyPatch
     assert cfg.mission.landing_window is False
     _run_one((0, overrides))
     assert seen[1] == (None, None)  # no files: the defaults
+
+
+def test_the_wilson_interval_of_a_campaign_rate() -> None:
+    lo, hi = wilson_interval(198, 200)
+    assert abs(lo - 0.9643) < 1e-4 and abs(hi - 0.9973) < 1e-4  # 198 of 200 is no proof of 99%
+    assert wilson_interval(0, 10)[0] == 0.0 and wilson_interval(10, 10)[1] == 1.0
+    assert wilson_interval(0, 0) == (0.0, 1.0)
+    lo, hi = wilson_interval(50, 100)
+    assert abs((lo + hi) / 2 - 0.5) < 1e-12 and hi - lo < 0.2
