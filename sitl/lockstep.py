@@ -20,7 +20,7 @@ import heapq
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
@@ -29,6 +29,10 @@ from companion.geometry import tilt_rad
 from companion.messages import Frame, TagDetection
 from sitl.camera_worker import CameraWorker
 from sitl.scenario import Scenario
+
+if TYPE_CHECKING:
+    from companion.config.companion import CompanionConfig
+    from sitl.config import SitlConfig
 
 
 class CompanionUnderTest(Protocol):
@@ -84,6 +88,15 @@ class LockstepRates:
     camera_hz: float = 20.0
     detector_latency_s: float = 0.015  # capture to the companion (RenderConfig: latency_s + detect_time_s)
     link_latency_s: float = 0.0
+
+    @classmethod
+    def from_configs(cls, cfg: CompanionConfig, sitl_cfg: SitlConfig) -> LockstepRates:
+        """The companion's loop rates and the camera's capture-to-companion latency (the delivery,
+        render.latency_s, then the detection's compute, render.detect_time_s)."""
+        return cls(
+            control_hz=cfg.control.rate_hz, plan_hz=cfg.planning.rate_hz, camera_hz=cfg.camera.rate_hz,
+            detector_latency_s=sitl_cfg.render.latency_s + sitl_cfg.render.detect_time_s,
+        )
 
 
 class Lockstep:

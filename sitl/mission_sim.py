@@ -154,8 +154,7 @@ def simulate(
         detector = build_detector(cfg)
         render = renderer.render
         detect = detector.detect
-    rates = LockstepRates(control_hz=cfg.control.rate_hz, plan_hz=cfg.planning.rate_hz, camera_hz=cfg.camera.rate_hz,
-                          detector_latency_s=sitl_cfg.render.latency_s + sitl_cfg.render.detect_time_s)
+    rates = LockstepRates.from_configs(cfg, sitl_cfg)
     lock = Lockstep(
         emulator, core, scenario, rates, r_lock, render=render, detect=detect,
         physics_rate_hz=sitl_cfg.vehicle.physics_rate_hz, camera_worker=worker,

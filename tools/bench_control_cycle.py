@@ -140,8 +140,7 @@ def run(seed: int, time_limit_s: float, backend: str | None, switch_interval_s: 
             detector.submit(Frame(t_s, seq, image))
             return None  # the result comes back from the detector's thread, taken by TimedCore
 
-    rates = LockstepRates(control_hz=cfg.control.rate_hz, plan_hz=cfg.planning.rate_hz, camera_hz=cfg.camera.rate_hz,
-                          detector_latency_s=sitl_cfg.render.latency_s + sitl_cfg.render.detect_time_s)
+    rates = LockstepRates.from_configs(cfg, sitl_cfg)
     lock = Lockstep(emulator, timed, scenario, rates, r_lock, render=render, detect=detect,
                     physics_rate_hz=sitl_cfg.vehicle.physics_rate_hz)
 

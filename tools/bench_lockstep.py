@@ -82,11 +82,7 @@ def _default(sitl_config: str | None = None, overrides: dict[str, object] | None
     from sitl.mission_sim import run_mission
     from sitl.scenario import load_scenario
 
-    sitl_cfg = (
-        load_sitl_config(default_config_path(sitl_config) if sitl_config else None, overrides)
-        if sitl_config or overrides
-        else None
-    )
+    sitl_cfg = load_sitl_config(default_config_path(sitl_config) if sitl_config else None, overrides)
     result = run_mission(load_scenario("default"), sitl_cfg=sitl_cfg)
     return result.sim_time_s, result.outcome
 

@@ -31,6 +31,8 @@ from typing import Any
 
 import numpy as np
 
+from companion.geometry import quat_to_rot
+
 
 def _commit() -> str:
     try:
@@ -162,8 +164,6 @@ def _image_offset(q_wxyz: np.ndarray, p_m: np.ndarray, target_m: np.ndarray, r_b
     """How far ``target_m`` (world NED) projects from the image centre, in image half-sizes along the
     worse axis (1 = on the border), seen from the camera of a vehicle at ``p_m`` with attitude
     ``q_wxyz``; inf behind the camera."""
-    from companion.geometry import quat_to_rot
-
     r_wb = quat_to_rot(q_wxyz)
     c_w = p_m + r_wb @ t_body_cam_m
     x, y, z = (r_body_cam.T @ (r_wb.T @ (target_m - c_w))).tolist()
