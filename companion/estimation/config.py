@@ -22,6 +22,11 @@ class VehicleEstimationConfig:
     vio_gate_sigma: float = bounded(5.0, 1.0, 100.0)  # Mahalanobis distance of the 6-dof innovation
     input_timeout_s: float = bounded(0.5, 0.01, 10.0, "s")  # IMU silent this long: estimate invalid
     buffer_s: float = bounded(0.5, 0.05, 5.0, "s")  # how far back late measurements may land
+    # the error covariance is propagated only up to this long before the newest IMU sample (EKF2's
+    # delayed fusion horizon): a visual pose 30 ms late lands past it, and no covariance step is
+    # computed twice (the state, propagated to the newest sample, is the same either way); the
+    # health flags judge the covariance there. 0: up to the newest sample
+    covariance_horizon_s: float = bounded(0.05, 0.0, 1.0, "s")
     # a visual pose absent this long after it was trusted makes the estimate invalid
     vio_timeout_s: float = bounded(2.0, 0.05, 30.0, "s")
     vio_pos_std_min_m: float = bounded(0.005, 1e-4, 10.0, "m")  # floor on the reported VIO sigma

@@ -15,6 +15,12 @@ measurement older than the newest entry rewinds to its time, is fused there, and
 it are replayed, re-fusing the measurements they carry. The rangefinder gives the height while the
 visual pose is not trusted (takeoff); the first visual pose, or the first after a loss, re-anchors
 position and attitude on it instead of being gated.
+
+The covariance is propagated lazily, as PX4's EKF2 keeps it at a delayed fusion horizon: the nominal
+state goes to the newest IMU sample at once, the covariance only to ``covariance_horizon_s`` before it
+(and to any entry a measurement is fused at). The entries' covariances are a prefix of the buffer, and
+each covariance step is computed once from the states it follows, so the estimate is the one an eager
+replay gives, number for number, at a third of the covariance steps when the visual pose is 30 ms late.
 """
 
 from __future__ import annotations
@@ -72,7 +78,9 @@ class _Entry:
     accel_m_s2: np.ndarray  # the IMU sample that drove the state to t_s (held over the step)
     gyro_rad_s: np.ndarray
     x: np.ndarray  # (16,) nominal state at t_s, after the measurements below
-    p: np.ndarray  # (15, 15) error covariance at t_s
+    # (15, 15) error covariance at t_s; None past the covariance horizon (not propagated yet, or made
+    # stale by a measurement fused before it)
+    p: np.ndarray | None
     measurements: list[_Measurement] = field(default_factory=list)
 
 
@@ -95,6 +103,7 @@ class VehicleEkf:
         self.cfg = cfg
         self.counters = VehicleEkfCounters()
         self._buf: deque[_Entry] = deque()
+        self._n_cov = 0  # the first _n_cov entries of the buffer have their covariance (a prefix)
         self._pending: list[tuple[float, _Measurement]] = []  # ahead of the newest IMU sample
         self._f = np.eye(15)
         self._t_last_vio_s = -math.inf  # measurement time of the last fused visual pose
@@ -131,6 +140,7 @@ class VehicleEkf:
         if not self._buf:
             self._version += 1
             self._buf.append(_Entry(imu.t_s, acc, gyr, self._initial_state(acc), self._initial_cov()))
+            self._n_cov = 1
             self.counters.imu += 1
             return
         last = self._buf[-1]
@@ -139,12 +149,20 @@ class VehicleEkf:
             self.counters.imu_out_of_order += 1
             return
         self._version += 1
-        x, p = self._propagate(last.x, last.p, acc, gyr, dt)
-        self._buf.append(_Entry(imu.t_s, acc, gyr, x, p))
+        self._buf.append(_Entry(imu.t_s, acc, gyr, self._propagate_state(last.x, acc, gyr, dt), None))
         self.counters.imu += 1
+        buf = self._buf
         horizon = imu.t_s - self.cfg.buffer_s
-        while len(self._buf) > 2 and self._buf[1].t_s <= horizon:
-            self._buf.popleft()
+        while len(buf) > 2 and buf[1].t_s <= horizon:
+            self._cover(1)  # the new first entry keeps its covariance
+            buf.popleft()
+            self._n_cov -= 1
+        # the covariance up to the fusion horizon
+        t_cov = imu.t_s - self.cfg.covariance_horizon_s
+        k = self._n_cov
+        while k < len(buf) and buf[k].t_s <= t_cov:
+            k += 1
+        self._cover(k - 1)
         if self._pending:
             due = sorted((m for m in self._pending if m[0] <= imu.t_s), key=lambda m: m[0])
             self._pending = [m for m in self._pending if m[0] > imu.t_s]
@@ -264,7 +282,7 @@ class VehicleEkf:
         """(state and covariance finite, the position variance health judges, position std m) of
         the newest entry, computed once per change of the filter."""
         if self._summary_version != self._version:
-            last = self._buf[-1]
+            last = self._buf[self._n_cov - 1]  # the newest covariance: at the fusion horizon
             finite = bool(np.isfinite(last.x).all() and np.isfinite(last.p).all())
             if finite:  # no NaN: the maximum of floats is numpy's
                 d0, d1, d2 = last.p[0, 0].item(), last.p[1, 1].item(), last.p[2, 2].item()
@@ -280,8 +298,12 @@ class VehicleEkf:
 
     @property
     def covariance(self) -> np.ndarray:
-        """The error-state covariance (15x15: dp, dv, dtheta, dba, dbg) at the newest IMU sample."""
-        return self._buf[-1].p.copy() if self._buf else np.full((15, 15), np.nan)
+        """The error-state covariance (15x15: dp, dv, dtheta, dba, dbg) at the newest IMU sample
+        (propagated there now: the steps are the ones the filter would take later anyway)."""
+        if not self._buf:
+            return np.full((15, 15), np.nan)
+        p = self._cover(len(self._buf) - 1)
+        return p.copy()
 
     @property
     def biases(self) -> tuple[np.ndarray, np.ndarray]:
@@ -315,38 +337,55 @@ class VehicleEkf:
     def _propagate(
         self, x: np.ndarray, p: np.ndarray, acc_m: np.ndarray, gyr_m: np.ndarray, dt: float
     ) -> tuple[np.ndarray, np.ndarray]:
-        """One IMU step of the nominal state and the error covariance (new arrays).
+        """One IMU step of the nominal state and the error covariance (new arrays)."""
+        return self._propagate_state(x, acc_m, gyr_m, dt), self._propagate_cov(x, p, acc_m, gyr_m, dt)
 
-        It runs a few hundred times per simulated second (every IMU sample and the replays after a
-        late visual pose), so the 3-vectors and the quaternion are plain floats here, written as
-        companion.geometry's quat_to_rot / quat_from_rotvec / quat_mul compute them, and only the
-        15x15 covariance product is numpy."""
+    @staticmethod
+    def _rotation(qw: float, qx: float, qy: float, qz: float) -> tuple[float, ...]:
+        """quat_to_rot(q), row by row, in floats."""
+        return (
+            1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy),
+            2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx),
+            2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy),
+        )  # fmt: skip
+
+    def _propagate_state(self, x: np.ndarray, acc_m: np.ndarray, gyr_m: np.ndarray, dt: float) -> np.ndarray:
+        """One IMU step of the nominal state (a new array).
+
+        It runs at the IMU rate and in the replays after a late visual pose, so the 3-vectors and the
+        quaternion are plain floats here, written as companion.geometry's quat_to_rot /
+        quat_from_rotvec / quat_mul compute them."""
         px, py, pz, vx, vy, vz, qw, qx, qy, qz, bax, bay, baz, bgx, bgy, bgz = x.tolist()
         amx, amy, amz = acc_m.tolist()
         gmx, gmy, gmz = gyr_m.tolist()
-        ax, ay, az = amx - bax, amy - bay, amz - baz
-        # rot = quat_to_rot(q)
-        r00, r01, r02 = 1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)
-        r10, r11, r12 = 2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)
-        r20, r21, r22 = 2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)
-        # the two products with rot stay numpy: its matmul rounds differently from a plain sum, and
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = self._rotation(qw, qx, qy, qz)
+        # the product with rot stays numpy: its matmul rounds differently from a plain sum, and
         # the estimate (and so the reference logs) is kept bit for bit
         rot = np.array(((r00, r01, r02), (r10, r11, r12), (r20, r21, r22)))
-        acc = np.array((ax, ay, az))
-        awx, awy, awz = (_dot(rot, acc) + GRAVITY_NED).tolist()
-        skew_acc = np.array(((0.0, -az, ay), (az, 0.0, -ax), (-ay, ax, 0.0)))  # geometry.skew(acc)
-        ra00, ra01, ra02, ra10, ra11, ra12, ra20, ra21, ra22 = _dot(rot, skew_acc).ravel().tolist()
+        awx, awy, awz = (_dot(rot, np.array((amx - bax, amy - bay, amz - baz))) + GRAVITY_NED).tolist()
         dt2 = dt * dt
-        # dq = quat_from_rotvec(w * dt)
-        tx, ty, tz = (gmx - bgx) * dt, (gmy - bgy) * dt, (gmz - bgz) * dt
-        dw, dx, dy, dz = _rotvec_quat(tx, ty, tz)
-        # qn = q * dq, normalised
+        # dq = quat_from_rotvec(w * dt); qn = q * dq, normalised
+        dw, dx, dy, dz = _rotvec_quat((gmx - bgx) * dt, (gmy - bgy) * dt, (gmz - bgz) * dt)
         nw, nx, ny, nz = _mul_normalised(qw, qx, qy, qz, dw, dx, dy, dz)
-        xn = np.array((
+        return np.array((
             px + (vx * dt + 0.5 * awx * dt2), py + (vy * dt + 0.5 * awy * dt2), pz + (vz * dt + 0.5 * awz * dt2),
             vx + awx * dt, vy + awy * dt, vz + awz * dt,
             nw, nx, ny, nz, bax, bay, baz, bgx, bgy, bgz,
         ))  # fmt: skip
+
+    def _propagate_cov(self, x: np.ndarray, p: np.ndarray, acc_m: np.ndarray, gyr_m: np.ndarray, dt: float) -> np.ndarray:
+        """One IMU step of the error covariance from the state ``x`` it starts at (a new array): the
+        transition matrix written into its fixed places, and the 15x15 products in numpy."""
+        _, _, _, _, _, _, qw, qx, qy, qz, bax, bay, baz, bgx, bgy, bgz = x.tolist()
+        amx, amy, amz = acc_m.tolist()
+        gmx, gmy, gmz = gyr_m.tolist()
+        ax, ay, az = amx - bax, amy - bay, amz - baz
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = self._rotation(qw, qx, qy, qz)
+        rot = np.array(((r00, r01, r02), (r10, r11, r12), (r20, r21, r22)))
+        skew_acc = np.array(((0.0, -az, ay), (az, 0.0, -ax), (-ay, ax, 0.0)))  # geometry.skew(acc)
+        ra00, ra01, ra02, ra10, ra11, ra12, ra20, ra21, ra22 = _dot(rot, skew_acc).ravel().tolist()
+        dt2 = dt * dt
+        dw, dx, dy, dz = _rotvec_quat((gmx - bgx) * dt, (gmy - bgy) * dt, (gmz - bgz) * dt)
 
         # ra = rot @ skew(acc) (above); the dtheta block is quat_to_rot(dq).T
         hp, hv = -0.5 * dt2, -dt
@@ -366,7 +405,20 @@ class VehicleEkf:
         pn += self._process_noise(dt)
         sym = pn + pn.T
         sym *= 0.5
-        return xn, sym
+        return sym
+
+    def _cover(self, k: int) -> np.ndarray:
+        """Propagate the covariance up to entry ``k`` of the buffer (from the newest entry that has
+        one, with the states as they are now) and return entry k's."""
+        buf = self._buf
+        for j in range(self._n_cov, k + 1):
+            prev, cur = buf[j - 1], buf[j]
+            assert prev.p is not None
+            cur.p = self._propagate_cov(prev.x, prev.p, cur.accel_m_s2, cur.gyro_rad_s, cur.t_s - prev.t_s)
+        self._n_cov = max(self._n_cov, k + 1)
+        p = buf[k].p
+        assert p is not None
+        return p
 
     def _process_noise(self, dt: float) -> np.ndarray:
         """Q over ``dt``: white noise on v, theta, ba, bg and its integral on p (shared, do not
@@ -401,29 +453,41 @@ class VehicleEkf:
         while buf[k].t_s > t_m:
             k -= 1
         base = buf[k]
+        p_base = self._cover(k)
         if t_m > base.t_s:
             nxt = buf[k + 1]
-            x, p = self._propagate(base.x, base.p, nxt.accel_m_s2, nxt.gyro_rad_s, t_m - base.t_s)
+            x, p = self._propagate(base.x, p_base, nxt.accel_m_s2, nxt.gyro_rad_s, t_m - base.t_s)
             entry = _Entry(t_m, nxt.accel_m_s2, nxt.gyro_rad_s, x, p)
             buf.insert(k + 1, entry)
+            self._n_cov += 1  # it is inside the prefix (or just after its end) and has its covariance
             k += 1
         else:
             entry = base
+        # from here on the covariances are stale: the measurement changes the states they follow
+        for j in range(k + 1, self._n_cov):
+            buf[j].p = None
+        self._n_cov = k + 1
         entry.measurements.append(meas)
         self._apply(entry, meas, first=True)
         self._replay_from(k)
 
     def _replay_from(self, k: int) -> None:
+        """The states after entry k again (the covariance only where a measurement is fused again;
+        the rest follows lazily, see the module docstring)."""
         buf = self._buf
         for j in range(k + 1, len(buf)):
             prev, cur = buf[j - 1], buf[j]
-            cur.x, cur.p = self._propagate(prev.x, prev.p, cur.accel_m_s2, cur.gyro_rad_s, cur.t_s - prev.t_s)
-            for meas in cur.measurements:
-                self._apply(cur, meas, first=False)
+            cur.x = self._propagate_state(prev.x, cur.accel_m_s2, cur.gyro_rad_s, cur.t_s - prev.t_s)
+            if cur.measurements:
+                self._cover(j)
+                for meas in cur.measurements:
+                    self._apply(cur, meas, first=False)
 
     def _apply(self, entry: _Entry, meas: _Measurement, first: bool) -> None:
-        """Fuse ``meas`` into ``entry`` in place; counters and trust change on the first pass only."""
+        """Fuse ``meas`` into ``entry`` (whose covariance is there) in place; counters and trust
+        change on the first pass only."""
         x, p = entry.x, entry.p
+        assert p is not None
         if meas.kind == "reset":
             x[0:3] = meas.z[0:3]
             x[6:10] = meas.z[3:7]

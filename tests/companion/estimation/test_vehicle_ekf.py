@@ -348,3 +348,72 @@ def test_np_dot_is_the_at_operator_for_the_filters_products():
         r, w = rng.normal(size=(3, 3)), rng.normal(size=3)
         assert np.dot(r, w).tobytes() == (r @ w).tobytes()
         assert np.dot(r, s[:3, :3]).tobytes() == (r @ s[:3, :3]).tobytes()
+
+
+def _trace(streams: SensorStreams, horizon_s: float) -> tuple[VehicleEkf, list[tuple[float, ...]], int]:
+    """Every state after every IMU sample, in floats, and how many covariance steps were computed."""
+    ekf = VehicleEkf(VehicleEstimationConfig(covariance_horizon_s=horizon_s))
+    steps = [0]
+    inner = ekf._propagate_cov
+
+    def counted(*args):  # noqa: ANN002, ANN202
+        steps[0] += 1
+        return inner(*args)
+
+    ekf._propagate_cov = counted  # type: ignore[method-assign]
+    states = []
+    for _, msg in streams.events:
+        feed(ekf, msg)
+        if isinstance(msg, ImuSample):
+            st = ekf.state(msg.t_s)
+            states.append((*st.p_m.tolist(), *st.v_m_s.tolist(), *st.q_wxyz.tolist(), *st.rates_rad_s.tolist()))
+    return ekf, states, steps[0]
+
+
+@pytest.mark.parametrize("with_range", [False, True])
+def test_the_lazy_covariance_gives_the_eager_estimate_bit_for_bit_with_each_step_once(with_range: bool) -> None:
+    """The covariance propagated only to the fusion horizon (EKF2's delayed horizon) changes no state:
+    every step is computed once, from the states it follows, instead of again in every replay."""
+    if with_range:  # takeoff on the rangefinder, then the visual pose (range measurements in the buffer)
+        streams = simulate_sensors(Takeoff(), 8.0, np.random.default_rng(3), vio_start_s=6.0, with_range=True)
+    else:
+        streams = simulate_sensors(Lissajous(), 6.0, np.random.default_rng(5), vio_latency_s=0.03)
+    eager, eager_states, eager_steps = _trace(streams, 0.0)
+    lazy, lazy_states, lazy_steps = _trace(streams, 0.05)
+    assert lazy_states == eager_states  # floats compared exactly
+    assert asdict_counters(lazy) == asdict_counters(eager)
+    np.testing.assert_array_equal(lazy.covariance, eager.covariance)
+    n_imu = eager.counters.imu
+    assert lazy_steps <= n_imu + eager.counters.vio_fused + eager.counters.vio_resets + eager.counters.range_fused
+    if not with_range:
+        assert eager_steps > 2 * n_imu  # a replay of six steps for each 30 ms late pose at 40 Hz
+    # the health flags judge the covariance at the horizon: within 50 ms of the newest one
+    assert lazy.health(6.0) == eager.health(6.0)
+
+
+def asdict_counters(ekf: VehicleEkf) -> dict[str, int]:
+    from dataclasses import asdict
+
+    return asdict(ekf.counters)
+
+
+def test_the_covariance_horizon_follows_the_newest_sample_and_health_sees_a_diverging_covariance() -> None:
+    streams = simulate_sensors(Lissajous(), 3.0, np.random.default_rng(7), vio_latency_s=0.03)
+    ekf = VehicleEkf(VehicleEstimationConfig(covariance_horizon_s=0.05, max_pos_std_m=0.5))
+    for _, msg in streams.events:
+        feed(ekf, msg)
+    newest = ekf._buf[-1].t_s
+    horizon = ekf._buf[ekf._n_cov - 1].t_s
+    # at least to 50 ms before the newest sample (and to the newest measurement fused, past it)
+    assert newest - 0.05 - 0.005 - 1e-9 <= horizon < newest
+    assert not ekf.health(newest).covariance_diverged
+    # dead reckoning on the IMU alone: the position sigma grows past 0.5 m and the flag follows it
+    last = next(m for _, m in reversed(streams.events) if isinstance(m, ImuSample))
+    t = last.t_s
+    while t < last.t_s + 20.0:
+        t += 0.005
+        ekf.on_imu(ImuSample(t, last.accel_m_s2, last.gyro_rad_s, t))
+        if ekf.health(t).covariance_diverged:
+            break
+    assert ekf.health(t).covariance_diverged
+    assert t < last.t_s + 20.0
