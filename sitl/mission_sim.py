@@ -145,10 +145,11 @@ def simulate(
                 "seed": scenario.seed,
                 # what `deckland replay` needs to rebuild the core: r_core is spawn(4)[3] above
                 **replay_meta(cfg, area, scenario.seed, (4, 3), calib.width, calib.fx,
-                              "mission" if policy is None else type(policy).__name__),
+                              "mission" if policy is None else type(policy).__name__, calib.height, calib.fy),
             },
         )
-    core = CompanionCore(cfg, area, r_core, policy=policy, log=log, image_width_px=calib.width, fx_px=calib.fx)
+    core = CompanionCore(cfg, area, r_core, policy=policy, log=log, image_width_px=calib.width, fx_px=calib.fx,
+                         image_height_px=calib.height, fy_px=calib.fy)
     render = detect = None
     if renderer is not None and worker is None:
         detector = build_detector(cfg)

@@ -123,7 +123,8 @@ def run(seed: int, time_limit_s: float, backend: str | None, switch_interval_s: 
     emulator = Px4Emulator(sitl_cfg, scenario, r_emu)
     area = (scenario.area_m.x[0], scenario.area_m.x[1], scenario.area_m.y[0], scenario.area_m.y[1])
     calib = calibration_from_config(cfg.camera.calibration_file)
-    timed = TimedCore(CompanionCore(cfg, area, r_core, image_width_px=calib.width, fx_px=calib.fx))
+    timed = TimedCore(CompanionCore(cfg, area, r_core, image_width_px=calib.width, fx_px=calib.fx,
+                                     image_height_px=calib.height, fy_px=calib.fy))
     detector: FrameDetector | None = None
     render = detect = None
     if backend is not None:

@@ -66,9 +66,11 @@ from companion.mission.commands import (
 )
 from companion.mission.state_machine import MissionStateMachine
 from companion.planning.feasibility import Plane
-from companion.planning.search import CandidateSearch, offset_target
+from companion.planning.primitive import PrimitiveBatch
+from companion.planning.search import CandidateSearch, Prefer, offset_target
 from companion.planning.search import Target as PlanTarget
 from companion.planning.trajectory import Trajectory
+from companion.planning.visibility import CameraView, samples_in_view
 from companion.vision.pose import camera_pose_cov, to_world
 from px4_bridge.commands import CommandTicket
 from px4_bridge.link import AutopilotLink
@@ -174,6 +176,8 @@ class CompanionCore:
         fx_px: float = 420.0,
         start_requested: bool = True,
         wall_unix_s: float | None = None,
+        image_height_px: int = 480,
+        fy_px: float | None = None,
     ) -> None:
         self.cfg = cfg
         self.area_m = area_m
@@ -201,6 +205,13 @@ class CompanionCore:
         self.poses = PoseHistory(span_s=2.0)
         self.r_body_cam = np.asarray(cfg.camera.r_body_cam, float).reshape(3, 3)
         self.t_body_cam_m = np.asarray(cfg.camera.t_body_cam_m, float)
+        self.view = CameraView.from_intrinsics(
+            self.r_body_cam, self.t_body_cam_m, image_width_px, image_height_px, fx_px,
+            fx_px if fy_px is None else fy_px,
+        )
+        pc = cfg.planning
+        n_vis = int(round(pc.visibility_horizon_s / pc.visibility_step_s))
+        self._visibility_taus_s = pc.visibility_step_s * np.arange(1, n_vis + 1)
         self.command: MissionCommand | None = None
         self.reference: Reference | None = None
         self.last_detection_t_s = math.nan
@@ -532,23 +543,27 @@ class CompanionCore:
             if locked is not None:
                 self._reference_source = locked
                 return
-            height, durations, predictor = self._tracking_plan(target, t_s, state)
+            height, durations, predictor, unsure = self._tracking_plan(target, t_s, state)
             goal = self._inside_area(offset_target(predictor, np.array([0.0, 0.0, -height])))
             yaw = self._yaw_hold(state)
+            prefer = self._in_view_score(t_s, predictor, yaw) if unsure else None
             # the earliest intercept (a jerk-optimal one takes the longest duration every cycle, its
             # end recedes and the vehicle trails a fast platform by metres), first with a gentler
             # thrust bound: a hard intercept tilts the camera off the platform
             weight = self.cfg.planning.unsure_time_weight
             limits = self._unsure_limits
             result = self.planner.plan(
-                t_s, p0, v0, a0, goal, floor, GRAVITY_NED, yaw, durations, weight, limits=limits
+                t_s, p0, v0, a0, goal, floor, GRAVITY_NED, yaw, durations, weight, limits=limits, prefer=prefer
             )
             if result.best is None:  # nothing feasible that soon: look over the whole horizon
                 result = self.planner.plan(
-                    t_s, p0, v0, a0, goal, floor, GRAVITY_NED, yaw, time_weight=weight, limits=limits
+                    t_s, p0, v0, a0, goal, floor, GRAVITY_NED, yaw, time_weight=weight, limits=limits,
+                    prefer=prefer,
                 )
                 if result.best is None:  # nor gently: whatever is feasible
-                    result = self.planner.plan(t_s, p0, v0, a0, goal, floor, GRAVITY_NED, yaw, time_weight=weight)
+                    result = self.planner.plan(
+                        t_s, p0, v0, a0, goal, floor, GRAVITY_NED, yaw, time_weight=weight, prefer=prefer
+                    )
                 if result.best is None:
                     # too far behind for any intercept within the horizon: a longer chase, rather than
                     # flying on along the previous plan (an exploration leg) away from the platform
@@ -617,10 +632,28 @@ class CompanionCore:
             and turn_ok
         )
 
+    def _in_view_score(
+        self, t_s: float, predictor: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]],
+        yaw_rad: float,
+    ) -> Prefer | None:
+        """The planner's preference while the platform estimate is unsure: per candidate, at how
+        many of the visibility samples the platform (where ``predictor`` puts it) is in the image."""
+        taus = self._visibility_taus_s
+        if taus.size == 0:
+            return None
+        target_p = np.asarray(predictor(t_s + taus)[0], float)
+        margin = self.cfg.planning.visibility_margin
+
+        def score(batch: PrimitiveBatch) -> np.ndarray:
+            return samples_in_view(batch, taus, target_p, yaw_rad, self.view, GRAVITY_NED, margin).sum(axis=1)
+
+        return score
+
     def _tracking_plan(
         self, target: TrackPlatform, t_s: float, state: VehicleState
-    ) -> tuple[float, np.ndarray, Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]]:
-        """Height above the deck, candidate durations and the platform predictor for tracking.
+    ) -> tuple[float, np.ndarray, Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]], bool]:
+        """Height above the deck, candidate durations, the platform predictor for tracking, and
+        whether the estimate is still unsure (not yet confident).
 
         Until the platform estimate is confident the vehicle keeps (at most) its current height, so
         that the platform stays in the camera's wider view, and aims at where the platform will be
@@ -633,7 +666,7 @@ class CompanionCore:
         est = self.platform.estimate(t_s)
         if est is None or self._platform_confident(t_s):
             height = max(target.height_above_deck_m, self.cfg.mission.chase_height_m)
-            return height, self.planner.durations_s(n), self.platform.predict_many
+            return height, self.planner.durations_s(n), self.platform.predict_many, False
         current = float(est.p_m[2] - state.p_m[2])
         height = max(target.height_above_deck_m, min(current, self.cfg.mission.exploration_height_m))
         short = (cfg.horizon_min_s, max(cfg.horizon_min_s * 1.01, min(cfg.horizon_max_s, cfg.unsure_horizon_s)))
@@ -642,7 +675,7 @@ class CompanionCore:
         if cov.shape[0] >= 6 and math.sqrt(max(0.0, float(cov[5, 5]))) < cfg.unsure_turn_std_rad_s:
             # the turn rate is already known well enough (a circle or a figure-8 at speed): a straight
             # line would aim at the tangent and leave the vehicle chasing the platform round its turn
-            return height, durations, self.platform.predict_many
+            return height, durations, self.platform.predict_many, True
         p_est = np.asarray(est.p_m, float)
         v_est = np.asarray(est.v_m_s, float)
 
@@ -651,7 +684,7 @@ class CompanionCore:
             k = dt.shape[0]
             return p_est + v_est * dt, np.broadcast_to(v_est, (k, 3)).copy(), np.zeros((k, 3))
 
-        return height, durations, straight
+        return height, durations, straight, True
 
     def _yaw_hold(self, state: VehicleState) -> float:
         """The heading kept while tracking and landing: the one the vehicle had when tracking began

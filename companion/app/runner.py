@@ -375,13 +375,14 @@ class App:
             from companion.ops.replay import replay_meta
 
             replay = replay_meta(cfg, area_m, seed, None, calib.width, calib.fx,
-                                 "mission" if policy is None else type(policy).__name__)
+                                 "mission" if policy is None else type(policy).__name__, calib.height, calib.fy)
             self.flight_log = FlightLog(cfg.log, run_dir, meta={"app": "deckland run", "url": cfg.bridge.url,
                                                                  "start_requested": start, **replay,
                                                                  **(meta or {})})
         self.core = CompanionCore(cfg, area_m, rng if rng is not None else np.random.default_rng(seed),
                                   policy=policy, log=self.flight_log, image_width_px=calib.width, fx_px=calib.fx,
-                                  start_requested=start, wall_unix_s=time.time())
+                                  start_requested=start, wall_unix_s=time.time(), image_height_px=calib.height,
+                                  fy_px=calib.fy)
         # the signing timestamp goes back to the key file now and then, so a restart never reuses one
         store = self.core.link.signing_store
         self._timestamp_saver = TimestampSaver(store) if store is not None else None

@@ -59,6 +59,8 @@ def replay_meta(
     image_width_px: int = 752,
     fx_px: float = 420.0,
     policy: str = "mission",
+    image_height_px: int = 480,
+    fy_px: float | None = None,
 ) -> dict[str, Any]:
     """The ``meta`` fields a replay needs to rebuild the core exactly (merge them into the meta).
 
@@ -72,6 +74,8 @@ def replay_meta(
                 "index": None if spawn is None else int(spawn[1])},
         "image_width_px": int(image_width_px),
         "fx_px": float(fx_px),
+        "image_height_px": int(image_height_px),
+        "fy_px": float(fx_px if fy_px is None else fy_px),
         "policy": policy,
     }
 
@@ -88,6 +92,8 @@ class ReplaySetup:
     fx_px: float
     policy: str = "mission"
     start_requested: bool = True  # False: the run waited for the operator's go (an app_start record)
+    image_height_px: int = 480
+    fy_px: float | None = None  # None: fx_px (a log from before the camera's height was recorded)
 
     @classmethod
     def from_meta(cls, meta: Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -> ReplaySetup:
@@ -112,12 +118,13 @@ class ReplaySetup:
             seed = int(rng["seed"])
             spawn = None if rng.get("spawn") is None else (int(rng["spawn"]), int(rng["index"]))
             width, fx = int(meta.get("image_width_px", 752)), float(meta.get("fx_px", 420.0))
+            height, fy = int(meta.get("image_height_px", 480)), float(meta.get("fy_px", fx))
             start_requested = bool(meta.get("start_requested", True))
         except (TypeError, KeyError, ValueError) as exc:
             raise ReplayError(f"the meta record is malformed: {exc!r}") from exc
         if len(area) != 4 or (spawn is not None and not 0 <= spawn[1] < spawn[0]):
             raise ReplayError("meta.area_m needs 4 numbers and meta.rng.index < meta.rng.spawn")
-        return cls(cfg, area, seed, spawn, width, fx, policy, start_requested)  # type: ignore[arg-type]
+        return cls(cfg, area, seed, spawn, width, fx, policy, start_requested, height, fy)  # type: ignore[arg-type]
 
     def rng(self) -> np.random.Generator:
         """The planner's generator, rebuilt exactly as the run spawned it."""
@@ -129,7 +136,7 @@ class ReplaySetup:
 
         return CompanionCore(
             self.cfg, self.area_m, self.rng(), log=log, image_width_px=self.image_width_px, fx_px=self.fx_px,
-            start_requested=self.start_requested,
+            start_requested=self.start_requested, image_height_px=self.image_height_px, fy_px=self.fy_px,
         )
 
 

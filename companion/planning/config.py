@@ -31,6 +31,13 @@ class PlanningConfig:
     # ... aiming at the filter's own (turning) prediction once its turn rate's std is below this, at a
     # straight-line one before (a turn rate fitted to a few detections predicts worse than none)
     unsure_turn_std_rad_s: float = bounded(0.2, 0.0, 10.0, "rad/s")
+    # ... preferring, among the feasible candidates, those that keep the platform inside the image
+    # (within visibility_margin of its half-sizes) at every visibility_step_s over their first
+    # visibility_horizon_s, flown with the attitude their acceleration needs (planning/visibility.py;
+    # where none does, those that keep it in view longest); 0 s: no such preference
+    visibility_horizon_s: float = bounded(1.0, 0.0, 10.0, "s")
+    visibility_step_s: float = bounded(0.1, 0.01, 1.0, "s")
+    visibility_margin: float = bounded(0.9, 0.1, 1.5)
     floor_clearance_m: float = bounded(0.5, 0.0, 20.0, "m")  # above the deck until landing
     # a waypoint leg (takeoff, exploration, hold) is re-planned this often, not every planning cycle:
     # its plan starts from the running reference and reaches four seconds ahead, so one made a few

@@ -33,6 +33,9 @@ from companion.planning.trajectory import Trajectory
 
 # target(times_s (n,)) -> (p (n, 3), v (n, 3) or None = free, a (n, 3) or None = free)
 Target = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray | None, np.ndarray | None]]
+# prefer(candidates) -> (N,) scores: among the feasible candidates only those of the highest score
+# compete on cost (companion/planning/visibility.py: how many samples keep the platform in view)
+Prefer = Callable[[PrimitiveBatch], np.ndarray]
 
 # the reasons histogram: the input test's labels, then "position" for input-feasible candidates
 # that cross the floor plane
@@ -190,12 +193,14 @@ class CandidateSearch:
         durations_s: np.ndarray | None = None,
         time_weight: float | None = None,
         limits: InputLimits | None = None,
+        prefer: Prefer | None = None,
     ) -> SearchResult:
         """One planning cycle from the state at ``t_s`` towards ``target``.
 
         ``time_weight`` overrides ``cfg.time_weight`` for this cycle (see ``cheapest_feasible``);
         ``limits`` overrides the configured input limits (a tighter thrust bound keeps the tilt, and
-        so the camera's view, in bounds).
+        so the camera's view, in bounds); ``prefer`` scores the feasible candidates, and only the
+        best scored compete on cost (see ``Prefer``).
 
         ``p0`` (m), ``v0`` (m/s), ``a0`` (m/s^2): the start state, world NED (usually the running
         reference at ``t_s``); ``target(times_s)`` gives the end states at the absolute times
@@ -209,7 +214,7 @@ class CandidateSearch:
             t_s, p0, v0, a0, durations, end_p, end_v, end_a, self.limits if limits is None else limits, floor,
             gravity,
         )
-        return self._select(batch, yaw_rad, self.cfg.time_weight if time_weight is None else time_weight)
+        return self._select(batch, yaw_rad, self.cfg.time_weight if time_weight is None else time_weight, prefer)
 
     def plan_to_waypoint(
         self,
@@ -237,7 +242,9 @@ class CandidateSearch:
 
         return self.plan(t_s, p0, v0, a0, fixed, floor, gravity, yaw_rad, durations_s)
 
-    def _select(self, batch: CandidateBatch, yaw_rad: float, time_weight: float) -> SearchResult:
+    def _select(
+        self, batch: CandidateBatch, yaw_rad: float, time_weight: float, prefer: Prefer | None = None
+    ) -> SearchResult:
         reasons = batch.reasons()
         # batch.cheapest_feasible(time_weight) and the count, from one feasibility mask
         ok = (batch.input_code == _FEASIBLE) & batch.position_ok
@@ -245,7 +252,13 @@ class CandidateSearch:
         n_feasible = int(np.count_nonzero(ok))
         if n_feasible:
             cost = batch.primitives.cost + time_weight * batch.primitives.duration_s
-            best_i = int(np.argmin(np.where(ok, cost, np.inf)))
+            compete = ok
+            if prefer is not None:
+                idx = np.flatnonzero(ok)
+                score = np.asarray(prefer(batch.primitives.take(idx)))
+                compete = np.zeros_like(ok)
+                compete[idx[score == score.max()]] = True
+            best_i = int(np.argmin(np.where(compete, cost, np.inf)))
         if best_i is None:
             return SearchResult(self._running, False, 0, reasons, float("nan"), None, len(batch.primitives), batch)
         best = Trajectory.from_batch(batch.primitives, best_i, batch.t0_s, yaw_rad)

@@ -35,6 +35,10 @@ class CameraCalibration:
         return float(self.k[0, 0])
 
     @property
+    def fy(self) -> float:
+        return float(self.k[1, 1])
+
+    @property
     def has_distortion(self) -> bool:
         return bool(np.any(self.dist != 0.0))
 
