@@ -134,7 +134,9 @@ class MissionConfig:
     look_around: bool = False
     look_around_yaw_tolerance_deg: float = bounded(20.0, 1.0, 90.0, "deg")
     lane_overlap_frac: float = bounded(0.2, 0.0, 0.9)  # camera footprints of adjacent lanes overlap
-    exploration_spiral_legs: int = bounded(8, 0, 40)  # a square spiral out from the start before the lawnmower
+    # a square spiral out from the start before the lawnmower: at most this many legs, and none that
+    # would leave the area (half a lane in from its edges)
+    exploration_spiral_legs: int = bounded(8, 0, 40)
     # each sweep after the first turns its lanes by 90 deg (along x, then y, then x...): a platform
     # that moves keeps its phase to a repeated pattern and can slip between the same lanes each time
     exploration_alternate_lanes: bool = True

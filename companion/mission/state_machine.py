@@ -643,7 +643,8 @@ class MissionStateMachine:
 
     def _start_pattern(self, p_m: np.ndarray, spiral_first: bool = False) -> None:
         """The exploration waypoints: on the first sweep a square spiral out from where the vehicle
-        is (the nearby area first, no transit to a far corner), then the lawnmower over the area;
+        is (the nearby area first, no transit to a far corner), as far as it stays inside the area,
+        then the lawnmower over the area;
         a later sweep starts where the last ended, its lanes turned by 90 deg on every other one
         (``exploration_alternate_lanes``)."""
         z = self._ground_z_m - self.cfg.exploration_height_m
@@ -652,10 +653,17 @@ class MissionStateMachine:
         along = "y" if self.cfg.exploration_alternate_lanes and self._sweeps % 2 == 1 else "x"
         self._pattern = lawnmower(self._in.area_m, z, self.lane_spacing_m, p_m[:2], along)
         if spiral_first:
-            points = [
-                self._inside_area(np.array([p_m[0] + o[0], p_m[1] + o[1], z]))
-                for o in search_spiral(self.lane_spacing_m, n_legs=self.cfg.exploration_spiral_legs)
-            ]
+            # the spiral ends where its next corner would leave the area (half a lane in from the
+            # edges): clipped onto the edge, its outer legs flew the area's rim, where no platform
+            # ever was, for a minute and more, and the platform circling near the start went unseen
+            # (seed 2019, run 94: 163 s); the lawnmower covers the rest, centre lanes included
+            points: list[np.ndarray] = []
+            for o in search_spiral(self.lane_spacing_m, n_legs=self.cfg.exploration_spiral_legs):
+                q = np.array([p_m[0] + o[0], p_m[1] + o[1], z])
+                inside = self._inside_area(q)
+                if points and not np.array_equal(inside, q):
+                    break
+                points.append(inside)
             yaws = yaw_along_legs(points, self._yaw_rad)
             if self.cfg.look_around and len(points) > 1:
                 # two turns on the spot at the top of the climb; the first leg then flies facing

@@ -525,8 +525,11 @@ def test_without_rangefinder_and_battery_reading_the_mission_still_lands_on_the_
 def test_exploration_flies_the_lawnmower_and_sweeps_again(alternate: bool) -> None:
     # at 8 m the spiral's last point does not coincide with the lawnmower's first corner (which would
     # merge two targets into one in the list below)
-    f = FlightScript(cfg=replace(MissionConfig(), exploration_height_m=8.0, exploration_alternate_lanes=alternate))
+    # 12 spiral legs: the outer ones would leave the area, so the spiral ends before them
+    f = FlightScript(cfg=replace(MissionConfig(), exploration_height_m=8.0, exploration_alternate_lanes=alternate,
+                                 exploration_spiral_legs=12))
     f.run_until(S.EXPLORATION, 20.0)
+    start_xy = f.p_m[:2].copy()
     # the lawnmower starts at the corner nearest to where exploration began (a tie at the centre
     # goes to the side the vehicle is on by a hair, so use its actual position)
     expected = lawnmower(AREA_M, -f.cfg.exploration_height_m, f.machine.lane_spacing_m, f.p_m[:2].copy())
@@ -536,13 +539,17 @@ def test_exploration_flies_the_lawnmower_and_sweeps_again(alternate: bool) -> No
         assert isinstance(target, Waypoint) and target.speed_m_s == f.cfg.exploration_speed_m_s
         if not flown or not np.array_equal(flown[-1], target.p_m):
             flown.append(target.p_m)
-    # first a square spiral out from where exploration began (clipped to the area), then the lawnmower
+    # first a square spiral out from where exploration began, as far as its corners stay inside the
+    # area (half a lane in from the edges), then the lawnmower
     spiral = search_spiral(f.machine.lane_spacing_m, f.cfg.exploration_spiral_legs)
     half = 0.5 * f.machine.lane_spacing_m
-    for got, off in zip(flown[1 : len(spiral)], spiral[1:], strict=True):
-        want = np.clip(off[:2], [AREA_M[0] + half, AREA_M[2] + half], [AREA_M[1] - half, AREA_M[3] - half])
+    lo, hi = np.array([AREA_M[0] + half, AREA_M[2] + half]), np.array([AREA_M[1] - half, AREA_M[3] - half])
+    corners = [start_xy + off[:2] for off in spiral]
+    n_in = next((i for i, c in enumerate(corners) if not np.all((lo <= c) & (c <= hi))), len(corners))
+    assert 1 < n_in < len(corners)  # the spiral ends where it would leave the area
+    for got, want in zip(flown[1:n_in], corners[1:n_in], strict=True):
         np.testing.assert_allclose(got[:2], want)
-    flown = flown[len(spiral) :]
+    flown = flown[n_in:]
     n = len(expected)
     assert len(flown) > n + 2  # a second sweep has begun
     for got, (want, _) in zip(flown[:n], expected, strict=True):
@@ -701,15 +708,16 @@ def test_landing_blind_aborts_on_an_unsure_prediction_and_lands_blind_on_a_sure_
 def test_the_exploration_spiral_stays_inside_an_area_narrower_than_a_lane() -> None:
     # a 10 m wide strip, narrower than a lane (10.1 m at the test's 11 m): the spiral's points are
     # clipped with the search's rule, onto the strip's centre line (the clip the spiral had of its
-    # own crossed its bounds over and left them 0.05 m off it)
+    # own crossed its bounds over and left them 0.05 m off it), and it ends with its first leg, the
+    # next would leave the strip; the lawnmower's one centre lane follows
     area = (-30.0, 30.0, -5.0, 5.0)
     f = FlightScript(area_m=area)
     f.run_until(S.EXPLORATION, 20.0)
-    n = f.cfg.exploration_spiral_legs
-    spiral = [p for p, _ in f.machine._pattern[: n + 1]]
-    assert len(spiral) == n + 1
     half = min(0.5 * f.machine.lane_spacing_m, 5.0)
-    for p in spiral:
+    pattern = [p for p, _ in f.machine._pattern]
+    assert len(pattern) == 2 + 2
+    np.testing.assert_allclose(pattern[1][:2], [f.machine.lane_spacing_m, 0.0], atol=0.5)
+    for p in pattern:
         assert area[0] + half - 1e-9 <= p[0] <= area[1] - half + 1e-9
         assert area[2] + half - 1e-9 <= p[1] <= area[3] - half + 1e-9
 
