@@ -98,17 +98,19 @@ class RenderConfig:
     latency_s: float = bounded(0.01, 0.0, 1.0, "s")  # capture to delivery
     # lockstep runs only: the detection's compute on the companion after the delivery, so that a
     # detection reaches the companion latency_s + detect_time_s after its capture (real-time runs
-    # take the real detection time). The detector takes 0.8 ms (median) here (benchmarks/vision.md);
-    # 5 ms leaves room for a slower companion; 0.012 is the paper's detector on its Odroid XU4
-    detect_time_s: float = bounded(0.005, 0.0, 1.0, "s")
+    # take the real detection time): the paper's detector on its Odroid XU4, 12 ms (Table I; ours
+    # takes 0.8 ms here, benchmarks/vision.md), so 10 + 12 ms, the physics step at 25 ms
+    # (config/sitl_detect_5ms.yaml: 5 ms, a faster companion)
+    detect_time_s: float = bounded(0.012, 0.0, 1.0, "s")
     pad_texture: str = "tag"  # tag | apriltag
-    # speed against fidelity (sitl/camera.py; both change the frames, so a seeded run differs; what
-    # they give: benchmarks/lockstep.md, config/sitl_fast_render.yaml): the ground warped at this
-    # fraction of the resolution and upsampled, the platform, pad and tag drawn at full resolution
+    # speed against fidelity (sitl/camera.py; each changes the frames, so a seeded run differs; what
+    # they give: benchmarks/lockstep.md): the ground warped at this fraction of the resolution and
+    # upsampled, the platform, pad and tag drawn at full resolution (config/sitl_fast_render.yaml)
     ground_scale: float = bounded(1.0, 0.25, 1.0)
     # OpenCV's vectorised constant-border warps and a saturating uint8 conversion: every pixel
-    # within two gray levels of the exact path but along the pad's edge
-    fast_warp: bool = False
+    # within two gray levels of the exact path (OpenCV's fixed-point warps; sensor noise is 3 gray
+    # levels) but along the pad's edge; false: the exact path (config/sitl_exact_render.yaml)
+    fast_warp: bool = True
 
 
 @dataclass(frozen=True)

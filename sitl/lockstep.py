@@ -86,7 +86,7 @@ class LockstepRates:
     control_hz: float = 100.0
     plan_hz: float = 50.0
     camera_hz: float = 20.0
-    detector_latency_s: float = 0.015  # capture to the companion (RenderConfig: latency_s + detect_time_s)
+    detector_latency_s: float = 0.022  # capture to the companion (RenderConfig: latency_s + detect_time_s)
     link_latency_s: float = 0.0
 
     @classmethod

@@ -90,15 +90,15 @@ def _default(sitl_config: str | None = None, overrides: dict[str, object] | None
 RUNS: dict[str, tuple[str, Callable[[], tuple[float, str]]]] = {
     "fly": ("`deckland fly` check flight (no camera)", _fly),
     "default": ("`deckland sim --scenario default` (camera)", _default),
-    "fast_render": ("the same with `--sitl-config config/sitl_fast_render.yaml`",
-                    functools.partial(_default, "sitl_fast_render.yaml")),
-    "fast_warp": ("the same with render.fast_warp on (only)",
-                  functools.partial(_default, None, {"render": {"fast_warp": True}})),
-    "paper_detect": ("the same with `--sitl-config config/sitl_paper_detect_time.yaml` (detections 25 ms "
-                     "after capture)", functools.partial(_default, "sitl_paper_detect_time.yaml")),
-    "paper_detect_fast_warp": ("the same with `config/sitl_paper_detect_time.yaml` and render.fast_warp on",
-                               functools.partial(_default, "sitl_paper_detect_time.yaml",
-                                                 {"render": {"fast_warp": True}})),
+    "fast_render": ("the same with `--sitl-config config/sitl_fast_render.yaml` (the ground at half "
+                    "resolution)", functools.partial(_default, "sitl_fast_render.yaml")),
+    "exact_render": ("the same with `--sitl-config config/sitl_exact_render.yaml` (render.fast_warp off)",
+                     functools.partial(_default, "sitl_exact_render.yaml")),
+    "detect_5ms": ("the same with `--sitl-config config/sitl_detect_5ms.yaml` (detections 15 ms after "
+                   "capture)", functools.partial(_default, "sitl_detect_5ms.yaml")),
+    "exact_render_detect_5ms": ("the same with both (the exact render and 5 ms detections: the defaults "
+                                "before 2026-12-24's session 12)",
+                                functools.partial(_default, "sitl_detect_5ms.yaml", {"render": {"fast_warp": False}})),
 }
 
 

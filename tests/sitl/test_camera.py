@@ -202,7 +202,7 @@ def test_fast_warp_frames_are_within_two_gray_levels_of_the_exact_ones():
     conversion; nearly all within one) but along the pad's edge, a line a pixel or two wide (there
     the mask and the transparent border decide the half-covered pixels differently)."""
     kw = dict(seed=5, decoys=5)
-    exact, fast = make_renderer(**kw), make_renderer(fast_warp=True, **kw)
+    exact, fast = make_renderer(fast_warp=False, **kw), make_renderer(fast_warp=True, **kw)
     for truth, plat in (
         (make_truth([0.5, 0.2, -3.0], (0.05, 0.0, 0.2)), make_platform()),
         (make_truth([1.0, -2.0, -8.0], (0.1, -0.05, 0.3), v=(3.0, 1.0, 0.0)), make_platform((2.0, -1.0), 0.7)),
@@ -218,6 +218,14 @@ def test_fast_warp_frames_are_within_two_gray_levels_of_the_exact_ones():
         assert np.mean(a != b) < 0.05
 
 
-def test_default_render_settings_are_the_exact_path():
+def test_default_render_settings_are_the_fast_warp_at_full_resolution():
     cfg = RenderConfig()
-    assert cfg.ground_scale == 1.0 and cfg.fast_warp is False
+    assert cfg.ground_scale == 1.0 and cfg.fast_warp is True
+    # the shipped variants turn one setting each
+    from companion.config import default_config_path
+    from sitl.config import load_sitl_config
+
+    assert load_sitl_config(default_config_path("sitl_exact_render.yaml")).render.fast_warp is False
+    fast = load_sitl_config(default_config_path("sitl_fast_render.yaml")).render
+    assert fast.ground_scale == 0.5 and fast.fast_warp is True
+    assert load_sitl_config(default_config_path("sitl_detect_5ms.yaml")).render.detect_time_s == 0.005

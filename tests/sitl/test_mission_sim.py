@@ -69,12 +69,13 @@ def test_paper_fig9_straight_at_1_2_lands_on_the_prediction(tmp_path: Path) -> N
     json.dumps(summary)
 
 
-@pytest.mark.parametrize(("detect_time_s", "arrival_s"), [(None, 0.015), (0.012, 0.025)])
+@pytest.mark.parametrize(("detect_time_s", "arrival_s"), [(None, 0.025), (0.005, 0.015)])
 def test_detections_reach_the_companion_after_the_camera_and_detection_latency(
     monkeypatch: pytest.MonkeyPatch, detect_time_s: float | None, arrival_s: float
 ) -> None:
-    """A detection arrives render.latency_s + render.detect_time_s after its capture (10 + 5 ms by
-    default), at the first physics step (5 ms) at or after that: 22 ms arrive at 25 ms."""
+    """A detection arrives render.latency_s + render.detect_time_s after its capture (10 + 12 ms by
+    default, the paper's detector), at the first physics step (5 ms) at or after that: 22 ms arrive
+    at 25 ms."""
     from companion.app.core import CompanionCore
     from sitl.config import load_sitl_config
 
