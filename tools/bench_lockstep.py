@@ -1,8 +1,10 @@
 """Time whole lockstep runs; writes benchmarks/lockstep.md.
 
-Run: ``.venv/bin/python -m tools.bench_lockstep [--repeat N] [--only fly|default]``. Two runs, each
-the best of ``--repeat`` (3): ``deckland fly``'s check flight (no camera, seed 7) and
-``deckland sim --scenario default`` (the figure-8 landing with the rendered camera). Wall time is
+Run: ``.venv/bin/python -m tools.bench_lockstep [--repeat N] [--only NAME]``. Each run is the best
+of ``--repeat`` (3): ``deckland fly``'s check flight (no camera, seed 7), ``deckland sim --scenario
+default`` (the figure-8 landing with the rendered camera), and the same landing with the emulator
+variants in config/ (the half-resolution ground, the exact render, 5 ms detections, and the last two
+together, the defaults before session 12). Wall time is
 the whole call (construction included: the renderer's ground texture, JSBSim's model load), CPU
 time is this process's alone (the camera worker process's is given on its own), the camera wait
 is the wall time this process was blocked on the worker's detections, and the real-time factor is

@@ -279,18 +279,20 @@ class VehicleEkf:
         )
 
     def _covariance_summary(self) -> tuple[bool, float, float]:
-        """(state and covariance finite, the position variance health judges, position std m) of
-        the newest entry, computed once per change of the filter."""
+        """(state and covariance finite, the position variance health judges, position std m): the
+        newest state's, and the newest covariance's (at the fusion horizon), computed once per change
+        of the filter."""
         if self._summary_version != self._version:
-            last = self._buf[self._n_cov - 1]  # the newest covariance: at the fusion horizon
-            finite = bool(np.isfinite(last.x).all() and np.isfinite(last.p).all())
+            p = self._buf[self._n_cov - 1].p
+            assert p is not None
+            finite = bool(np.isfinite(self._buf[-1].x).all() and np.isfinite(p).all())
             if finite:  # no NaN: the maximum of floats is numpy's
-                d0, d1, d2 = last.p[0, 0].item(), last.p[1, 1].item(), last.p[2, 2].item()
+                d0, d1, d2 = p[0, 0].item(), p[1, 1].item(), p[2, 2].item()
                 var_max = max(d0, d1, d2)
                 # on the rangefinder alone only the height is claimed; the horizontal is dead reckoning
                 pos_var_max = var_max if self._vio_trusted else d2
             else:
-                var_max, pos_var_max = float(np.max(np.diag(last.p)[0:3])), math.inf
+                var_max, pos_var_max = float(np.max(np.diag(p)[0:3])), math.inf
             pos_std = math.sqrt(max(var_max, 0.0))
             self._summary = (finite, pos_var_max, pos_std)
             self._summary_version = self._version
@@ -373,7 +375,9 @@ class VehicleEkf:
             nw, nx, ny, nz, bax, bay, baz, bgx, bgy, bgz,
         ))  # fmt: skip
 
-    def _propagate_cov(self, x: np.ndarray, p: np.ndarray, acc_m: np.ndarray, gyr_m: np.ndarray, dt: float) -> np.ndarray:
+    def _propagate_cov(
+        self, x: np.ndarray, p: np.ndarray, acc_m: np.ndarray, gyr_m: np.ndarray, dt: float
+    ) -> np.ndarray:
         """One IMU step of the error covariance from the state ``x`` it starts at (a new array): the
         transition matrix written into its fixed places, and the 15x15 products in numpy."""
         _, _, _, _, _, _, qw, qx, qy, qz, bax, bay, baz, bgx, bgy, bgz = x.tolist()

@@ -356,7 +356,7 @@ def _trace(streams: SensorStreams, horizon_s: float) -> tuple[VehicleEkf, list[t
     steps = [0]
     inner = ekf._propagate_cov
 
-    def counted(*args):  # noqa: ANN002, ANN202
+    def counted(*args):
         steps[0] += 1
         return inner(*args)
 

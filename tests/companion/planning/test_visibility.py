@@ -20,7 +20,7 @@ def _view() -> CameraView:
     return CameraView.from_intrinsics(np.asarray(cam.r_body_cam, float), np.zeros(3), 752, 480, 420.0, 420.0)
 
 
-def _hover(p: np.ndarray, n: int = 1):  # noqa: ANN202 - a batch of n primitives holding p
+def _hover(p: np.ndarray, n: int = 1):
     return solve(p, np.zeros(3), np.zeros(3), np.full(n, 2.0), np.tile(p, (n, 1)), np.zeros((n, 3)), np.zeros((n, 3)))
 
 
@@ -94,7 +94,7 @@ def test_the_planner_takes_the_cheapest_of_the_best_scored_feasible_candidates()
     search = CandidateSearch(cfg, np.random.default_rng(0))
     p0 = np.array([0.0, 0.0, -13.0])
 
-    def goal(times_s: np.ndarray):  # noqa: ANN202 - a fixed point 20 m north
+    def goal(times_s: np.ndarray):
         n = times_s.shape[0]
         return np.tile([20.0, 0.0, -13.0], (n, 1)), np.zeros((n, 3)), np.zeros((n, 3))
 
@@ -104,7 +104,7 @@ def test_the_planner_takes_the_cheapest_of_the_best_scored_feasible_candidates()
     ahead = np.tile([4.5, 0.0, 0.0], (5, 1))
     taus = np.linspace(0.1, 0.5, 5)
 
-    def prefer(batch):  # noqa: ANN001, ANN202
+    def prefer(batch):
         return samples_in_view(batch, taus, ahead, 0.0, _view(), GRAVITY_NED).sum(axis=1)
 
     search.reset()
