@@ -40,9 +40,13 @@ class PlanningConfig:
     visibility_margin: float = bounded(0.9, 0.1, 1.5)
     floor_clearance_m: float = bounded(0.5, 0.0, 20.0, "m")  # above the deck until landing
     # a waypoint leg (takeoff, exploration, hold) is re-planned this often, not every planning cycle:
-    # its plan starts from the running reference and reaches four seconds ahead, so one made a few
-    # cycles ago still leads the way (0.06 s: every third cycle at 50 Hz); 0 re-plans every cycle
-    leg_replan_s: float = bounded(0.06, 0.0, 1.0, "s")
+    # its plan starts from the running reference and reaches four seconds ahead, so one made a second
+    # ago still leads the way. Re-planned every few cycles, each plan was followed only through the
+    # gentle start of its minimum-jerk profile, towards a goal that receded with the vehicle: 10 s
+    # from rest to 5.5 m/s of the 7 asked, legs flown at 4 m/s on average. Every second: the corner
+    # of two 30 m legs 3.0 s sooner (7.6 s), peaking at 4.7 m/s^2 (tests/companion/app/test_core_legs.py);
+    # 0 re-plans every cycle
+    leg_replan_s: float = bounded(1.0, 0.0, 5.0, "s")
     # how the n durations cover [horizon_min_s, horizon_max_s]: one uniform draw in each of n equal
     # bins (stratified), the bins' centres (grid), or n independent uniform draws (random)
     duration_sampling: str = choice("stratified", ("stratified", "grid", "random"))

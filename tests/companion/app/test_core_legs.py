@@ -86,7 +86,7 @@ def _waypoint_plans(core: CompanionCore, ticks: int, waypoint_at: Callable[[int]
 
 def test_a_leg_is_replanned_every_leg_replan_s_and_at_once_for_a_new_waypoint() -> None:
     cfg = load_companion_config()
-    assert cfg.planning.leg_replan_s == pytest.approx(0.06)  # every third 50 Hz cycle
+    assert cfg.planning.leg_replan_s == pytest.approx(1.0)  # every 50th 50 Hz cycle
 
     def core_with(leg_replan_s: float) -> CompanionCore:
         c = replace(cfg, planning=replace(cfg.planning, leg_replan_s=leg_replan_s))
@@ -95,5 +95,43 @@ def test_a_leg_is_replanned_every_leg_replan_s_and_at_once_for_a_new_waypoint() 
     far = np.array([30.0, 0.0, -5.0])
     assert _waypoint_plans(core_with(0.0), 30, lambda k: far) == 30  # every cycle
     assert _waypoint_plans(core_with(0.06), 30, lambda k: far) == 10  # cycles 0, 3, 6, ...
+    assert _waypoint_plans(core_with(1.0), 120, lambda k: far) == 3  # cycles 0, 50, 100
     # a new waypoint at cycle 4 is planned at once, and the count starts again from there
     assert _waypoint_plans(core_with(0.06), 10, lambda k: far if k < 4 else far + 1.0) == 4  # 0, 3, 4, 7
+
+
+def _corner_run(leg_replan_s: float) -> tuple[float, float, float]:
+    """Two 30 m legs at 7 m/s with a right angle between them, the corner counted 4 m out as the
+    mission counts it, the reference followed exactly: (when the corner was reached, when 20 m of the
+    second leg were flown, the largest acceleration of the reference)."""
+    cfg = load_companion_config()
+    cfg = replace(cfg, planning=replace(cfg.planning, leg_replan_s=leg_replan_s))
+    core = CompanionCore(cfg, (-80.0, 80.0, -80.0, 80.0), np.random.default_rng(0))
+    dt = 1.0 / cfg.planning.rate_hz
+    corner, end = np.array([30.0, 0.0, -5.0]), np.array([30.0, 30.0, -5.0])
+    p, v = np.array([0.0, 0.0, -5.0]), np.zeros(3)
+    t_corner, a_max = math.nan, 0.0
+    for k in range(int(30.0 / dt)):
+        t = k * dt
+        if math.isnan(t_corner) and np.linalg.norm(p - corner) < cfg.mission.corner_radius_m:
+            t_corner = t
+        state = VehicleState(t, p, v, np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3))
+        target = Waypoint(corner if math.isnan(t_corner) else end, 0.0, 7.0)
+        core._follow(MissionCommand(t, MissionState.EXPLORATION, target, (), None, True, True), t, state)
+        core.reference = core._reference_source(t)  # type: ignore[misc]
+        p, v = core.reference.p_m, core.reference.v_m_s
+        a_max = max(a_max, float(np.linalg.norm(core.reference.a_m_s2)))
+        if p[1] > 20.0:
+            return t_corner, t, a_max
+    raise AssertionError("20 m of the second leg not flown in 30 s")
+
+
+def test_legs_replanned_every_second_follow_their_profile_and_fly_the_corner_seconds_sooner() -> None:
+    """Re-planned every third cycle, each plan was followed only through the gentle start of its
+    minimum-jerk profile towards a goal receding with the vehicle (10 s from rest to 5.5 m/s);
+    re-planned every second the legs reach their speed, within the thrust bound's tilt."""
+    t_corner_fast, t_leg_fast, a_fast = _corner_run(1.0)
+    t_corner_slow, t_leg_slow, a_slow = _corner_run(0.06)
+    assert t_corner_fast < t_corner_slow - 2.5
+    assert t_leg_fast < t_leg_slow - 5.0
+    assert a_slow < a_fast < 5.0  # about 25 degrees of tilt at most
