@@ -129,9 +129,11 @@ class MissionConfig:
     # halved the mean speed over the 16 m legs of the spiral
     corner_radius_m: float = bounded(4.0, 0.1, 50.0, "m")
     # at the top of the climb, turn on the spot through 180 deg before the first leg: the image's
-    # rectangle sweeps the whole disc round the take-off point (a platform driving past it). Off by
-    # default: on 14 campaign seeds it found no platform the spiral missed and cost its 2-3 s
-    look_around: bool = False
+    # rectangle sweeps the whole disc round the take-off point (a platform driving past it). It found
+    # nothing the spiral missed while the legs started slowly (14 campaign seeds); with legs re-planned
+    # every second the vehicle leaves the take-off point seconds sooner, and a straight road passing
+    # it then went unseen (seed 2017 runs 6 and 45), so it is on
+    look_around: bool = True
     look_around_yaw_tolerance_deg: float = bounded(20.0, 1.0, 90.0, "deg")
     lane_overlap_frac: float = bounded(0.2, 0.0, 0.9)  # camera footprints of adjacent lanes overlap
     # a square spiral out from the start before the lawnmower: at most this many legs, and none that

@@ -28,9 +28,9 @@ def _run(monkeypatch: pytest.MonkeyPatch, camera_process: bool) -> tuple[Any, li
         ON_DETECTION(self, det, t_s)
 
     monkeypatch.setattr(CompanionCore, "on_detection", record)
-    # the figure-8 up to just after the first detections (from 11.4 s at seed 0): frames lost, frames
+    # the figure-8 up to just after the first detections (from 15.7 s at seed 0): frames lost, frames
     # without the tag and detections, and a detection still in flight at the time limit
-    scenario = load_scenario("default", overrides={"time_limit_s": 14.5})
+    scenario = load_scenario("default", overrides={"time_limit_s": 18.5})
     run = simulate(scenario, camera_process=camera_process)
     return run, delivered
 
@@ -43,8 +43,8 @@ def test_worker_camera_equals_in_process(monkeypatch: pytest.MonkeyPatch) -> Non
     a.pop("wall_time_s"), b.pop("wall_time_s")
     assert a == b
     extra = worker_run.result.extra
-    assert extra["frames"] == 290  # 20 Hz for 14.5 s; the last one is still in the worker at the end
-    assert 0 < extra["frames_lost"] < 290 and extra["detections"] >= 5
+    assert extra["frames"] == 370  # 20 Hz for 18.5 s; the last one is still in the worker at the end
+    assert 0 < extra["frames_lost"] < 370 and extra["detections"] >= 5
     assert worker_dets == local_dets and len(worker_dets) >= 5
     # the vehicle flew the same: ground truth bit for bit
     pa = np.array([s.p_m for s in worker_run.emulator.recorder])

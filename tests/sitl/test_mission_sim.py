@@ -89,7 +89,7 @@ def test_detections_reach_the_companion_after_the_camera_and_detection_latency(
     monkeypatch.setattr(CompanionCore, "on_detection", record)
     overrides = None if detect_time_s is None else {"render": {"detect_time_s": detect_time_s}}
     sitl_cfg = load_sitl_config(overrides=overrides)
-    run = simulate(load_scenario("default", overrides={"time_limit_s": 14.0}), sitl_cfg)
+    run = simulate(load_scenario("default", overrides={"time_limit_s": 20.0}), sitl_cfg)
     render = sitl_cfg.render
     assert run.lockstep.rates.detector_latency_s == pytest.approx(render.latency_s + render.detect_time_s)
     assert len(seen) >= 5

@@ -711,7 +711,7 @@ def test_the_exploration_spiral_stays_inside_an_area_narrower_than_a_lane() -> N
     # own crossed its bounds over and left them 0.05 m off it), and it ends with its first leg, the
     # next would leave the strip; the lawnmower's one centre lane follows
     area = (-30.0, 30.0, -5.0, 5.0)
-    f = FlightScript(area_m=area)
+    f = FlightScript(area_m=area, cfg=replace(MissionConfig(), look_around=False))
     f.run_until(S.EXPLORATION, 20.0)
     half = min(0.5 * f.machine.lane_spacing_m, 5.0)
     pattern = [p for p, _ in f.machine._pattern]
