@@ -35,7 +35,7 @@ class PlanningConfig:
     # (within visibility_margin of its half-sizes) at every visibility_step_s over their first
     # visibility_horizon_s, flown with the attitude their acceleration needs (planning/visibility.py;
     # where none does, those that keep it in view longest); 0 s: no such preference
-    visibility_horizon_s: float = bounded(1.0, 0.0, 10.0, "s")
+    visibility_horizon_s: float = bounded(0.0, 0.0, 10.0, "s")
     visibility_step_s: float = bounded(0.1, 0.01, 1.0, "s")
     visibility_margin: float = bounded(0.9, 0.1, 1.5)
     floor_clearance_m: float = bounded(0.5, 0.0, 20.0, "m")  # above the deck until landing
