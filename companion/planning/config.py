@@ -34,7 +34,8 @@ class PlanningConfig:
     # ... preferring, among the feasible candidates, those that keep the platform inside the image
     # (within visibility_margin of its half-sizes) at every visibility_step_s over their first
     # visibility_horizon_s, flown with the attitude their acceleration needs (planning/visibility.py;
-    # where none does, those that keep it in view longest); 0 s: no such preference
+    # where none does, those that keep it in view longest); 0 s (the default): no such preference.
+    # With 1 s the three campaign draws landed 595 of 600, as without (README, known limits)
     visibility_horizon_s: float = bounded(0.0, 0.0, 10.0, "s")
     visibility_step_s: float = bounded(0.1, 0.01, 1.0, "s")
     visibility_margin: float = bounded(0.9, 0.1, 1.5)

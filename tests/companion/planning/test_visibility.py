@@ -118,3 +118,27 @@ def test_the_planner_takes_the_cheapest_of_the_best_scored_feasible_candidates()
     assert scores[int(np.argmin(np.abs(durations - kept.best.duration_s)))] == scores.max() == taus.size
     in_view = durations[scores == taus.size]
     assert kept.best.duration_s == pytest.approx(in_view.min())
+
+
+def test_the_core_scores_candidates_only_when_the_preference_is_on() -> None:
+    from dataclasses import replace
+
+    from companion.app.core import CompanionCore
+
+    cfg = load_companion_config()
+    assert cfg.planning.visibility_horizon_s == 0.0  # off by default
+    off = CompanionCore(cfg, (-50.0, 50.0, -50.0, 50.0), np.random.default_rng(0))
+
+    def below(times_s: np.ndarray):
+        n = np.asarray(times_s).shape[0]
+        return np.tile([4.5, 0.0, 0.0], (n, 1)), np.zeros((n, 3)), np.zeros((n, 3))
+
+    assert off._in_view_score(0.0, below, 0.0) is None
+    on = CompanionCore(replace(cfg, planning=replace(cfg.planning, visibility_horizon_s=1.0)),
+                       (-50.0, 50.0, -50.0, 50.0), np.random.default_rng(0))
+    score = on._in_view_score(0.0, below, 0.0)
+    assert score is not None
+    batch = solve(np.array([0.0, 0.0, -13.0]), np.zeros(3), np.zeros(3), np.array([3.0, 8.0]),
+                  np.tile([20.0, 0.0, -13.0], (2, 1)), np.zeros((2, 3)), np.zeros((2, 3)))
+    s = score(batch)  # ten samples over the first second: the hard one pitches the camera off it
+    assert s.tolist()[1] == 10 and s.tolist()[0] < 10
