@@ -37,6 +37,7 @@ from companion.geometry import (
     GRAVITY_NED,
     quat_from_euler,
     quat_mul_floats,
+    quat_to_rot_floats,
 )
 from companion.geometry import quat_from_rotvec_floats as _rotvec_quat
 from companion.messages import ImuSample, RangeSample, VehicleState, VisualPose
@@ -342,15 +343,6 @@ class VehicleEkf:
         """One IMU step of the nominal state and the error covariance (new arrays)."""
         return self._propagate_state(x, acc_m, gyr_m, dt), self._propagate_cov(x, p, acc_m, gyr_m, dt)
 
-    @staticmethod
-    def _rotation(qw: float, qx: float, qy: float, qz: float) -> tuple[float, ...]:
-        """quat_to_rot(q), row by row, in floats."""
-        return (
-            1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy),
-            2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx),
-            2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy),
-        )  # fmt: skip
-
     def _propagate_state(self, x: np.ndarray, acc_m: np.ndarray, gyr_m: np.ndarray, dt: float) -> np.ndarray:
         """One IMU step of the nominal state (a new array).
 
@@ -360,7 +352,7 @@ class VehicleEkf:
         px, py, pz, vx, vy, vz, qw, qx, qy, qz, bax, bay, baz, bgx, bgy, bgz = x.tolist()
         amx, amy, amz = acc_m.tolist()
         gmx, gmy, gmz = gyr_m.tolist()
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = self._rotation(qw, qx, qy, qz)
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_to_rot_floats((qw, qx, qy, qz))
         # the product with rot stays numpy: its matmul rounds differently from a plain sum, and
         # the estimate (and so the reference logs) is kept bit for bit
         rot = np.array(((r00, r01, r02), (r10, r11, r12), (r20, r21, r22)))
@@ -384,7 +376,7 @@ class VehicleEkf:
         amx, amy, amz = acc_m.tolist()
         gmx, gmy, gmz = gyr_m.tolist()
         ax, ay, az = amx - bax, amy - bay, amz - baz
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = self._rotation(qw, qx, qy, qz)
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_to_rot_floats((qw, qx, qy, qz))
         rot = np.array(((r00, r01, r02), (r10, r11, r12), (r20, r21, r22)))
         skew_acc = np.array(((0.0, -az, ay), (az, 0.0, -ax), (-ay, ax, 0.0)))  # geometry.skew(acc)
         ra00, ra01, ra02, ra10, ra11, ra12, ra20, ra21, ra22 = _dot(rot, skew_acc).ravel().tolist()

@@ -8,7 +8,11 @@ camera's axis, and a hard acceleration that is not exactly towards it swings the
 36-degree bank). The test here asks of each candidate whether the platform, where the target
 predicts it, stays inside the image along the candidate's first ``horizon`` seconds, with the
 attitude the candidate flies by differential flatness: the thrust axis along a - g and the
-reference's heading (ZYX; the attitude the controller commands, Mellinger-Kumar 2011).
+reference's heading, body y kept level (ZYX yaw, Mellinger-Kumar 2011). The controller
+(control/controller.py, ``attitude_from_thrust``) keeps body x perpendicular to the heading's y
+axis instead (rpg's form); the two differ only by a small turn about the thrust axis when the
+vehicle is tilted both ways, which this test does not resolve. It is vectorised over candidates and
+samples, where the controller's is one attitude in floats.
 
 World NED, body FRD, camera optical (x right, y down, z along the axis), metres and seconds.
 The camera mount is ``r_body_cam`` (3x3, columns = camera axes in the body) and ``t_body_cam_m``;
